@@ -1,0 +1,5 @@
+"""`python -m canest` is the `canest` command."""
+
+from canest.cli import main
+
+raise SystemExit(main())

@@ -1,0 +1,128 @@
+"""The interface every estimator shares, the input guards, and the factory by name.
+
+A step is fixed-size: `step(t, yaw_rate, ay, vx, delta)` takes the latest sample of each input
+(zero-order hold, the caller holds them) and advances the estimate by `params.dt`. Outputs are
+attributes read after the step; nothing is returned but the status word (a plain int).
+"""
+
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+from collections.abc import Callable
+from typing import ClassVar, NamedTuple
+
+from canest.core import status as st
+from canest.core.params import Params
+
+
+class Learned(NamedTuple):
+    """What persists across restarts: stiffness per tire [N/deg] and its variance [(N/deg)²]."""
+
+    cf: float
+    cr: float
+    var_cf: float
+    var_cr: float
+
+
+class Estimator(ABC):
+    """Estimates v_y [m/s], r [rad/s], C_f and C_r [N/deg per tire] from r, a_y, V_x, δ.
+
+    Inputs of `step` (SI, the vehicle frame of `canest.core.params`):
+      t         s       time of this step (monotonic), for bookkeeping only; dt is fixed
+      yaw_rate  rad/s   measured yaw rate r_m
+      ay        m/s²    measured lateral acceleration a_y,m
+      vx        m/s     longitudinal speed V_x
+      delta     rad     front-wheel angle δ_fw (the edge divides a steering-wheel angle
+                        by the steering ratio)
+
+    Outputs (attributes): `vy`, `r`, `cf`, `cr`, `var_cf`, `var_cr`, `status` (`Status` bits),
+    plus `nis_ay`, the last a_y innovation test ratio y²/S (0 when not fused).
+    """
+
+    name: ClassVar[str] = "abstract"
+
+    def __init__(self, params: Params) -> None:
+        self.params = params
+        self.dt = params.dt
+        g = params.guards
+        self._vx_min = g.vx_min
+        self._vx_max = g.vx_max
+        self._ay_max = g.ay_max
+        self._r_in_max = g.r_in_max
+        self._delta_max = g.delta_max
+        self.vy = 0.0
+        self.r = 0.0
+        self.cf = 0.0
+        self.cr = 0.0
+        self.var_cf = 0.0
+        self.var_cr = 0.0
+        self.nis_ay = 0.0
+        self.status = 0
+        self.t = 0.0
+        self.frozen = False  # set by the service when an input is stale: learning stops
+
+    def guard(self, yaw_rate: float, ay: float, vx: float, delta: float) -> int:
+        """Hold bits for this sample (0 = step normally). Never raises.
+
+        Non-finite values fail every comparison (NaN) or the bound (±inf), so one chained
+        test per input catches NaN, infinity and implausible magnitudes alike.
+        """
+        if not (
+            -self._r_in_max <= yaw_rate <= self._r_in_max
+            and -self._ay_max <= ay <= self._ay_max
+            and -self._vx_max <= vx <= self._vx_max
+            and -self._delta_max <= delta <= self._delta_max
+        ):
+            return st.INPUT_INVALID
+        if vx < 0.0:
+            return st.REVERSING | st.SPEED_LOW if vx > -self._vx_min else st.REVERSING
+        if vx < self._vx_min:
+            return st.SPEED_LOW
+        return 0
+
+    @abstractmethod
+    def step(self, t: float, yaw_rate: float, ay: float, vx: float, delta: float) -> int:
+        """Advance one fixed step dt with the latest samples; return the status word."""
+
+    @abstractmethod
+    def reset(self) -> None:
+        """Back to the initial state (states, gains, covariance)."""
+
+    @abstractmethod
+    def restore(self, learned: Learned) -> None:
+        """Start from previously learned stiffness (persisted state), keeping the rest."""
+
+    def learned(self) -> Learned:
+        return Learned(self.cf, self.cr, self.var_cf, self.var_cr)
+
+
+EstimatorFactory = Callable[[Params], Estimator]
+_REGISTRY: dict[str, EstimatorFactory] = {}
+
+DEFAULT_ESTIMATOR = "ekf"
+
+
+def register(name: str, factory: EstimatorFactory) -> None:
+    _REGISTRY[name] = factory
+
+
+def estimator_names() -> list[str]:
+    _load_builtin()
+    return sorted(_REGISTRY)
+
+
+def make_estimator(name: str, params: Params) -> Estimator:
+    """Build the estimator registered under `name` (`paper`, `paper-literal`, `ekf`)."""
+    _load_builtin()
+    try:
+        factory = _REGISTRY[name]
+    except KeyError:
+        raise ValueError(
+            f"unknown estimator {name!r}: expected one of {', '.join(sorted(_REGISTRY))}"
+        ) from None
+    return factory(params)
+
+
+def _load_builtin() -> None:
+    # Imported here so that the modules register themselves without an import cycle.
+    from canest.core import ekf, paper  # noqa: F401
