@@ -1,0 +1,415 @@
+"""YAML configuration -> typed, validated, frozen dataclasses. Read once, at the edge.
+
+`load_config(path)` reads a YAML file with `yaml.safe_load` (`load_config()` reads the packaged
+``canest/data/default.yaml``) and validates every key. Errors are `ConfigError`s naming the key
+path and what was expected, e.g.
+``config key 'inputs.yaw_rate.unit': expected one of deg/s, rad/s, got 'degs'``;
+unknown keys are errors, with a did-you-mean.
+
+Sections (all optional; a missing key takes its default):
+
+    bus        interface, channel, bitrate: python-can's; the CLI's -i/-c/-b override them
+    dbc        path: canest's DBC (outputs; default the packaged canest.dbc), vehicle: the DBC
+               of the input frames (default: path), strict: cantools' strict loading (true).
+               Relative paths resolve against the YAML file's folder; the files must exist.
+    estimator  name: paper | paper-literal | ekf (default ekf); dt: s, fixed step (default 0.01);
+               and any other scalar field of `canest.core.params.Params`
+    vehicle, nominal, sensors, paper, ekf, guards
+               exactly the fields of the matching dataclasses of `canest.core.params`, found by
+               introspection (a field added there is configurable here with no change);
+               numbers must be finite, bools bools, Literal fields one of their values
+    inputs     yaw_rate, ay, vx, steer: message, signal (a name or a list, summed), unit, sign,
+               invalid_signal, combine (sum | mean), steering_ratio (steer only; default
+               vehicle.steering_ratio); see `canest.frames.mapping`. A missing input maps
+               canest's own DBC (IMU_YAW_RATE.YAW_RATE, ...).
+    outputs    state, stiffness, status: message names (default CANEST_STATE, ...)
+    timeouts   yaw_rate, ay, vx, steer: s without an accepted sample before the input is stale
+               (default: 5 × the message's GenMsgCycleTime, 0.1 s if it has none)
+    state      path: file persisting the learned stiffness (default none: no persistence),
+               interval: s between saves (default 60)
+
+YAML 1.1 (PyYAML) reads ``1e-4`` (no dot) as a string; a string that parses as a finite number is
+accepted where a number is expected.
+"""
+
+from __future__ import annotations
+
+import math
+import types
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field, fields, is_dataclass, replace
+from importlib import resources
+from pathlib import Path
+from typing import Any, Literal, TypeVar, Union, get_args, get_origin, get_type_hints
+
+import yaml
+
+from canest.core.params import Params
+from canest.errors import ConfigError
+from canest.frames import default_dbc_path
+from canest.frames.codec import did_you_mean
+from canest.frames.mapping import COMBINE, INPUTS, UNITS, InputSpec, InputSpecs
+
+ESTIMATOR_NAMES: tuple[str, ...] = ("paper", "paper-literal", "ekf")
+"""The estimators `estimator.name` may choose (the DBC's ESTIMATOR value table: 0, 1, 2)."""
+DEFAULT_ESTIMATOR = "ekf"
+DEFAULT_DT = 0.01  # s: a car's frames come every 10 ms (Params.dt's 1 ms default is the paper's)
+DEFAULT_STATE_INTERVAL = 60.0  # s between saves of the learned stiffness
+DEFAULT_CONFIG_NAME = "default.yaml"
+
+T = TypeVar("T")
+
+
+@dataclass(frozen=True)
+class BusConfig:
+    interface: str | None = None  # python-can interface (socketcan, virtual, ...)
+    channel: str | int | None = None  # e.g. vcan0
+    bitrate: int | None = None  # bit/s
+
+
+@dataclass(frozen=True)
+class DbcConfig:
+    path: Path = field(default_factory=default_dbc_path)  # canest's DBC (output frames)
+    vehicle: Path = field(default_factory=default_dbc_path)  # the DBC of the input frames
+    strict: bool = True  # cantools strict loading (overlapping signals are errors)
+
+
+@dataclass(frozen=True)
+class EstimatorConfig:
+    name: str = DEFAULT_ESTIMATOR
+    dt: float = DEFAULT_DT  # s
+
+
+@dataclass(frozen=True)
+class OutputsConfig:
+    state: str = "CANEST_STATE"
+    stiffness: str = "CANEST_STIFFNESS"
+    status: str = "CANEST_STATUS"
+
+
+@dataclass(frozen=True)
+class Timeouts:
+    """s without an accepted sample before an input is stale; None = 5 × its cycle time."""
+
+    yaw_rate: float | None = None
+    ay: float | None = None
+    vx: float | None = None
+    steer: float | None = None
+
+    def as_tuple(self) -> tuple[float | None, ...]:
+        return tuple(getattr(self, n) for n in INPUTS)
+
+
+@dataclass(frozen=True)
+class StateConfig:
+    path: Path | None = None  # persistence file of the learned stiffness; None = none
+    interval: float = DEFAULT_STATE_INTERVAL  # s between saves
+
+
+@dataclass(frozen=True)
+class Config:
+    bus: BusConfig = field(default_factory=BusConfig)
+    dbc: DbcConfig = field(default_factory=DbcConfig)
+    estimator: EstimatorConfig = field(default_factory=EstimatorConfig)
+    params: Params = field(default_factory=lambda: Params(dt=DEFAULT_DT))
+    inputs: InputSpecs = field(default_factory=InputSpecs)
+    outputs: OutputsConfig = field(default_factory=OutputsConfig)
+    timeouts: Timeouts = field(default_factory=Timeouts)
+    state: StateConfig = field(default_factory=StateConfig)
+    source: Path | None = None  # the YAML file read, None if built in code
+
+
+def default_config_path() -> Path:
+    """The packaged default configuration, ``canest/data/default.yaml``."""
+    return Path(str(resources.files("canest").joinpath("data", DEFAULT_CONFIG_NAME)))
+
+
+def load_config(path: str | Path | None = None) -> Config:
+    """Read and validate a YAML configuration (the packaged default when `path` is None)."""
+    p = default_config_path() if path is None else Path(path)
+    source = str(p)
+    try:
+        text = p.read_text(encoding="utf-8")
+    except OSError as err:
+        raise ConfigError("", f"expected a readable YAML file, got: {err}", source) from err
+    try:
+        data = yaml.safe_load(text)
+    except yaml.YAMLError as err:
+        raise ConfigError("", f"expected valid YAML, got: {err}", source) from err
+    try:
+        return parse_config(data, base_dir=p.resolve().parent, source=p)
+    except ConfigError as err:
+        raise ConfigError(err.key, err.detail, source) from None
+
+
+def parse_config(data: Any, base_dir: Path | None = None, source: Path | None = None) -> Config:
+    """Validate an already-parsed YAML document (None or a mapping) into a `Config`.
+
+    Relative paths resolve against `base_dir` (default: the working directory).
+    """
+    base = Path.cwd() if base_dir is None else base_dir
+    top = _mapping(data, "")
+    params_sections = _params_sections()
+    _check_keys(
+        top,
+        ("bus", "dbc", "estimator", "inputs", "outputs", "timeouts", "state", *params_sections),
+        "",
+    )
+    estimator, scalars = _estimator(top.get("estimator"))
+    sections: dict[str, Any] = {
+        name: _dataclass_section(cls, top.get(name), name) for name, cls in params_sections.items()
+    }
+    params = Params(dt=estimator.dt, **scalars, **sections)
+    return Config(
+        bus=_bus(top.get("bus")),
+        dbc=_dbc(top.get("dbc"), base),
+        estimator=estimator,
+        params=params,
+        inputs=_inputs(top.get("inputs"), params.vehicle.steering_ratio),
+        outputs=_dataclass_section(OutputsConfig, top.get("outputs"), "outputs"),
+        timeouts=_timeouts(top.get("timeouts")),
+        state=_state(top.get("state"), base),
+        source=source,
+    )
+
+
+# --- sections ---------------------------------------------------------------------------------
+
+
+def _params_sections() -> dict[str, type]:
+    """Params' dataclass-typed fields: each is a YAML section of the same name."""
+    hints = get_type_hints(Params)
+    return {f.name: hints[f.name] for f in fields(Params) if is_dataclass(hints[f.name])}
+
+
+def _estimator(data: Any) -> tuple[EstimatorConfig, dict[str, Any]]:
+    d = _mapping(data, "estimator")
+    hints = get_type_hints(Params)
+    scalar = [f.name for f in fields(Params) if not is_dataclass(hints[f.name])]
+    _check_keys(d, ("name", *scalar), "estimator")
+    name = _choice(d.get("name", DEFAULT_ESTIMATOR), "estimator.name", ESTIMATOR_NAMES)
+    values = {n: _coerce(hints[n], d[n], f"estimator.{n}") for n in scalar if n in d}
+    dt = float(values.pop("dt", DEFAULT_DT))
+    if not dt > 0.0:
+        raise ConfigError("estimator.dt", f"expected a step > 0 s, got {dt!r}")
+    return EstimatorConfig(name=name, dt=dt), values
+
+
+def _bus(data: Any) -> BusConfig:
+    d = _mapping(data, "bus")
+    _check_keys(d, ("interface", "channel", "bitrate"), "bus")
+    interface = _optional(d.get("interface"), "bus.interface", _string)
+    channel = d.get("channel")
+    if channel is not None and (isinstance(channel, bool) or not isinstance(channel, str | int)):
+        raise ConfigError("bus.channel", f"expected a channel name or number, got {_got(channel)}")
+    bitrate = _optional(d.get("bitrate"), "bus.bitrate", _integer)
+    if bitrate is not None and bitrate <= 0:
+        raise ConfigError("bus.bitrate", f"expected a bitrate > 0 bit/s, got {bitrate}")
+    return BusConfig(interface=interface, channel=channel, bitrate=bitrate)
+
+
+def _dbc(data: Any, base: Path) -> DbcConfig:
+    d = _mapping(data, "dbc")
+    _check_keys(d, ("path", "vehicle", "strict"), "dbc")
+    path = _existing_file(d["path"], "dbc.path", base) if "path" in d else default_dbc_path()
+    vehicle = _existing_file(d["vehicle"], "dbc.vehicle", base) if "vehicle" in d else path
+    strict = _boolean(d.get("strict", True), "dbc.strict")
+    return DbcConfig(path=path, vehicle=vehicle, strict=strict)
+
+
+def _inputs(data: Any, default_ratio: float) -> InputSpecs:
+    d = _mapping(data, "inputs")
+    _check_keys(d, INPUTS, "inputs")
+    defaults = InputSpecs()
+    specs: dict[str, InputSpec] = {}
+    for name in INPUTS:
+        if name in d:
+            specs[name] = _input_spec(name, d[name], f"inputs.{name}", default_ratio)
+        else:
+            spec = getattr(defaults, name)
+            specs[name] = replace(spec, steering_ratio=default_ratio) if name == "steer" else spec
+    return InputSpecs(**specs)
+
+
+def _input_spec(name: str, data: Any, key: str, default_ratio: float) -> InputSpec:
+    d = _mapping(data, key)
+    allowed = ["message", "signal", "unit", "sign", "invalid_signal", "combine"]
+    if name == "steer":
+        allowed.append("steering_ratio")
+    _check_keys(d, allowed, key)
+    for required in ("message", "signal", "unit"):
+        if required not in d:
+            raise ConfigError(f"{key}.{required}", "missing; expected a value")
+    message = _string(d["message"], f"{key}.message")
+    raw_signals = d["signal"]
+    if isinstance(raw_signals, list):
+        if not raw_signals:
+            raise ConfigError(f"{key}.signal", "expected a signal name or a non-empty list, got []")
+        signals = tuple(_string(s, f"{key}.signal[{i}]") for i, s in enumerate(raw_signals))
+    else:
+        signals = (_string(raw_signals, f"{key}.signal"),)
+    unit = _choice(d["unit"], f"{key}.unit", tuple(UNITS[name]))
+    sign = _number(d.get("sign", 1), f"{key}.sign")
+    if sign not in (1.0, -1.0):
+        raise ConfigError(f"{key}.sign", f"expected 1 or -1, got {_got(d['sign'])}")
+    ratio = _number(d.get("steering_ratio", default_ratio), f"{key}.steering_ratio")
+    if not ratio > 0.0:
+        raise ConfigError(f"{key}.steering_ratio", f"expected a ratio > 0, got {ratio!r}")
+    invalid = _optional(d.get("invalid_signal"), f"{key}.invalid_signal", _string)
+    combine = _choice(d.get("combine", "sum"), f"{key}.combine", COMBINE)
+    return InputSpec(
+        message=message,
+        signals=signals,
+        unit=unit,
+        sign=sign,
+        steering_ratio=ratio if name == "steer" else 1.0,
+        invalid_signal=invalid,
+        combine="mean" if combine == "mean" else "sum",
+    )
+
+
+def _timeouts(data: Any) -> Timeouts:
+    t = _dataclass_section(Timeouts, data, "timeouts")
+    for name in INPUTS:
+        v = getattr(t, name)
+        if v is not None and not v > 0.0:
+            raise ConfigError(f"timeouts.{name}", f"expected a timeout > 0 s, got {v!r}")
+    return t
+
+
+def _state(data: Any, base: Path) -> StateConfig:
+    d = _mapping(data, "state")
+    _check_keys(d, ("path", "interval"), "state")
+    path = None
+    if d.get("path") is not None:
+        p = Path(_string(d["path"], "state.path")).expanduser()
+        path = p if p.is_absolute() else base / p
+    interval = _number(d.get("interval", DEFAULT_STATE_INTERVAL), "state.interval")
+    if not interval > 0.0:
+        raise ConfigError("state.interval", f"expected an interval > 0 s, got {interval!r}")
+    return StateConfig(path=path, interval=interval)
+
+
+# --- generic validation -----------------------------------------------------------------------
+
+
+def _dataclass_section(cls: type[T], data: Any, key: str) -> T:
+    """Build dataclass `cls` from a mapping whose keys are exactly (a subset of) its fields."""
+    d = _mapping(data, key)
+    hints = get_type_hints(cls)
+    names = [f.name for f in fields(cls)]  # type: ignore[arg-type]
+    _check_keys(d, names, key)
+    values = {n: _coerce(hints[n], d[n], f"{key}.{n}") for n in names if n in d}
+    try:
+        return cls(**values)
+    except (TypeError, ValueError) as err:  # a __post_init__ check of the dataclass
+        raise ConfigError(key, str(err)) from err
+
+
+def _coerce(tp: Any, value: Any, key: str) -> Any:
+    """Check `value` against the type annotation `tp` (float, int, bool, str, Literal, X | None)."""
+    origin = get_origin(tp)
+    if origin is Literal:
+        return _choice(value, key, get_args(tp))
+    if origin in (Union, types.UnionType):
+        args = [a for a in get_args(tp) if a is not type(None)]
+        if value is None and len(args) < len(get_args(tp)):
+            return None
+        if len(args) == 1:
+            return _coerce(args[0], value, key)
+        raise ConfigError(key, f"cannot validate a value of type {tp}")
+    check = _CHECKS.get(tp)
+    if check is None:
+        raise ConfigError(key, f"cannot validate a value of type {tp}")
+    return check(value, key)
+
+
+def _mapping(value: Any, key: str) -> dict[str, Any]:
+    if value is None:
+        return {}
+    if not isinstance(value, Mapping):
+        where = "the configuration" if not key else "a section"
+        raise ConfigError(key, f"expected {where} to be a mapping of keys, got {_got(value)}")
+    bad = [k for k in value if not isinstance(k, str)]
+    if bad:
+        raise ConfigError(key, f"expected string keys, got {_got(bad[0])}")
+    return dict(value)
+
+
+def _check_keys(d: Mapping[str, Any], allowed: tuple[str, ...] | list[str], key: str) -> None:
+    for k in d:
+        if k not in allowed:
+            path = f"{key}.{k}" if key else k
+            raise ConfigError(
+                path,
+                f"unknown key{did_you_mean(k, allowed)}; expected one of {', '.join(allowed)}",
+            )
+
+
+def _got(value: Any) -> str:
+    return f"{value!r} ({type(value).__name__})"
+
+
+def _number(value: Any, key: str) -> float:
+    if isinstance(value, bool) or not isinstance(value, int | float | str):
+        raise ConfigError(key, f"expected a finite number, got {_got(value)}")
+    try:
+        x = float(value)
+    except ValueError:
+        raise ConfigError(key, f"expected a finite number, got {_got(value)}") from None
+    if not math.isfinite(x):
+        raise ConfigError(key, f"expected a finite number, got {value!r}")
+    return x
+
+
+def _integer(value: Any, key: str) -> int:
+    if isinstance(value, bool) or not isinstance(value, int):
+        raise ConfigError(key, f"expected an integer, got {_got(value)}")
+    return value
+
+
+def _boolean(value: Any, key: str) -> bool:
+    if not isinstance(value, bool):
+        raise ConfigError(key, f"expected true or false, got {_got(value)}")
+    return value
+
+
+def _string(value: Any, key: str) -> str:
+    if not isinstance(value, str) or not value:
+        raise ConfigError(key, f"expected a non-empty string, got {_got(value)}")
+    return value
+
+
+def _path(value: Any, key: str) -> Path:
+    return Path(_string(value, key)).expanduser()
+
+
+def _choice(value: Any, key: str, choices: tuple[Any, ...]) -> Any:
+    # type-exact membership: `True in (1, 2)` must not pass
+    if not any(type(value) is type(c) and value == c for c in choices):
+        raise ConfigError(
+            key, f"expected one of {', '.join(str(c) for c in choices)}, got {value!r}"
+            + (did_you_mean(value, [str(c) for c in choices]) if isinstance(value, str) else "")
+        )
+    return value
+
+
+def _optional(value: Any, key: str, check: Callable[[Any, str], T]) -> T | None:
+    return None if value is None else check(value, key)
+
+
+def _existing_file(value: Any, key: str, base: Path) -> Path:
+    p = _path(value, key)
+    full = p if p.is_absolute() else base / p
+    if not full.is_file():
+        raise ConfigError(key, f"expected an existing file, got {str(value)!r} ({full})")
+    return full
+
+
+_CHECKS: dict[Any, Callable[[Any, str], Any]] = {
+    float: _number,
+    int: _integer,
+    bool: _boolean,
+    str: _string,
+    Path: _path,
+}

@@ -1,0 +1,218 @@
+"""YAML configuration: defaults, validation by introspection, errors that name the key."""
+
+from __future__ import annotations
+
+import shutil
+import typing
+from dataclasses import fields, is_dataclass, replace
+from pathlib import Path
+
+import pytest
+
+from canest.config import (
+    DEFAULT_DT,
+    ESTIMATOR_NAMES,
+    Config,
+    default_config_path,
+    load_config,
+    parse_config,
+)
+from canest.core.params import Params
+from canest.errors import CanestError, ConfigError
+from canest.frames import default_dbc_path
+from canest.frames.mapping import InputSpecs
+
+DBC = Path(__file__).resolve().parents[2] / "dbc" / "canest.dbc"
+
+
+def write(tmp_path: Path, text: str, name: str = "canest.yaml") -> Path:
+    p = tmp_path / name
+    p.write_text(text, encoding="utf-8")
+    return p
+
+
+def error_of(tmp_path: Path, text: str) -> ConfigError:
+    with pytest.raises(ConfigError) as info:
+        load_config(write(tmp_path, text))
+    return info.value
+
+
+def test_packaged_defaults_load() -> None:
+    c = load_config()
+    assert c.source == default_config_path()
+    assert c.estimator.name == "ekf" and c.estimator.dt == DEFAULT_DT == c.params.dt
+    assert c.dbc.path.samefile(DBC) and c.dbc.vehicle == c.dbc.path
+    assert c.inputs == InputSpecs()
+    assert c.outputs.state == "CANEST_STATE" and c.state.path is None
+    assert c.params == Params(dt=DEFAULT_DT)
+
+
+def test_the_default_file_says_what_the_code_defaults_are(tmp_path: Path) -> None:
+    empty = load_config(write(tmp_path, ""))
+    assert replace(empty, source=None) == replace(load_config(), source=None)
+    assert replace(empty, source=None) == Config()
+
+
+def test_the_brief_example_error_message(tmp_path: Path) -> None:
+    err = error_of(
+        tmp_path, "inputs:\n  yaw_rate: {message: IMU_YAW_RATE, signal: YAW_RATE, unit: degs}\n"
+    )
+    assert err.key == "inputs.yaw_rate.unit"
+    assert "config key 'inputs.yaw_rate.unit': expected one of deg/s, rad/s, got 'degs'" in str(
+        err
+    )
+    assert str(err).startswith(str(tmp_path))  # the file is named too
+    assert isinstance(err, CanestError)
+
+
+@pytest.mark.parametrize(
+    ("text", "key", "hint"),
+    [
+        ("estimatr: {name: ekf}\n", "estimatr", "did you mean 'estimator'"),
+        ("estimator: {nmae: ekf}\n", "estimator.nmae", "did you mean 'name'"),
+        ("ekf: {q_vyy: 1.0}\n", "ekf.q_vyy", "did you mean 'q_vy'"),
+        ("vehicle: {mass: 1200}\n", "vehicle.mass", "expected one of m, iz"),
+        ("inputs: {yaw: {}}\n", "inputs.yaw", "did you mean 'yaw_rate'"),
+        ("timeouts: {steering: 0.1}\n", "timeouts.steering", "did you mean 'steer'"),
+    ],
+)
+def test_an_unknown_key_is_named_with_a_suggestion(
+    tmp_path: Path, text: str, key: str, hint: str
+) -> None:
+    err = error_of(tmp_path, text)
+    assert err.key == key and "unknown key" in str(err) and hint in str(err)
+
+
+@pytest.mark.parametrize(
+    ("text", "key", "expected"),
+    [
+        ("vehicle: {m: heavy}\n", "vehicle.m", "expected a finite number, got 'heavy'"),
+        ("vehicle: {m: .inf}\n", "vehicle.m", "expected a finite number, got inf"),
+        ("guards: {vx_min: .nan}\n", "guards.vx_min", "expected a finite number"),
+        ("guards: {vx_min: true}\n", "guards.vx_min", "expected a finite number, got True"),
+        ("paper: {fix_units: 1}\n", "paper.fix_units", "expected true or false, got 1"),
+        ("paper: {sigma_per: minute}\n", "paper.sigma_per", "expected one of second, step"),
+        ("estimator: {name: kalman}\n", "estimator.name", "expected one of paper, paper-li"),
+        ("estimator: {dt: 0}\n", "estimator.dt", "expected a step > 0 s, got 0.0"),
+        ("bus: {bitrate: fast}\n", "bus.bitrate", "expected an integer, got 'fast'"),
+        ("dbc: {path: nowhere.dbc}\n", "dbc.path", "expected an existing file"),
+        ("dbc: {vehicle: nowhere.dbc}\n", "dbc.vehicle", "expected an existing file"),
+        ("ekf: [1, 2]\n", "ekf", "expected a section to be a mapping"),
+        ("inputs: {vx: {message: M, unit: m/s}}\n", "inputs.vx.signal", "missing"),
+        ("inputs: {vx: {message: M, signal: [], unit: m/s}}\n", "inputs.vx.signal", "non-empty"),
+        ("inputs: {vx: {message: M, signal: S, unit: m/s, sign: 2}}\n", "inputs.vx.sign",
+         "expected 1 or -1"),
+        ("inputs: {vx: {message: M, signal: S, unit: m/s, steering_ratio: 2}}\n",
+         "inputs.vx.steering_ratio", "unknown key"),
+        ("inputs: {steer: {message: M, signal: S, unit: deg, steering_ratio: -3}}\n",
+         "inputs.steer.steering_ratio", "expected a ratio > 0"),
+        ("inputs: {ay: {message: M, signal: S, unit: m/s2, combine: max}}\n",
+         "inputs.ay.combine", "expected one of sum, mean"),
+        ("timeouts: {vx: -1}\n", "timeouts.vx", "expected a timeout > 0 s"),
+        ("state: {interval: 0}\n", "state.interval", "expected an interval > 0 s"),
+    ],
+)
+def test_a_wrong_value_names_its_key_and_says_expected_vs_got(
+    tmp_path: Path, text: str, key: str, expected: str
+) -> None:
+    err = error_of(tmp_path, text)
+    assert err.key == key
+    assert expected in str(err), str(err)
+
+
+def test_the_top_level_must_be_a_mapping_and_yaml_must_parse(tmp_path: Path) -> None:
+    assert "mapping" in str(error_of(tmp_path, "- a\n- b\n"))
+    assert "expected valid YAML" in str(error_of(tmp_path, "bus: {interface: [\n"))
+    with pytest.raises(ConfigError, match="expected a readable YAML file"):
+        load_config(tmp_path / "missing.yaml")
+
+
+def test_every_params_field_is_configurable_by_introspection() -> None:
+    """Each field of each section dataclass, set in YAML, lands in Params (none hard-coded)."""
+    hints = typing.get_type_hints(Params)
+    data: dict[str, dict[str, object]] = {}
+    expected: dict[str, dict[str, object]] = {}
+    for f in fields(Params):
+        cls = hints[f.name]
+        if not (isinstance(cls, type) and is_dataclass(cls)):
+            continue
+        section_hints = typing.get_type_hints(cls)
+        default = cls()
+        for sf in fields(cls):
+            tp, old = section_hints[sf.name], getattr(default, sf.name)
+            if typing.get_origin(tp) is typing.Literal:
+                new: object = next(a for a in typing.get_args(tp) if a != old)
+            elif tp is bool:
+                new = not old
+            elif tp is int:
+                new = old + 1
+            else:
+                new = float(old) * 1.5 + 0.25
+            data.setdefault(f.name, {})[sf.name] = new
+            expected.setdefault(f.name, {})[sf.name] = new
+    c = parse_config(data)
+    for section, values in expected.items():
+        for name, value in values.items():
+            assert getattr(getattr(c.params, section), name) == value, f"{section}.{name}"
+
+
+def test_yaml_1_1_exponents_without_a_dot_are_numbers(tmp_path: Path) -> None:
+    c = load_config(write(tmp_path, "ekf: {q_vy: 1e-4, q_r: 2.5e-6}\n"))
+    assert c.params.ekf.q_vy == 1e-4 and c.params.ekf.q_r == 2.5e-6
+
+
+def test_relative_paths_resolve_against_the_yaml_folder(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    cfg_dir = tmp_path / "cfg"
+    cfg_dir.mkdir()
+    shutil.copy(DBC, cfg_dir / "car.dbc")
+    p = write(cfg_dir, "dbc: {vehicle: car.dbc}\nstate: {path: learned.json}\n")
+    monkeypatch.chdir(tmp_path)  # not the YAML's folder
+    c = load_config(p)
+    assert c.dbc.vehicle == cfg_dir / "car.dbc"
+    assert c.dbc.path == default_dbc_path()
+    assert c.state.path == cfg_dir / "learned.json"
+
+
+def test_a_partial_inputs_section_keeps_the_other_defaults_and_the_vehicle_ratio(
+    tmp_path: Path,
+) -> None:
+    c = load_config(
+        write(
+            tmp_path,
+            "vehicle: {steering_ratio: 14.5}\n"
+            "inputs:\n"
+            "  vx: {message: WHEELS, signal: [FL, FR], unit: km/h, combine: mean, sign: -1}\n",
+        )
+    )
+    assert c.inputs.vx.signals == ("FL", "FR") and c.inputs.vx.sign == -1.0
+    assert c.inputs.vx.combine == "mean" and c.inputs.vx.invalid_signal is None
+    assert c.inputs.yaw_rate == InputSpecs().yaw_rate
+    assert c.inputs.steer.steering_ratio == 14.5  # defaults to vehicle.steering_ratio
+    c = load_config(
+        write(tmp_path, "inputs:\n  steer: {message: S, signal: A, unit: rad, steering_ratio: 1}\n")
+    )
+    assert c.inputs.steer.steering_ratio == 1.0 and c.inputs.steer.unit == "rad"
+
+
+def test_bus_and_estimator_sections(tmp_path: Path) -> None:
+    c = load_config(
+        write(
+            tmp_path,
+            "bus: {interface: socketcan, channel: vcan0, bitrate: 500000}\n"
+            "estimator: {name: paper-literal, dt: 0.001}\n"
+            "timeouts: {yaw_rate: 0.03}\n",
+        )
+    )
+    assert (c.bus.interface, c.bus.channel, c.bus.bitrate) == ("socketcan", "vcan0", 500000)
+    assert c.estimator.name == "paper-literal" and c.params.dt == 0.001
+    assert c.timeouts.as_tuple() == (0.03, None, None, None)
+
+
+def test_every_configurable_estimator_exists_in_the_core() -> None:
+    from canest.core.estimator import DEFAULT_ESTIMATOR as CORE_DEFAULT
+    from canest.core.estimator import estimator_names
+
+    assert set(ESTIMATOR_NAMES) <= set(estimator_names())
+    assert load_config().estimator.name == CORE_DEFAULT
