@@ -1,0 +1,97 @@
+"""Options shared by the commands that touch a bus or the simulated car.
+
+python-can's conventions: `-i/--interface`, `-c/--channel`, `-b/--bitrate`; where an option is
+not given, the environment (`CAN_INTERFACE`, `CAN_CHANNEL`, `CAN_BITRATE`), then the
+configuration file's `bus:` section.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+from dataclasses import replace
+from pathlib import Path
+from typing import Any
+
+from canest.config import Config, load_config
+from canest.core.estimator import estimator_names
+from canest.core.params import Params
+from canest.errors import ConfigError
+
+NOISE_CHOICES = ("none", "paper", "realistic")
+NOMINAL_CHOICES = ("paper", "exact")
+
+
+def add_bus_arguments(p: argparse.ArgumentParser, default_interface: str | None = None) -> None:
+    g = p.add_argument_group("bus (python-can)")
+    g.add_argument("-i", "--interface", default=None,
+                   help="python-can interface, e.g. socketcan, virtual (env CAN_INTERFACE; "
+                        f"default: {default_interface or 'the config file'})")
+    g.add_argument("-c", "--channel", default=None,
+                   help="channel, e.g. vcan0, can0 (env CAN_CHANNEL; default: the config file)")
+    g.add_argument("-b", "--bitrate", type=int, default=None,
+                   help="bit rate in bit/s for interfaces that set it (env CAN_BITRATE)")
+    p.add_argument("--config", type=Path, metavar="FILE.yaml",
+                   help="YAML configuration (default: the packaged canest/data/default.yaml)")
+
+
+def add_sim_arguments(p: argparse.ArgumentParser) -> None:
+    g = p.add_argument_group("simulated vehicle")
+    g.add_argument("--noise", choices=NOISE_CHOICES, default="realistic",
+                   help="sensor noise (default: realistic)")
+    g.add_argument("--bias", action="store_true",
+                   help="constant sensor biases: a_y 0.05 m/s², r 0.002 rad/s")
+    g.add_argument("--seed", type=int, default=0, help="noise seed (default: 0)")
+
+
+def bus_kwargs(args: argparse.Namespace, config: Config,
+               default_interface: str | None = None) -> dict[str, Any]:
+    """Keyword arguments for `can.Bus` from the CLI, the environment and the configuration."""
+    interface = (args.interface or os.environ.get("CAN_INTERFACE") or config.bus.interface
+                 or default_interface)
+    channel: Any = args.channel or os.environ.get("CAN_CHANNEL") or config.bus.channel
+    bitrate_env = os.environ.get("CAN_BITRATE")
+    bitrate = args.bitrate or (int(bitrate_env) if bitrate_env else None) or config.bus.bitrate
+    if interface is None:
+        raise ConfigError("bus.interface", "expected an interface: give -i/--interface "
+                          "(e.g. -i socketcan -c vcan0), CAN_INTERFACE or bus.interface")
+    if channel is None:
+        if interface != "virtual":
+            raise ConfigError("bus.channel", "expected a channel: give -c/--channel "
+                              "(e.g. -c vcan0), CAN_CHANNEL or bus.channel")
+        channel = "canest"
+    kw: dict[str, Any] = {"interface": interface, "channel": channel}
+    if bitrate:
+        kw["bitrate"] = bitrate
+    if interface == "socketcan":
+        kw["receive_own_messages"] = False
+    return kw
+
+
+def load(args: argparse.Namespace) -> Config:
+    """The configuration, with `--estimator` (if the command has it) applied."""
+    config = load_config(getattr(args, "config", None))
+    name = getattr(args, "estimator", None)
+    if name is not None:
+        if name not in estimator_names():
+            raise ValueError(f"unknown estimator {name!r}: expected one of "
+                             f"{', '.join(estimator_names())}")
+        config = replace(config, estimator=replace(config.estimator, name=name))
+    return config
+
+
+def sim_params(config: Config, noise: str, bias: bool) -> Params:
+    """Parameters of the simulated car: the configured vehicle with the chosen sensors."""
+    from canest.sim.sensors import BIAS, NOISE_LEVELS
+
+    sensors = NOISE_LEVELS[noise]
+    if bias:
+        sensors = replace(sensors, **BIAS)
+    return replace(config.params, sensors=sensors)
+
+
+def with_nominal(config: Config, nominal: str) -> Config:
+    """`--nominal exact`: the estimator's m0, Iz0 are the vehicle's."""
+    if nominal == "exact":
+        return replace(config, params=config.params.with_exact_nominal())
+    return config

@@ -1,0 +1,124 @@
+"""`canest demo`: emulator and service against each other on a bus, then an accuracy table."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+from pathlib import Path
+from typing import Any
+
+from canest.commands._bus import (
+    NOMINAL_CHOICES,
+    add_bus_arguments,
+    add_sim_arguments,
+    bus_kwargs,
+    load,
+    sim_params,
+    with_nominal,
+)
+from canest.sim.scenarios import scenario_names
+
+log = logging.getLogger("canest.demo")
+
+EPILOG = """\
+Without -i, the emulator and the service meet on python-can's in-process 'virtual' bus and run
+in lock-step, as fast as the machine allows: the estimator gets exactly the samples of
+'canest simulate SCENARIO --dt 0.01' with the same seed and settings, plus the DBC's
+quantization. With -i socketcan -c vcan0 (or --realtime) they run in real time in their own
+threads. The table and the plot are computed from the frames recorded on the bus, decoded
+with cantools.
+
+examples:
+  canest demo                                    test1, 60 s, virtual bus, plot canest-demo.png
+  canest demo --scenario test2 --nominal exact --report out/demo.json
+  canest demo -i socketcan -c vcan0 --duration 20
+"""
+
+
+def register(subparsers: Any) -> None:
+    p = subparsers.add_parser(
+        "demo", help="emulator and service against each other; accuracy table and plot",
+        description="Run the plant-emulator ECU and the estimator service against each other "
+                    "on a CAN bus and report the estimates against the truth, both as decoded "
+                    "from the bus.",
+        epilog=EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
+    add_bus_arguments(p, default_interface="virtual")
+    p.add_argument("--scenario", choices=scenario_names(), default="test1", metavar="NAME",
+                   help="one of: " + ", ".join(scenario_names()) + " (default: test1)")
+    p.add_argument("--estimator", default=None, metavar="NAME",
+                   help="paper, paper-literal or ekf (default: the configuration's, ekf)")
+    p.add_argument("--nominal", choices=NOMINAL_CHOICES, default="paper",
+                   help="estimator's m0, Iz0: paper or exact (default: paper)")
+    add_sim_arguments(p)
+    p.add_argument("--duration", type=float, default=None, metavar="S",
+                   help="simulated seconds (default: the scenario's)")
+    p.add_argument("--realtime", action="store_true",
+                   help="real time with threads even on the virtual bus")
+    p.add_argument("--speed", type=float, default=1.0, metavar="X",
+                   help="in real time, run X times faster (default: 1)")
+    p.add_argument("--report", type=Path, metavar="FILE.json", help="write the JSON report")
+    p.add_argument("--plot", type=Path, default=Path("canest-demo.png"), metavar="FILE.png",
+                   help="the figure (default: canest-demo.png; needs matplotlib)")
+    p.add_argument("--no-plot", action="store_true", help="do not draw the figure")
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    from canest.commands.simulate import format_table
+    from canest.demo import plot_recording, report_from_recording, run_lockstep, run_realtime
+    from canest.emulator import default_speed
+    from canest.errors import CanestError
+    from canest.frames.codec import Codec, load_dbc
+    from canest.progress import ProgressBar
+    from canest.sim.scenarios import get_scenario
+
+    config = with_nominal(load(args), args.nominal)
+    params = sim_params(config, args.noise, args.bias)
+    scenario = get_scenario(args.scenario, params.vehicle)
+    kw = bus_kwargs(args, config, default_interface="virtual")
+    lockstep = kw["interface"] == "virtual" and not args.realtime
+    with ProgressBar(f"demo {scenario.name}", unit="ticks" if lockstep else "") as bar:
+        if lockstep:
+            res = run_lockstep(config, scenario, params, args.seed, channel=str(kw["channel"]),
+                               duration=args.duration, progress=bar)
+        else:
+            res = run_realtime(config, scenario, params, args.seed, kw, args.duration,
+                               default_speed(args.speed), progress=bar)
+    db = load_dbc(config.dbc.path)
+    rec = res.recording
+    rec.decode(db, Codec(db))
+    svc = res.service
+    c = svc.counters
+    step_us = c.step_s / c.steps * 1e6 if c.steps else None
+    extra = {"bias": args.bias, "seed": args.seed, "dt": svc.dt,
+             "bus": f"{kw['interface']}:{kw['channel']}",
+             "mode": "lockstep" if lockstep else "realtime",
+             "frames_rx": c.frames_rx, "frames_tx": c.frames_tx,
+             "frames_rejected": c.frames_rejected,
+             "frames_recorded": len(rec.frames), "e2e_errors": sum(rec.e2e_errors.values()),
+             "wall_s": res.wall_s}
+    rep = report_from_recording(rec, scenario, svc.estimator.name, args.noise, args.nominal,
+                                config.params, step_us, c.steps, extra)
+    ident = config.params.nominal.m0 / config.params.vehicle.m
+    print(format_table(rep, scenario.description + " — decoded from the bus", ident))
+    print(f"bus        {extra['bus']} ({extra['mode']}): {c.frames_rx} input frames received, "
+          f"{c.frames_rejected} rejected, {c.frames_tx} estimate frames sent, "
+          f"{extra['e2e_errors']} counter/CRC errors in {len(rec.frames)} recorded frames; "
+          f"{res.wall_s:.1f} s wall")
+    if args.report is not None:
+        try:
+            args.report.parent.mkdir(parents=True, exist_ok=True)
+            args.report.write_text(json.dumps(rep, indent=2, allow_nan=False) + "\n")
+        except OSError as err:
+            raise CanestError(f"cannot write the report {str(args.report)!r}: {err}") from err
+    if not args.no_plot:
+        try:
+            title = (f"canest demo {scenario.name} ({extra['mode']} on {extra['bus']}): "
+                     f"estimator {svc.estimator.name}, noise {args.noise}, "
+                     f"nominal {args.nominal}, seed {args.seed}")
+            path = plot_recording(rec, args.plot, scenario, config.params, title)
+            print(f"plot       {path}")
+        except CanestError as err:
+            log.warning("no plot: %s", err)
+    return 0
