@@ -61,8 +61,10 @@ class VehicleSim:
         out = Sample(t, r_m, ay_m, vx_m, steer_m, vx, delta, plant.vy, plant.r, cf, cr)
         h = self._h
         for j in range(self._sub):
-            tj = t + j * h
-            cfj, crj = sc.road(tj)
-            plant.step(h, sc.vx(tj), sc.steer(tj) / sc.steering_ratio, cfj, crj)
+            # Inputs at the middle of each plant step: holding them from the start of the step
+            # would act like a 0.5 ms input delay, which biases a model-based estimate.
+            tm = t + (j + 0.5) * h
+            cfj, crj = sc.road(tm)
+            plant.step(h, sc.vx(tm), sc.steer(tm) / sc.steering_ratio, cfj, crj)
         self.k = k + 1
         return out
