@@ -70,7 +70,7 @@ def test_the_brief_example_error_message(tmp_path: Path) -> None:
     [
         ("estimatr: {name: ekf}\n", "estimatr", "did you mean 'estimator'"),
         ("estimator: {nmae: ekf}\n", "estimator.nmae", "did you mean 'name'"),
-        ("ekf: {q_vyy: 1.0}\n", "ekf.q_vyy", "did you mean 'q_vy'"),
+        ("ekf: {q_brr: 1.0}\n", "ekf.q_brr", "did you mean 'q_br'"),
         ("vehicle: {mass: 1200}\n", "vehicle.mass", "expected one of m, iz"),
         ("inputs: {yaw: {}}\n", "inputs.yaw", "did you mean 'yaw_rate'"),
         ("timeouts: {steering: 0.1}\n", "timeouts.steering", "did you mean 'steer'"),
@@ -157,8 +157,8 @@ def test_every_params_field_is_configurable_by_introspection() -> None:
 
 
 def test_yaml_1_1_exponents_without_a_dot_are_numbers(tmp_path: Path) -> None:
-    c = load_config(write(tmp_path, "ekf: {q_vy: 1e-4, q_r: 2.5e-6}\n"))
-    assert c.params.ekf.q_vy == 1e-4 and c.params.ekf.q_r == 2.5e-6
+    c = load_config(write(tmp_path, "ekf: {q_br: 1e-4, q_bay: 2.5e-6}\n"))
+    assert c.params.ekf.q_br == 1e-4 and c.params.ekf.q_bay == 2.5e-6
 
 
 def test_relative_paths_resolve_against_the_yaml_folder(

@@ -1,0 +1,78 @@
+"""Accuracy of the `ekf` estimator on the simulator (seeded, realistic noise, exact nominal).
+
+Short runs at dt = 10 ms by default; the 1 ms runs are marked slow. The goals are 3 % and
+t10 ≤ 3 s; the estimator does not meet them in every seed yet (docs/estimator.md, 10-seed tables),
+so these tests guard the present level (5 %, t10 ≤ 6.5 s) against regressions.
+"""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from canest.core.ekf import EkfEstimator
+from canest.core.params import Params
+from canest.sim.metrics import report
+from canest.sim.run import simulate
+from canest.sim.scenarios import get_scenario
+from canest.sim.sensors import BIAS, NOISE_LEVELS
+
+TOL_PCT = 5.0  # goal: 3 %
+T10_S = 6.5  # goal: 3 s
+
+
+def _run(scenario: str, dt: float, seed: int = 0, bias: bool = False) -> dict:
+    sensors = NOISE_LEVELS["realistic"]
+    if bias:
+        sensors = replace(sensors, **BIAS)
+    params = Params(dt=dt, sensors=sensors).with_exact_nominal()
+    est = EkfEstimator(params)
+    tr = simulate(get_scenario(scenario, params.vehicle), est, params, seed=seed)
+    rep = report(tr, "ekf", "realistic", "exact", params, bias=bias, seed=seed)
+    rep["trace"] = tr
+    return rep
+
+
+def _check_test1(rep: dict, tol_pct: float) -> None:
+    for seg in rep["segments"]:
+        assert abs(seg["cf_err_pct"]) < tol_pct, seg
+        assert abs(seg["cr_err_pct"]) < tol_pct, seg
+        if seg["name"] != "snow":  # the road changes at 20 s and 40 s
+            assert seg["cf_t10_s"] is not None and seg["cf_t10_s"] <= T10_S, seg
+            assert seg["cr_t10_s"] is not None and seg["cr_t10_s"] <= T10_S, seg
+    assert rep["vy_rms"] < 0.010
+    assert rep["r_rms"] < 0.001
+
+
+def test_test1_10ms() -> None:
+    _check_test1(_run("test1", 0.01), TOL_PCT)
+
+
+@pytest.mark.slow
+def test_test1_1ms() -> None:
+    _check_test1(_run("test1", 0.001), TOL_PCT)
+
+
+def test_test1_with_bias_10ms() -> None:
+    rep = _run("test1", 0.01, bias=True)
+    for seg in rep["segments"]:
+        assert abs(seg["cf_err_pct"]) < 5.0, seg
+        assert abs(seg["cr_err_pct"]) < 5.0, seg
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("dt", [0.001, 0.01])
+def test_test2(dt: float) -> None:
+    rep = _run("test2", dt)
+    seg = rep["segments"][0]
+    assert abs(seg["cf_err_pct"]) < TOL_PCT, seg
+    assert abs(seg["cr_err_pct"]) < TOL_PCT, seg
+
+
+def test_straight_does_not_move_the_stiffness() -> None:
+    tr = _run("straight", 0.01)["trace"]
+    i0 = int(np.searchsorted(tr.t, 22.0))
+    assert abs(tr.cf_est[-1] / tr.cf_est[i0] - 1.0) < 0.01
+    assert abs(tr.cr_est[-1] / tr.cr_est[i0] - 1.0) < 0.01
