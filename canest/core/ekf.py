@@ -19,8 +19,15 @@ Design and measurements: docs/estimator.md. In short:
 * Learning is gated by excitation: without it (straights), or when `frozen`, the stiffness is
   a Schmidt ("consider") parameter: neither corrected nor random-walked, so it cannot drift
   and its variance cannot wind up. The biases keep learning (a straight shows them best).
+* The outputs v_y, r are the simulated states plus a correction (E21): a random-walk
+  disturbance on [v_y, r], estimated by a 2-state linear Kalman filter from the measured r and
+  a_y (less the bias estimates), whose process noise grows with the stiffness uncertainty and
+  with its own innovations. So they follow the car when the stiffness is wrong; nothing of it
+  feeds back into θ̂, whose output-error path stays unbiased.
 * A step is a fixed sequence of float operations on locals and preallocated lists: it
-  allocates nothing, never raises, bounds every state and variance.
+  allocates nothing, never raises, bounds every state and variance. It is split into a few
+  functions (`_predict`, `_phi_series`, `_step`, `_finish`, `_correct`) so that no frame holds
+  more float temporaries than CPython's float free list (100), see docs/estimator.md "Cost".
 
 Units: v_y m/s, r rad/s, C N/deg per tire (the paper's unit), b_r rad/s, b_ay m/s², t s.
 Parameter index: 0 C_f, 1 C_r, 2 b_r, 3 b_ay. P (4×4, symmetric) is stored as its upper
@@ -49,6 +56,54 @@ _TR_MAX = 0.5
 _DET_MAX = 0.0625
 _MAX_HALVINGS = 12
 _VAR_FLOOR = 1e-30  # smallest variance kept on the diagonal of P
+
+
+def _phi_series(tau: float, dlt: float, hs: float, k: int
+                ) -> tuple[float, float, float, float, float, float]:
+    """Ψ, Γ, Φ of (E3)–(E4) in the {I, M} algebra: (s0, s1) of Ψ, (t0, t1) of Γ, (e0, e1) of Φ.
+
+    A function of its own so that its float temporaries are released before the caller goes
+    on (the float free list holds 100: "Cost" in docs/estimator.md).
+    """
+    a2 = -dlt
+    b2 = tau
+    a3 = -dlt * b2
+    b3 = a2 + tau * b2
+    a4 = -dlt * b3
+    b4 = a3 + tau * b3
+    a5 = -dlt * b4
+    b5 = a4 + tau * b4
+    s0 = 1.0 + a2 * (1.0 / 6.0) + a3 * (1.0 / 24.0) + a4 * (1.0 / 120.0) \
+        + a5 * (1.0 / 720.0)
+    s1 = 0.5 + b2 * (1.0 / 6.0) + b3 * (1.0 / 24.0) + b4 * (1.0 / 120.0) \
+        + b5 * (1.0 / 720.0)
+    t0 = 0.5 + a2 * (1.0 / 24.0) + a3 * (1.0 / 120.0) + a4 * (1.0 / 720.0) \
+        + a5 * (1.0 / 5040.0)
+    t1 = 1.0 / 6.0 + b2 * (1.0 / 24.0) + b3 * (1.0 / 120.0) + b4 * (1.0 / 720.0) \
+        + b5 * (1.0 / 5040.0)
+    e0 = 1.0 - s1 * dlt
+    e1 = s0 + s1 * tau
+    s0 *= hs
+    s1 *= hs
+    hh = hs * hs
+    t0 *= hh
+    t1 *= hh
+    hc = hs
+    while k > 0:
+        # (u0 I + u1 M)(v0 I + v1 M) = (u0 v0 − u1 v1 Δ)·I + (u0 v1 + u1 v0 + u1 v1 τ)·M
+        u0 = 1.0 + e0
+        nt0 = u0 * t0 - e1 * t1 * dlt + hc * s0
+        t1 = u0 * t1 + e1 * t0 + e1 * t1 * tau + hc * s1
+        t0 = nt0
+        ns0 = u0 * s0 - e1 * s1 * dlt
+        s1 = u0 * s1 + e1 * s0 + e1 * s1 * tau
+        s0 = ns0
+        ne0 = e0 * e0 - e1 * e1 * dlt
+        e1 = 2.0 * e0 * e1 + e1 * e1 * tau
+        e0 = ne0
+        hc *= 2.0
+        k -= 1
+    return s0, s1, t0, t1, e0, e1
 
 
 class EkfEstimator(Estimator):
@@ -114,10 +169,21 @@ class EkfEstimator(Estimator):
         wv = 2.0 * math.pi * tu.vx_filter_hz
         self.vab_a = min(1.0, math.sqrt(2.0) * wv * h)
         self.vab_b = wv * wv * h
+        # Output correction (E21): random-walk disturbance on the simulated [v_y, r]
+        self.qe_v = tu.out_q_vy * h
+        self.qe_r = tu.out_q_r * h
+        self.pe_vv0 = tu.out_vy0_std * tu.out_vy0_std
+        self.pe_rr0 = tu.out_r0_std * tu.out_r0_std
+        self.qe_tau = h / tu.out_tau
+        self.pe_max = 1.0
+        self.ne_a = 1.0 - math.exp(-h / tu.out_nis_tau) if tu.out_nis_tau > 0.0 else 0.0
+        self.ne_cap = 1e4  # cap of either correction variance (bounded P_e)
         # Preallocated buffers: parameters θ, their covariance (upper triangle), sensitivity W.
         self.theta = [0.0] * 4
         self.p = [0.0] * 10
         self.w = [0.0] * 4  # ∂v_y/∂C_f, ∂v_y/∂C_r [m/s per N/deg], ∂r/∂C_f, ∂r/∂C_r
+        self.ran = False  # the last step ran the filter (not held)
+        self.iv = 0.0  # 1/V_x of the last step
         self.changes = 0  # road changes detected since reset (diagnostic)
         self.resets = 0  # divergence resets since reset (diagnostic)
         self.nis_r = 0.0  # last yaw-rate innovation test ratio y²/S
@@ -148,12 +214,24 @@ class EkfEstimator(Estimator):
         self.fl11 = var_cr
 
     def _init_states(self) -> None:
-        self.vy = 0.0
+        self.vys = 0.0  # simulated states (the parameter path's model output)
+        self.rs = 0.0
+        self.vy = 0.0  # outputs: simulated + correction (E21)
         self.r = 0.0
+        self._init_correction()
         w = self.w
         for i in range(4):
             w[i] = 0.0
         self.have_prev = False
+
+    def _init_correction(self) -> None:
+        """Output correction e = [e_v, e_r] = 0 with its covariance P_e = P_e0 (E21)."""
+        self.e_v = 0.0
+        self.e_r = 0.0
+        self.ne_m = 1.0
+        self.pe_vv = self.pe_vv0
+        self.pe_vr = 0.0
+        self.pe_rr = self.pe_rr0
 
     def reset(self) -> None:
         """Back to the initial state: v_y = r = 0, C = c0, biases 0, P = P0."""
@@ -224,8 +302,119 @@ class EkfEstimator(Estimator):
         self.n_anneal = self.n_anneal0
         self.resets += 1
 
+    def _predict(self, vy: float, r: float, wvf: float, wvr: float, wrf: float, wrr: float,
+                 cf: float, cr: float, delta: float, vprev: float, vx: float
+                 ) -> tuple[float, float, float, float, float, float]:
+        """One model step of the simulated state and its sensitivity (E2)–(E6).
+
+        A method of its own so that its ~60 float temporaries are released (to the float
+        free list) before the updates run: a step then stays within the free list and
+        makes no traced allocation (docs/estimator.md, "Cost").
+        """
+        h = self.dt
+        lf = self.lf
+        lr = self.lr
+        gm = self.gm
+        gi = self.gi
+        # ---- Prediction: the model over one step -----------------------------------
+        # ẋ = A·x + B·δ, x = [v_y, r], with δ̄ and V̄ the mid-step input and speed:
+        #   f = ẋ(x_k, δ̄)                                        eqs (1)–(5)
+        #   A = [[−g_m(C_f+C_r)/V,  g_m(l_r C_r − l_f C_f)/V − V],
+        #        [ g_i(l_r C_r − l_f C_f)/V, −g_i(l_f² C_f + l_r² C_r)/V]]   eq (6)
+        # Input over the step: δ interpolated linearly between the samples and delayed by
+        # τ_δ (the actuation/plant hold behind the sample), u(s) = u_a + (δ_k − δ_{k−1})·s/h
+        # with u_a = δ_{k−1} − (τ_δ/h)(δ_k − δ_{k−1}) (first-order hold). V_x is slow: its
+        # mean over the step, V̄ = V_{k−1} + w·(V_k − V_{k−1}), w = 1/2 − τ_δ/h.
+        dp = self.delta_prev
+        dsl = delta - dp
+        ua = dp - self.in_d * dsl
+        dmid = ua + 0.5 * dsl
+        self.delta_prev = delta
+        vm = vprev + self.in_w * (vx - vprev)
+        ivm = 1.0 / vm
+        af = ua - (vy + lf * r) * ivm
+        ar = (lr * r - vy) * ivm
+        fyf = cf * af
+        fyr = cr * ar
+        f0 = gm * (fyf + fyr) - vm * r
+        f1 = gi * (lf * fyf - lr * fyr)
+        mom = (lr * cr - lf * cf) * ivm
+        a00 = -gm * (cf + cr) * ivm
+        a01 = gm * mom - vm
+        a10 = gi * mom
+        a11 = -gi * (lf * lf * cf + lr * lr * cr) * ivm
+        # Exact discretization (E2)–(E5). M = A·h_s (h_s = h/2^k), τ = tr M, Δ = det M.
+        # Cayley–Hamilton: M² = τ·M − Δ·I, so M^n = α_n·I + β_n·M with
+        #   α_{n+1} = −Δ·β_n,  β_{n+1} = α_n + τ·β_n,  (α_0, β_0) = (1, 0)        (E2)
+        # φ_j(M) = Σ_{n≥0} M^n/(n+j)! in the {I, M} algebra (to n = 5):
+        #   Ψ = ∫_0^h e^{A(h−s)}ds = h_s·φ1(M),  Γ = ∫_0^h e^{A(h−s)}·s ds = h_s²·φ2(M),
+        #   Φ = e^M = I + M·φ1(M) = (1 − s1·Δ)·I + (s0 + s1·τ)·M                (E3)
+        # and k doublings of the sub-step h_c (products in the {I, M} algebra):
+        #   Γ ← (I + Φ)·Γ + h_c·Ψ,  Ψ ← (I + Φ)·Ψ,  Φ ← Φ²                         (E4)
+        # Then exactly, for the first-order-hold input:
+        #   x_{k+1} = x_k + Ψ·f(x_k, u_a) + Γ·B·(δ_k − δ_{k−1})/h,  B = [g_m C_f, g_i l_f C_f]
+        #   Φ = I + Ψ·A                                                              (E5)
+        hs = h
+        tau = (a00 + a11) * hs
+        dlt = (a00 * a11 - a01 * a10) * hs * hs
+        k = 0
+        while (tau > _TR_MAX or tau < -_TR_MAX or dlt > _DET_MAX or dlt < -_DET_MAX) \
+                and k < _MAX_HALVINGS:
+            hs *= 0.5
+            tau *= 0.5
+            dlt *= 0.25
+            k += 1
+        s0, s1, t0, t1, e0, e1 = _phi_series(tau, dlt, hs, k)
+        # Ψ = s0·I + ψ1·A, Γ = t0·I + γ1·A, Φ = e0·I + φ1·A  (M = A·h_s)
+        psi1 = hs * s1
+        gam1 = hs * t1
+        phi1 = hs * e1
+        q00 = s0 + psi1 * a00
+        q01 = psi1 * a01
+        q10 = psi1 * a10
+        q11 = s0 + psi1 * a11
+        f00 = e0 + phi1 * a00
+        f01 = phi1 * a01
+        f10 = phi1 * a10
+        f11 = e0 + phi1 * a11
+        bs = cf * dsl / h
+        bs0 = gm * bs
+        bs1 = gi * lf * bs
+        dvy = q00 * f0 + q01 * f1 + t0 * bs0 + gam1 * (a00 * bs0 + a01 * bs1)
+        dr = q10 * f0 + q11 * f1 + t0 * bs1 + gam1 * (a10 * bs0 + a11 * bs1)
+        # Sensitivity of the step to C, G = ∂x_{k+1}/∂C = Ψ·∂f/∂C at the mid-step slips
+        # (second order in h):  ∂f/∂C_f = α_f·[g_m, g_i·l_f],  ∂f/∂C_r = α_r·[g_m, −g_i·l_r]
+        # and of the simulated state:  W_{k+1} = Φ·W_k + G                          (E6)
+        vym = vy + 0.5 * dvy
+        rmd = r + 0.5 * dr
+        afm = dmid - (vym + lf * rmd) * ivm
+        arm = (lr * rmd - vym) * ivm
+        gil = gi * lf
+        gir = gi * lr
+        nwvf = f00 * wvf + f01 * wrf + afm * (q00 * gm + q01 * gil)
+        nwrf = f10 * wvf + f11 * wrf + afm * (q10 * gm + q11 * gil)
+        nwvr = f00 * wvr + f01 * wrr + arm * (q00 * gm - q01 * gir)
+        nwrr = f10 * wvr + f11 * wrr + arm * (q10 * gm - q11 * gir)
+        wvf = nwvf
+        wrf = nwrf
+        wvr = nwvr
+        wrr = nwrr
+        vy += dvy
+        r += dr
+        return vy, r, wvf, wvr, wrf, wrr
+
     # ----------------------------------------------------------------------------------------
     def step(self, t: float, yaw_rate: float, ay: float, vx: float, delta: float) -> int:
+        # The parameter path, then the output correction (E21), each in a method of its own so
+        # that the float temporaries of one are released before the other runs ("Cost").
+        word = self._step(t, yaw_rate, ay, vx, delta)
+        if self.ran:
+            th = self.theta
+            self._correct(yaw_rate - th[2], ay - th[3], self.vys, self.rs, self.cf, self.cr,
+                          delta, self.iv)
+        return word
+
+    def _step(self, t: float, yaw_rate: float, ay: float, vx: float, delta: float) -> int:
         self.t = t
         hold = self.guard(yaw_rate, ay, vx, delta)
         frozen = self.frozen
@@ -233,6 +422,7 @@ class EkfEstimator(Estimator):
         if hold:
             # Hold every estimate; a stale v_y, r is not valid. Resume from a fresh simulation.
             self.have_prev = False
+            self.ran = False
             self.nis_ay = 0.0
             self.nis_r = 0.0
             word = hold
@@ -251,14 +441,13 @@ class EkfEstimator(Estimator):
         lf = self.lf
         lr = self.lr
         gm = self.gm
-        gi = self.gi
         th = self.theta
         w = self.w
-        cf, cr, br, ba = th
+        cf = th[0]
+        cr = th[1]
         wvf, wvr, wrf, wrr = w
-        p00, p01, p02, p03, p11, p12, p13, p22, p23, p33 = p
-        vy = self.vy
-        r = self.r
+        vy = self.vys
+        r = self.rs
         if not self.have_prev:
             self.n_settle = self.n_settle0
         settling = self.n_settle > 0
@@ -290,131 +479,19 @@ class EkfEstimator(Estimator):
             r = 0.0
             vy = 0.0
             wvf = wvr = wrf = wrr = 0.0
+            self._init_correction()
             self.delta_prev = delta
             self.have_prev = True
+            predicted = False
         else:
-            # ---- Prediction: the model over one step -----------------------------------
-            # ẋ = A·x + B·δ, x = [v_y, r], with δ̄ and V̄ the mid-step input and speed:
-            #   f = ẋ(x_k, δ̄)                                        eqs (1)–(5)
-            #   A = [[−g_m(C_f+C_r)/V,  g_m(l_r C_r − l_f C_f)/V − V],
-            #        [ g_i(l_r C_r − l_f C_f)/V, −g_i(l_f² C_f + l_r² C_r)/V]]   eq (6)
-            # Input over the step: δ interpolated linearly between the samples and delayed by
-            # τ_δ (the actuation/plant hold behind the sample), u(s) = u_a + (δ_k − δ_{k−1})·s/h
-            # with u_a = δ_{k−1} − (τ_δ/h)(δ_k − δ_{k−1}) (first-order hold). V_x is slow: its
-            # mean over the step, V̄ = V_{k−1} + w·(V_k − V_{k−1}), w = 1/2 − τ_δ/h.
-            dp = self.delta_prev
-            dsl = delta - dp
-            ua = dp - self.in_d * dsl
-            dmid = ua + 0.5 * dsl
-            self.delta_prev = delta
-            vm = vprev + self.in_w * (vx - vprev)
-            ivm = 1.0 / vm
-            af = ua - (vy + lf * r) * ivm
-            ar = (lr * r - vy) * ivm
-            fyf = cf * af
-            fyr = cr * ar
-            f0 = gm * (fyf + fyr) - vm * r
-            f1 = gi * (lf * fyf - lr * fyr)
-            mom = (lr * cr - lf * cf) * ivm
-            a00 = -gm * (cf + cr) * ivm
-            a01 = gm * mom - vm
-            a10 = gi * mom
-            a11 = -gi * (lf * lf * cf + lr * lr * cr) * ivm
-            # Exact discretization (E2)–(E5). M = A·h_s (h_s = h/2^k), τ = tr M, Δ = det M.
-            # Cayley–Hamilton: M² = τ·M − Δ·I, so M^n = α_n·I + β_n·M with
-            #   α_{n+1} = −Δ·β_n,  β_{n+1} = α_n + τ·β_n,  (α_0, β_0) = (1, 0)        (E2)
-            # φ_j(M) = Σ_{n≥0} M^n/(n+j)! in the {I, M} algebra (to n = 5):
-            #   Ψ = ∫_0^h e^{A(h−s)}ds = h_s·φ1(M),  Γ = ∫_0^h e^{A(h−s)}·s ds = h_s²·φ2(M),
-            #   Φ = e^M = I + M·φ1(M) = (1 − s1·Δ)·I + (s0 + s1·τ)·M                (E3)
-            # and k doublings of the sub-step h_c (products in the {I, M} algebra):
-            #   Γ ← (I + Φ)·Γ + h_c·Ψ,  Ψ ← (I + Φ)·Ψ,  Φ ← Φ²                         (E4)
-            # Then exactly, for the first-order-hold input:
-            #   x_{k+1} = x_k + Ψ·f(x_k, u_a) + Γ·B·(δ_k − δ_{k−1})/h,  B = [g_m C_f, g_i l_f C_f]
-            #   Φ = I + Ψ·A                                                              (E5)
-            hs = h
-            tau = (a00 + a11) * hs
-            dlt = (a00 * a11 - a01 * a10) * hs * hs
-            k = 0
-            while (tau > _TR_MAX or tau < -_TR_MAX or dlt > _DET_MAX or dlt < -_DET_MAX) \
-                    and k < _MAX_HALVINGS:
-                hs *= 0.5
-                tau *= 0.5
-                dlt *= 0.25
-                k += 1
-            a2 = -dlt
-            b2 = tau
-            a3 = -dlt * b2
-            b3 = a2 + tau * b2
-            a4 = -dlt * b3
-            b4 = a3 + tau * b3
-            a5 = -dlt * b4
-            b5 = a4 + tau * b4
-            s0 = 1.0 + a2 * (1.0 / 6.0) + a3 * (1.0 / 24.0) + a4 * (1.0 / 120.0) \
-                + a5 * (1.0 / 720.0)
-            s1 = 0.5 + b2 * (1.0 / 6.0) + b3 * (1.0 / 24.0) + b4 * (1.0 / 120.0) \
-                + b5 * (1.0 / 720.0)
-            t0 = 0.5 + a2 * (1.0 / 24.0) + a3 * (1.0 / 120.0) + a4 * (1.0 / 720.0) \
-                + a5 * (1.0 / 5040.0)
-            t1 = 1.0 / 6.0 + b2 * (1.0 / 24.0) + b3 * (1.0 / 120.0) + b4 * (1.0 / 720.0) \
-                + b5 * (1.0 / 5040.0)
-            e0 = 1.0 - s1 * dlt
-            e1 = s0 + s1 * tau
-            s0 *= hs
-            s1 *= hs
-            hh = hs * hs
-            t0 *= hh
-            t1 *= hh
-            hc = hs
-            while k > 0:
-                # (u0 I + u1 M)(v0 I + v1 M) = (u0 v0 − u1 v1 Δ)·I + (u0 v1 + u1 v0 + u1 v1 τ)·M
-                u0 = 1.0 + e0
-                nt0 = u0 * t0 - e1 * t1 * dlt + hc * s0
-                t1 = u0 * t1 + e1 * t0 + e1 * t1 * tau + hc * s1
-                t0 = nt0
-                ns0 = u0 * s0 - e1 * s1 * dlt
-                s1 = u0 * s1 + e1 * s0 + e1 * s1 * tau
-                s0 = ns0
-                ne0 = e0 * e0 - e1 * e1 * dlt
-                e1 = 2.0 * e0 * e1 + e1 * e1 * tau
-                e0 = ne0
-                hc *= 2.0
-                k -= 1
-            # Ψ = s0·I + ψ1·A, Γ = t0·I + γ1·A, Φ = e0·I + φ1·A  (M = A·h_s)
-            psi1 = hs * s1
-            gam1 = hs * t1
-            phi1 = hs * e1
-            q00 = s0 + psi1 * a00
-            q01 = psi1 * a01
-            q10 = psi1 * a10
-            q11 = s0 + psi1 * a11
-            f00 = e0 + phi1 * a00
-            f01 = phi1 * a01
-            f10 = phi1 * a10
-            f11 = e0 + phi1 * a11
-            bs = cf * dsl / h
-            bs0 = gm * bs
-            bs1 = gi * lf * bs
-            dvy = q00 * f0 + q01 * f1 + t0 * bs0 + gam1 * (a00 * bs0 + a01 * bs1)
-            dr = q10 * f0 + q11 * f1 + t0 * bs1 + gam1 * (a10 * bs0 + a11 * bs1)
-            # Sensitivity of the step to C, G = ∂x_{k+1}/∂C = Ψ·∂f/∂C at the mid-step slips
-            # (second order in h):  ∂f/∂C_f = α_f·[g_m, g_i·l_f],  ∂f/∂C_r = α_r·[g_m, −g_i·l_r]
-            # and of the simulated state:  W_{k+1} = Φ·W_k + G                          (E6)
-            vym = vy + 0.5 * dvy
-            rmd = r + 0.5 * dr
-            afm = dmid - (vym + lf * rmd) * ivm
-            arm = (lr * rmd - vym) * ivm
-            gil = gi * lf
-            gir = gi * lr
-            nwvf = f00 * wvf + f01 * wrf + afm * (q00 * gm + q01 * gil)
-            nwrf = f10 * wvf + f11 * wrf + afm * (q10 * gm + q11 * gil)
-            nwvr = f00 * wvr + f01 * wrr + arm * (q00 * gm - q01 * gir)
-            nwrr = f10 * wvr + f11 * wrr + arm * (q10 * gm - q11 * gir)
-            wvf = nwvf
-            wrf = nwrf
-            wvr = nwvr
-            wrr = nwrr
-            vy += dvy
-            r += dr
+            predicted = True
+            vy, r, wvf, wvr, wrf, wrr = self._predict(vy, r, wvf, wvr, wrf, wrr, cf, cr, delta,
+                                                      vprev, vx)
+        # (P and the biases are read only now: fewer live floats while predicting, "Cost")
+        br = th[2]
+        ba = th[3]
+        p00, p01, p02, p03, p11, p12, p13, p22, p23, p33 = p
+        if predicted:
             # Parameter random walk (E9): biases always; the stiffness only while learning,
             #   Q_C = q_cc·[[C_f², C_f C_r], [C_f C_r, C_r²]] + q_cd·diag(C_f², C_r²)
             p22 += self.q_br
@@ -586,11 +663,28 @@ class EkfEstimator(Estimator):
                 vy = 0.0
                 self.n_settle = self.n_settle0
                 wvf = wvr = wrf = wrr = 0.0
+                self._init_correction()
                 if not frozen:
                     p00 += 0.04 * cf * cf
                     p11 += 0.04 * cr * cr
                 self.n_rej = 0
 
+        self.iv = iv
+        return self._finish(word, learn, frozen, vy, r, cf, cr, br, ba, wvf, wvr, wrf, wrr,
+                            p00, p01, p02, p03, p11, p12, p13, p22, p23, p33)
+
+    def _finish(self, word: int, learn: bool, frozen: bool, vy: float, r: float, cf: float,
+                cr: float, br: float, ba: float, wvf: float, wvr: float, wrf: float,
+                wrr: float, p00: float, p01: float, p02: float, p03: float, p11: float,
+                p12: float, p13: float, p22: float, p23: float, p33: float) -> int:
+        """Bounds, health, store and status word of a step (E15)–(E20).
+
+        Split from `_step` to keep each function short: under tracemalloc every float made
+        costs a line-number lookup that grows with its offset in the function ("Cost").
+        """
+        th = self.theta
+        w = self.w
+        p = self.p
         # ---- Bounds (E15): clamp states and parameters, cap the stiffness variance ------
         if not (-self.vy_max <= vy <= self.vy_max):
             word |= st.CLAMPED
@@ -673,8 +767,8 @@ class EkfEstimator(Estimator):
             self.nis_r = 0.0
             cf, cr, br, ba = th
             p00, p01, p02, p03, p11, p12, p13, p22, p23, p33 = p
-            vy = self.vy
-            r = self.r
+            vy = self.vys
+            r = self.rs
             wvf = wvr = wrf = wrr = 0.0
 
         # ---- Store ---------------------------------------------------------------------
@@ -696,8 +790,8 @@ class EkfEstimator(Estimator):
         p[7] = p22
         p[8] = p23
         p[9] = p33
-        self.vy = vy
-        self.r = r
+        self.vys = vy
+        self.rs = r
         self.cf = cf
         self.cr = cr
         self.var_cf = p00
@@ -707,6 +801,7 @@ class EkfEstimator(Estimator):
         var_r = wrf * wrf * p00 + 2.0 * wrf * wrr * p01 + wrr * wrr * p11
         self.var_vy = var_vy
         self.var_r = var_r
+        self.ran = True
 
         # ---- Status word (E17) ----------------------------------------------------------
         if self.learned_once and var_vy < self.vy_valid2:
@@ -730,6 +825,84 @@ class EkfEstimator(Estimator):
             self.good_var_cr = p11
         self.status = word
         return word
+
+    def _correct(self, r_m: float, ay_m: float, vy: float, r: float, cf: float, cr: float,
+                 delta: float, iv: float) -> None:
+        """Output correction (E21): outputs = simulated states + e, e a random walk.
+
+        The parameter path above simulates [v_y, r] with θ̂ (output error: its stiffness is
+        unbiased), so with a wrong stiffness its states leave the car. The outputs add a
+        correction e = [e_v, e_r], a random-walk disturbance (offset-free under a persistent
+        model error) estimated by a 2-state linear Kalman filter from the bias-corrected
+        measurements; the model is linear in x, so with x = x_s + e:
+          predict:  e ← e,  P_e ← P_e + m̄·(diag(q_v, q_r) + diag(P_vy, P_r)/τ_e)·h
+        (P_vy, P_r = W·P_CC·Wᵀ the state variance implied by the stiffness one, m̄ = max(1, m)
+        with m the low-passed NIS of this filter's own innovations: covariance matching)
+          r:    ν = (r_m − b_r) − (r_s + e_r),             H = [0, 1]
+          a_y:  ν = (a_y,m − b_ay) − â_y(x_s) − H_a·e,      H_a = [h_v, h_r] (E7)
+        with the gate of the parameter path. Nothing feeds back into θ̂.
+        """
+        ev = self.e_v
+        er = self.e_r
+        # Q_e = (q + W·P_CC·Wᵀ/τ_e)·h: the model error is W·ΔC, so the correction follows the
+        # data fast while the stiffness is uncertain and slowly once it is learned.
+        # Covariance matching: while the low-passed NIS m of the correction's innovations is
+        # above 1 (a model error the random walk does not explain), Q_e is scaled by m.
+        m = self.ne_m
+        fq = m if m > 1.0 else 1.0
+        pvv = self.pe_vv + fq * (self.qe_v + self.qe_tau * self.var_vy)
+        pvr = self.pe_vr
+        prr = self.pe_rr + fq * (self.qe_r + self.qe_tau * self.var_r)
+        g2 = self.gate2
+        # yaw rate
+        nu = r_m - r - er
+        s = prr + self.r_var_r
+        nis_e = nu * nu / s
+        if nu * nu <= g2 * s:
+            inv_s = 1.0 / s
+            kv = pvr * inv_s
+            kr = prr * inv_s
+            ev += kv * nu
+            er += kr * nu
+            pvv -= kv * pvr
+            pvr -= kv * prr
+            prr -= kr * prr
+        # lateral acceleration
+        gm = self.gm
+        lf = self.lf
+        lr = self.lr
+        hv = -gm * (cf + cr) * iv
+        hr = gm * (lr * cr - lf * cf) * iv
+        nu = ay_m - gm * (cf * (delta - (vy + lf * r) * iv) + cr * (lr * r - vy) * iv) \
+            - hv * ev - hr * er
+        uv = pvv * hv + pvr * hr
+        ur = pvr * hv + prr * hr
+        s = hv * uv + hr * ur + self.r_var_ay
+        nis_e += nu * nu / s
+        if nis_e > self.ne_cap:
+            nis_e = self.ne_cap
+        self.ne_m = m + self.ne_a * (0.5 * nis_e - m)
+        if nu * nu <= g2 * s:
+            inv_s = 1.0 / s
+            kv = uv * inv_s
+            kr = ur * inv_s
+            ev += kv * nu
+            er += kr * nu
+            pvv -= kv * uv
+            pvr -= kv * ur
+            prr -= kr * ur
+        cap = self.pe_max
+        if not (0.0 <= pvv <= cap and 0.0 <= prr <= cap and ev - ev == 0.0 and er - er == 0.0):
+            ev = er = pvr = 0.0
+            pvv = self.pe_vv0
+            prr = self.pe_rr0
+        self.e_v = ev
+        self.e_r = er
+        self.pe_vv = pvv
+        self.pe_vr = pvr
+        self.pe_rr = prr
+        self.vy = vy + ev
+        self.r = r + er
 
 
 register("ekf", EkfEstimator)

@@ -118,7 +118,7 @@ class EkfTuning:
     vx_filter_hz: float = 2.0  # Hz, bandwidth of the α-β tracker that smooths the measured V_x
     # Parameter random walks (spectral densities)
     q_c_common: float = 2.5e-5  # 1/s, relative stiffness random walk common to both axles
-    q_c_diff: float = 2.5e-6  # 1/s, relative random walk of each axle on its own
+    q_c_diff: float = 1e-5  # 1/s, relative random walk of each axle on its own
     q_br: float = 1e-10  # (rad/s)²/s, yaw-rate bias random walk
     q_bay: float = 1e-8  # (m/s²)²/s, a_y bias random walk
     # Initial values and standard deviations
@@ -129,7 +129,7 @@ class EkfTuning:
     bay0_std: float = 0.02  # m/s², a_y bias std at start
     settle_time: float = 0.5  # s, nothing learns this long after the simulation (re)starts
     # Convergence from far off
-    var_decay_time: float = 0.2  # s, the stiffness variance falls at most e-fold in this time
+    var_decay_time: float = 0.02  # s, the stiffness variance falls at most e-fold in this time
     anneal_time: float = 20.0  # s of learning over which the stiffness std floor decays to 0
     anneal_std: float = 0.05  # -, relative stiffness std floor at the start of the annealing
     # Bounds
@@ -153,6 +153,14 @@ class EkfTuning:
     cd_inflate: float = 2.0  # -, common-mode stiffness variance added: cd_inflate·(jump·C)²
     cd_inflate_min: float = 0.3  # -, relative common-mode stiffness std added at the least
     cd_inflate_diff: float = 0.1  # -, per-axle variance added, as a fraction of the common one
+    # Output correction (E21): a random-walk disturbance on the simulated v_y, r, estimated by a
+    # 2-state Kalman filter from the measured r and a_y (0 and 0: the outputs are the simulation)
+    out_q_vy: float = 1e-6  # (m/s)²/s, random walk density of the v_y correction
+    out_q_r: float = 1e-7  # (rad/s)²/s, random walk density of the r correction
+    out_tau: float = 0.5  # s, the model error W·P_CC·Wᵀ adds to the random walk over this time
+    out_nis_tau: float = 0.5  # s, low-pass of the correction's NIS that scales its Q (0: off)
+    out_vy0_std: float = 0.1  # m/s, std of the v_y correction at a (re)start
+    out_r0_std: float = 0.02  # rad/s, std of the r correction at a (re)start
     # Validity
     vy_std_valid: float = 0.05  # m/s, VY_VALID while the implied √P_vy is below this
     r_std_valid: float = 0.005  # rad/s, R_VALID while the implied √P_r is below this

@@ -108,7 +108,8 @@ def _ref_step(est: EkfEstimator, params: Params, x: np.ndarray, th: np.ndarray, 
 
 def _load(est: EkfEstimator, x: np.ndarray, th: np.ndarray, P: np.ndarray, W: np.ndarray,
           vf: float, axf: float, dprev: float) -> None:
-    est.vy, est.r = float(x[0]), float(x[1])
+    est.vys, est.rs = float(x[0]), float(x[1])  # the simulated states (the parameter path)
+    est.vy, est.r = est.vys, est.rs
     est.theta[:] = [float(v) for v in th]
     iu = np.triu_indices(4)
     est.p[:] = [float(v) for v in P[iu]]
@@ -147,7 +148,7 @@ def test_one_step_matches_an_independent_numpy_implementation(dt: float, tol: fl
     xr, thr, Pr, Wr = _ref_step(est, params, x, th, P, W, 10.0, 0.05, 0.0179, meas)
     # THEN states, parameters, covariance and sensitivities agree to 1e-9 (1 ms)
     assert word & st.LEARNING
-    np.testing.assert_allclose([est.vy, est.r], xr, rtol=tol, atol=1e-15)
+    np.testing.assert_allclose([est.vys, est.rs], xr, rtol=tol, atol=1e-15)
     np.testing.assert_allclose(est.theta, thr, rtol=tol, atol=1e-15)
     np.testing.assert_allclose(est.w, Wr.ravel(), rtol=tol, atol=1e-18)
     P_est = np.zeros((4, 4))
@@ -178,7 +179,7 @@ def test_discretization_is_the_exact_matrix_exponential(dt: float, vx: float) ->
     big[0:2, 0:2] = A * dt
     big[0:2, 2] = np.array([gm * cf, gi * v.lf * cf]) * 0.02 * dt
     xe = expm(big)[0:2, :] @ np.array([x[0], x[1], 1.0])
-    np.testing.assert_allclose([est.vy, est.r], xe, rtol=1e-6)
+    np.testing.assert_allclose([est.vys, est.rs], xe, rtol=1e-6)
 
 
 def _steps(est: EkfEstimator, n: int, r: float = 0.0, ay: float = 0.0, vx: float = 15.0,
@@ -313,9 +314,41 @@ def test_change_detector_fires_on_a_road_change() -> None:
     assert est.cr == pytest.approx(DRY[1], rel=0.1)
 
 
-@pytest.mark.parametrize("seed", [0, pytest.param(1, marks=pytest.mark.xfail(
-    reason="known: this seed's start-up transient at 10 ms can run away (docs/estimator.md)",
-    strict=False))])
+@pytest.mark.parametrize("seed", [0, 1, 2, 3])  # seed 1 ran away at start-up before E19 = 20 ms
 def test_change_detector_stays_quiet_on_a_constant_road(seed: int) -> None:
     est = _sim((Segment("wet", 0.0, 20.0, *WET),), 20.0, seed)
     assert est.changes == 0
+
+
+# ----------------------------------------------------------------------------------------------
+# Output correction (E21): the outputs follow the measurements when the model is wrong.
+
+
+def _frozen_wrong_run(tu: EkfTuning) -> tuple[float, float]:
+    """Snow-road sine at 10 ms, the estimator frozen at the dry stiffness: r and v_y RMS errors."""
+    from canest.sim.run import simulate
+    from canest.sim.sensors import NOISE_LEVELS
+
+    sc = Scenario("t", "test", 20.0, lambda t: 10.0,
+                  lambda t: 16.5 * DEG * math.sin(0.5 * math.pi * t), 16.0,
+                  (Segment("snow", 0.0, 20.0, *SNOW),))
+    params = Params(dt=0.01, sensors=NOISE_LEVELS["realistic"], ekf=tu).with_exact_nominal()
+    est = EkfEstimator(params)
+    est.restore((DRY[0], DRY[1], 1.0, 1.0))
+    est.frozen = True
+    tr = simulate(sc, est, params, seed=0)
+    late = tr.t > 2.0
+    return (float(np.sqrt(np.mean((tr.r_est[late] - tr.r_true[late]) ** 2))),
+            float(np.sqrt(np.mean((tr.vy_est[late] - tr.vy_true[late]) ** 2))))
+
+
+def test_the_outputs_track_the_measurements_when_the_stiffness_is_wrong() -> None:
+    # GIVEN the dry stiffness on a snowy road, frozen (the simulated states are wrong)
+    off = replace(EkfTuning(), out_q_vy=0.0, out_q_r=0.0, out_tau=1e30, out_vy0_std=0.0,
+                  out_r0_std=0.0, out_nis_tau=0.0)
+    r_sim, vy_sim = _frozen_wrong_run(off)
+    # WHEN the output correction runs THEN r̂ follows the measured yaw rate (error halved:
+    # 5.4 → 2.5 mrad/s), and v̂_y is no worse (with a wrong C, a_y does not tell v_y either)
+    r_cor, vy_cor = _frozen_wrong_run(EkfTuning())
+    assert r_cor < 0.6 * r_sim
+    assert vy_cor < 1.05 * vy_sim
