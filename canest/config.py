@@ -10,8 +10,11 @@ Sections (all optional; a missing key takes its default):
 
     bus        interface, channel, bitrate: python-can's; the CLI's -i/-c/-b override them
     dbc        path: canest's DBC (outputs; default the packaged canest.dbc), vehicle: the DBC
-               of the input frames (default: path), strict: cantools' strict loading (true).
-               Relative paths resolve against the YAML file's folder; the files must exist.
+               of the input frames (default: path), strict: cantools' strict loading of the
+               vehicle DBC: true (errors are errors), false, or unset (null, the default):
+               strictly if it loads so, else non-strictly with a logged warning naming the
+               problem. Relative paths resolve against the YAML file's folder; the files
+               must exist.
     estimator  name: paper | paper-literal | ekf (default ekf); dt: s, fixed step (default 0.01);
                and any other scalar field of `canest.core.params.Params`
     vehicle, nominal, sensors, paper, ekf, guards
@@ -19,9 +22,10 @@ Sections (all optional; a missing key takes its default):
                introspection (a field added there is configurable here with no change);
                numbers must be finite, bools bools, Literal fields one of their values
     inputs     yaw_rate, ay, vx, steer: message, signal (a name or a list, summed), unit, sign,
-               invalid_signal, combine (sum | mean), steering_ratio (steer only; default
-               vehicle.steering_ratio); see `canest.frames.mapping`. A missing input maps
-               canest's own DBC (IMU_YAW_RATE.YAW_RATE, ...).
+               combine (sum | mean), sign_signal (sign-magnitude), invalid_signal (a name or a
+               list), invalid_values (a number or a list), steering_ratio (steer only; default
+               vehicle.steering_ratio); see `canest.frames.mapping` and docs/vehicles.md. A
+               missing input maps canest's own DBC (IMU_YAW_RATE.YAW_RATE, ...).
     outputs    state, stiffness, status: message names (default CANEST_STATE, ...)
     timeouts   yaw_rate, ay, vx, steer: s without an accepted sample before the input is stale
                (default: 5 × the message's GenMsgCycleTime, 0.1 s if it has none)
@@ -71,7 +75,7 @@ class BusConfig:
 class DbcConfig:
     path: Path = field(default_factory=default_dbc_path)  # canest's DBC (output frames)
     vehicle: Path = field(default_factory=default_dbc_path)  # the DBC of the input frames
-    strict: bool = True  # cantools strict loading (overlapping signals are errors)
+    strict: bool | None = None  # vehicle DBC strict loading; None: strict, else fall back
 
 
 @dataclass(frozen=True)
@@ -213,7 +217,7 @@ def _dbc(data: Any, base: Path) -> DbcConfig:
     _check_keys(d, ("path", "vehicle", "strict"), "dbc")
     path = _existing_file(d["path"], "dbc.path", base) if "path" in d else default_dbc_path()
     vehicle = _existing_file(d["vehicle"], "dbc.vehicle", base) if "vehicle" in d else path
-    strict = _boolean(d.get("strict", True), "dbc.strict")
+    strict = _optional(d.get("strict"), "dbc.strict", _boolean)
     return DbcConfig(path=path, vehicle=vehicle, strict=strict)
 
 
@@ -233,7 +237,8 @@ def _inputs(data: Any, default_ratio: float) -> InputSpecs:
 
 def _input_spec(name: str, data: Any, key: str, default_ratio: float) -> InputSpec:
     d = _mapping(data, key)
-    allowed = ["message", "signal", "unit", "sign", "invalid_signal", "combine"]
+    allowed = ["message", "signal", "unit", "sign", "combine", "sign_signal", "invalid_signal",
+               "invalid_values"]
     if name == "steer":
         allowed.append("steering_ratio")
     _check_keys(d, allowed, key)
@@ -241,13 +246,7 @@ def _input_spec(name: str, data: Any, key: str, default_ratio: float) -> InputSp
         if required not in d:
             raise ConfigError(f"{key}.{required}", "missing; expected a value")
     message = _string(d["message"], f"{key}.message")
-    raw_signals = d["signal"]
-    if isinstance(raw_signals, list):
-        if not raw_signals:
-            raise ConfigError(f"{key}.signal", "expected a signal name or a non-empty list, got []")
-        signals = tuple(_string(s, f"{key}.signal[{i}]") for i, s in enumerate(raw_signals))
-    else:
-        signals = (_string(raw_signals, f"{key}.signal"),)
+    signals = _names(d["signal"], f"{key}.signal")
     unit = _choice(d["unit"], f"{key}.unit", tuple(UNITS[name]))
     sign = _number(d.get("sign", 1), f"{key}.sign")
     if sign not in (1.0, -1.0):
@@ -255,7 +254,30 @@ def _input_spec(name: str, data: Any, key: str, default_ratio: float) -> InputSp
     ratio = _number(d.get("steering_ratio", default_ratio), f"{key}.steering_ratio")
     if not ratio > 0.0:
         raise ConfigError(f"{key}.steering_ratio", f"expected a ratio > 0, got {ratio!r}")
-    invalid = _optional(d.get("invalid_signal"), f"{key}.invalid_signal", _string)
+    invalid = () if d.get("invalid_signal") is None else _names(
+        d["invalid_signal"], f"{key}.invalid_signal")
+    raw_values = d.get("invalid_values")
+    invalid_values: tuple[float, ...] = ()
+    if raw_values is not None:
+        if not invalid:
+            raise ConfigError(f"{key}.invalid_values",
+                              "expected an invalid_signal for the values to apply to, got none")
+        items = raw_values if isinstance(raw_values, list) else [raw_values]
+        if not items:
+            raise ConfigError(f"{key}.invalid_values", "expected a number or a non-empty list, "
+                                                       "got []")
+        invalid_values = tuple(
+            _number(v, f"{key}.invalid_values[{i}]") for i, v in enumerate(items))
+    own = [n for n in invalid if n in signals]
+    if own and not invalid_values:
+        raise ConfigError(f"{key}.invalid_values",
+                          f"expected the values of {own[0]} that mean invalid (a value signal as "
+                          f"its own flag would otherwise be invalid whenever non-zero), got none")
+    sign_signal = _optional(d.get("sign_signal"), f"{key}.sign_signal", _string)
+    if sign_signal is not None and sign_signal in signals:
+        raise ConfigError(f"{key}.sign_signal",
+                          f"expected a signal other than the value's {', '.join(signals)}, "
+                          f"got {sign_signal!r}")
     combine = _choice(d.get("combine", "sum"), f"{key}.combine", COMBINE)
     return InputSpec(
         message=message,
@@ -263,9 +285,20 @@ def _input_spec(name: str, data: Any, key: str, default_ratio: float) -> InputSp
         unit=unit,
         sign=sign,
         steering_ratio=ratio if name == "steer" else 1.0,
-        invalid_signal=invalid,
+        invalid_signal=None if not invalid else invalid[0] if len(invalid) == 1 else invalid,
         combine="mean" if combine == "mean" else "sum",
+        sign_signal=sign_signal,
+        invalid_values=invalid_values,
     )
+
+
+def _names(value: Any, key: str) -> tuple[str, ...]:
+    """A signal name or a non-empty list of them."""
+    if isinstance(value, list):
+        if not value:
+            raise ConfigError(key, "expected a signal name or a non-empty list, got []")
+        return tuple(_string(s, f"{key}[{i}]") for i, s in enumerate(value))
+    return (_string(value, key),)
 
 
 def _timeouts(data: Any) -> Timeouts:

@@ -14,7 +14,8 @@ dbc:
   # path: canest.dbc      # canest's DBC (output frames); default: the packaged canest.dbc.
   #                       # Relative paths resolve against this file's folder.
   # vehicle: my-car.dbc   # the DBC of the input frames; default: the same as path
-  strict: true            # cantools strict loading (overlapping signals are errors)
+  strict: null            # vehicle DBC loading: true strict (overlapping signals are errors),
+  #                       # false non-strict, null strict if it can, else non-strict + warning
 
 estimator:
   name: ekf               # paper | paper-literal | ekf
@@ -57,6 +58,9 @@ inputs:
     # steering_ratio: 16  # steering-wheel / front-wheel angle; 1 = already a front-wheel angle;
     #                     # default: vehicle.steering_ratio
     invalid_signal: STEER_WHEEL_ANGLE_QF
+    # Other cars' conventions (docs/vehicles.md): sign_signal: NAME (sign-magnitude: negative
+    # while NAME is non-zero); invalid_signal: [A, B] (any flag); invalid_values: [2, 3] (the
+    # flag values meaning invalid; default: any non-zero); unit: mph for vx.
 
 outputs:
   state: CANEST_STATE

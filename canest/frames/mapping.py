@@ -4,19 +4,32 @@ Each input is one signal (or several, summed or averaged) of one message, in a d
 with a sign and, for the steering input, a steering ratio:
 
     value_SI = sign · unit_factor · combine(signal_1, …, signal_n) / steering_ratio
+               (negated while a sign-magnitude `sign_signal` is non-zero)
 
     input     SI unit   units accepted              example source
     yaw_rate  rad/s     deg/s, rad/s                IMU_YAW_RATE.YAW_RATE
     ay        m/s²      m/s2, g                     IMU_ACCEL_Y.ACCEL_Y
-    vx        m/s       m/s, km/h                   VEHICLE_SPEED.SPEED
+    vx        m/s       m/s, km/h, mph              VEHICLE_SPEED.SPEED
     steer     rad       deg, rad                    STEERING_ANGLE.STEER_WHEEL_ANGLE
                         (front-wheel angle δ = steering-wheel angle / steering_ratio;
                          steering_ratio 1 means the signal already is a front-wheel angle)
 
-An optional `invalid_signal` (a quality flag in the same message) invalidates the sample when
-non-zero: the value is not updated and the input's InputHealth FAULT bit is set until a valid
-sample arrives. A message that is E2E protected in its DBC is checked (profile 2): frames with a
-bad CRC or length, a repeated counter or a wrong sequence are rejected and counted.
+Conventions of other cars' DBCs, each a configuration key (docs/vehicles.md):
+
+    sum of signals       signal: [COARSE, FINE]   (Toyota's STEER_ANGLE + STEER_FRACTION)
+    mean of signals      signal: [FL, FR, RL, RR], combine: mean   (speed from wheel speeds)
+    sign-magnitude       sign_signal: NAME: the value is negated while NAME is non-zero
+    opposite convention  sign: -1 (a negative DBC scale factor needs nothing: the codec decodes it)
+    quality/fault bits   invalid_signal: NAME or a list; with invalid_values: [v, ...] a flag
+                         invalidates when it equals one of the values (physical, within half an
+                         LSB), without it when non-zero. The value signal itself may be listed:
+                         invalid_signal: SPEED, invalid_values: [655.35] is a "not available" code.
+
+An invalidated sample is not used: the value is not updated and the input's InputHealth FAULT
+bit is set until a valid sample arrives. Inputs on different messages may come at different
+rates: each keeps its latest accepted sample and its own timeout. A message that is E2E
+protected in its DBC is checked (profile 2): frames with a bad CRC or length, a repeated
+counter or a wrong sequence are rejected and counted (`rejected_length`, `rejected_e2e`).
 
 `InputMapper.feed(frame_id, data, t)` is the per-frame path: one dict lookup, one compiled decode
 of just the signals used, the E2E check, a few multiplications. Inputs are indexed
@@ -26,6 +39,7 @@ YAW_RATE, AY, VX, STEER = 0..3, the order of `canest.core.status.InputHealth`'s 
 
 from __future__ import annotations
 
+import logging
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, fields
@@ -33,8 +47,10 @@ from typing import Any, Literal
 
 from canest.core.params import DEG, Vehicle
 from canest.errors import ConfigError, DbcError
-from canest.frames.codec import MessageCodec, did_you_mean
+from canest.frames.codec import MessageCodec, did_you_mean, load_dbc
 from canest.frames.e2e import ACCEPT_MAX, DEFAULT_MAX_DELTA, E2EStatus, Profile2Checker
+
+log = logging.getLogger(__name__)
 
 INPUTS: tuple[str, ...] = ("yaw_rate", "ay", "vx", "steer")
 YAW_RATE, AY, VX, STEER = range(4)
@@ -45,7 +61,7 @@ UNITS: dict[str, dict[str, float]] = {
     # input -> unit -> factor to the SI unit the estimator takes
     "yaw_rate": {"deg/s": DEG, "rad/s": 1.0},
     "ay": {"m/s2": 1.0, "g": G0},
-    "vx": {"m/s": 1.0, "km/h": 1.0 / 3.6},
+    "vx": {"m/s": 1.0, "km/h": 1.0 / 3.6, "mph": 0.44704},
     "steer": {"deg": DEG, "rad": 1.0},
 }
 COMBINE = ("sum", "mean")
@@ -65,8 +81,27 @@ class InputSpec:
     unit: str
     sign: float = 1.0  # +1 or −1: −1 flips a signal defined with the opposite convention
     steering_ratio: float = 1.0  # steering-wheel / front-wheel angle (steer only)
-    invalid_signal: str | None = None  # non-zero value = the sender flags the sample invalid
+    invalid_signal: str | tuple[str, ...] | None = None  # flag(s) of an invalid sample
     combine: Literal["sum", "mean"] = "sum"
+    sign_signal: str | None = None  # sign-magnitude: negative while this signal is non-zero
+    invalid_values: tuple[float, ...] = ()  # flag values meaning invalid; () = any non-zero
+
+    @property
+    def invalid_signals(self) -> tuple[str, ...]:
+        """The quality/fault signals, as a tuple (empty if none)."""
+        inv = self.invalid_signal
+        if inv is None:
+            return ()
+        return (inv,) if isinstance(inv, str) else tuple(inv)
+
+    def used_signals(self) -> tuple[str, ...]:
+        """Every signal of the message this input reads, each once, in a fixed order."""
+        out: list[str] = []
+        extra = (self.sign_signal,) if self.sign_signal else ()
+        for sig in (*self.signals, *extra, *self.invalid_signals):
+            if sig not in out:
+                out.append(sig)
+        return tuple(out)
 
     def factor(self, name: str) -> float:
         """SI value = factor · sum(signals): sign, unit, ratio and the mean folded together."""
@@ -97,13 +132,29 @@ assert tuple(f.name for f in fields(InputSpecs)) == INPUTS
 class _Feed:
     """One input fed by a message: positions of its signals in the message's decode buffer."""
 
-    __slots__ = ("factor", "index", "invalid", "positions")
+    __slots__ = ("factor", "index", "invalid", "positions", "sign")
 
-    def __init__(self, index: int, positions: tuple[int, ...], factor: float, invalid: int):
+    def __init__(self, index: int, positions: tuple[int, ...], factor: float,
+                 invalid: tuple[tuple[int, tuple[float, ...], float], ...], sign: int) -> None:
         self.index = index
         self.positions = positions
         self.factor = factor
-        self.invalid = invalid  # position of the invalid flag, −1 if none
+        # (position, values meaning invalid (empty: any non-zero), tolerance) per flag
+        self.invalid = invalid
+        self.sign = sign  # position of the sign-magnitude sign signal, −1 if none
+
+
+def _flagged(flags: tuple[tuple[int, tuple[float, ...], float], ...], buf: list[float]) -> bool:
+    """True if any quality flag says invalid: equal to one of its values, or non-zero."""
+    for p, bad_values, tol in flags:
+        x = buf[p]
+        if bad_values:
+            for b in bad_values:
+                if abs(x - b) <= tol:
+                    return True
+        elif x != 0.0:
+            return True
+    return False
 
 
 class _Entry:
@@ -146,8 +197,10 @@ class InputMapper:
                     f"{did_you_mean(spec.message, by_name)}",
                 )
             msg_signals = [s.name for s in by_name[spec.message].signals]
-            for key, sig in [("signal", s) for s in spec.signals] + (
-                [("invalid_signal", spec.invalid_signal)] if spec.invalid_signal else []
+            for key, sig in (
+                [("signal", s) for s in spec.signals]
+                + [("invalid_signal", s) for s in spec.invalid_signals]
+                + ([("sign_signal", spec.sign_signal)] if spec.sign_signal else [])
             ):
                 if sig not in msg_signals:
                     raise ConfigError(
@@ -164,8 +217,7 @@ class InputMapper:
         for msg_name, indices in groups.items():
             needed: list[str] = []
             for i in indices:
-                s = spec_list[i]
-                for sig in (*s.signals, *((s.invalid_signal,) if s.invalid_signal else ())):
+                for sig in spec_list[i].used_signals():
                     if sig not in needed:
                         needed.append(sig)
             try:
@@ -176,9 +228,14 @@ class InputMapper:
             feeds = []
             for i in indices:
                 s = spec_list[i]
-                inv = pos[s.invalid_signal] if s.invalid_signal else -1
+                inv = tuple(
+                    # a flag value matches within half its LSB (physical values are floats)
+                    (pos[n], s.invalid_values, 0.5 * codec.layouts[pos[n]].lsb)
+                    for n in s.invalid_signals
+                )
+                sgn = pos[s.sign_signal] if s.sign_signal else -1
                 feeds.append(
-                    _Feed(i, tuple(pos[n] for n in s.signals), s.factor(INPUTS[i]), inv)
+                    _Feed(i, tuple(pos[n] for n in s.signals), s.factor(INPUTS[i]), inv, sgn)
                 )
                 cycle = codec.cycle_time_s
                 timeout_list[i] = TIMEOUT_CYCLES * cycle if cycle else DEFAULT_TIMEOUT_S
@@ -197,6 +254,8 @@ class InputMapper:
         self.stamps: list[float] = [-math.inf] * N_INPUTS
         self.faults = 0
         self.rejected = 0
+        self.rejected_length = 0  # of `rejected`: payload length not the DBC's
+        self.rejected_e2e = 0  # of `rejected`: E2E failure (CRC, counter)
 
     def feed(self, frame_id: int, data: bytes | bytearray, t: float) -> int:
         """Take one received frame at time t; return the bit mask of inputs it updated."""
@@ -206,6 +265,7 @@ class InputMapper:
         buf = entry.buf
         if not entry.codec.decode_into(data, buf):
             self.rejected += 1
+            self.rejected_length += 1
             return 0
         checker = entry.checker
         if checker is not None:
@@ -213,18 +273,21 @@ class InputMapper:
             entry.last_e2e = status
             if status > ACCEPT_MAX:
                 self.rejected += 1
+                self.rejected_e2e += 1
                 return 0
         updated = 0
         values = self.values
         for f in entry.feeds:
             i = f.index
-            if f.invalid >= 0 and buf[f.invalid] != 0.0:
+            if f.invalid and _flagged(f.invalid, buf):
                 self.faults |= 16 << i
                 continue
             self.faults &= ~(16 << i)
             v = 0.0
             for p in f.positions:
                 v += buf[p]
+            if f.sign >= 0 and buf[f.sign] != 0.0:
+                v = -v
             values[i] = v * f.factor
             self.stamps[i] = t
             updated |= 1 << i
@@ -250,3 +313,19 @@ class InputMapper:
         if entry is None or entry.checker is None:
             return None
         return entry.last_e2e
+
+
+def load_vehicle_dbc(path: Any, strict: bool | None = None) -> Any:
+    """Load the vehicle's DBC. `strict` None (the default, `dbc.strict` unset): strictly if it
+    can, else non-strictly with a warning naming the problem (real DBCs often have overlapping
+    signals in messages canest never reads); True: strictly or DbcError; False: non-strictly.
+    """
+    if strict is not None:
+        return load_dbc(path, strict=strict)
+    try:
+        return load_dbc(path, strict=True)
+    except DbcError as err:
+        db = load_dbc(path, strict=False)  # DbcError again if it does not load at all
+        log.warning("%s; loaded with strict=False instead (set dbc.strict: false to accept "
+                    "this silently, true to make it an error)", err)
+        return db
