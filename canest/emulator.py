@@ -17,6 +17,7 @@ from collections.abc import Callable
 import can
 
 from canest.core.params import DEG, Params
+from canest.faults import FaultInjector
 from canest.frames.codec import Codec, MessageCodec
 from canest.frames.e2e import AliveCounter
 from canest.sim.scenarios import Scenario
@@ -94,22 +95,27 @@ class Emulator:
 
 def run_emulator(emulator: Emulator, bus: can.BusABC, stop: threading.Event, speed: float = 1.0,
                  clock: Callable[[], float] = time.monotonic,
-                 on_tick: Callable[[float], None] | None = None) -> int:
+                 on_tick: Callable[[float], None] | None = None,
+                 faults: FaultInjector | None = None) -> int:
     """Send the emulator's frames in real time (`speed` times faster) until done or stopped.
 
-    Returns the number of frames that could not be sent (bus errors are counted, not raised).
+    With `faults`, the frames pass through the injector first (`canest.faults`). Returns the
+    number of frames that could not be sent (bus errors are counted, not raised).
     """
     start = clock()
     failed = 0
     while not emulator.done and not stop.is_set():
         t, frames = emulator.tick()
+        if faults is not None:
+            frames = [f for _, f in faults.apply(t, frames)]
         delay = start + t / speed - clock()
         if delay > 0 and stop.wait(delay):
             break
         for frame_id, data in frames:
             try:
-                bus.send(can.Message(arbitration_id=frame_id, data=data, is_extended_id=False))
-            except (can.CanError, OSError):
+                bus.send(can.Message(arbitration_id=frame_id, data=data, is_extended_id=False,
+                                     dlc=len(data)))
+            except (can.CanError, OSError, ValueError):
                 failed += 1
         if on_tick is not None:
             on_tick(t)

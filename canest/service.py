@@ -8,10 +8,17 @@
 runs every step due up to time t and hands the output frames that fell due to `send`. The
 live loop (`run_live`) feeds it from a python-can bus and a monotonic clock; the demo drives it
 in lock-step with the emulator on a virtual bus; a log replay drives it from recorded times.
+
+Nothing in the loop raises (docs/faults.md): a bad frame is rejected and counted by reason
+(`Counters.rejected_by`, the status frame's REJECT_REASON), an implausible, spiking or stuck
+input sets its FAULT bit and holds or freezes the estimator, v_y and r are valid again only
+after `InputChecks.recover_s` of healthy inputs, a non-finite estimate is reset to the last
+good learned stiffness (RESET), and `run_live` survives a failing or vanished bus.
 """
 
 from __future__ import annotations
 
+import errno
 import logging
 import math
 import signal
@@ -26,12 +33,12 @@ from can.typechecking import CanFilter
 
 from canest.config import Config
 from canest.core import status as st
-from canest.core.estimator import Estimator, make_estimator
+from canest.core.estimator import Estimator, Learned, make_estimator
 from canest.core.status import InputHealth, Status
 from canest.errors import DbcError
 from canest.frames.codec import Codec, MessageCodec, load_dbc
-from canest.frames.e2e import AliveCounter
-from canest.frames.mapping import InputMapper
+from canest.frames.e2e import AliveCounter, E2EStatus
+from canest.frames.mapping import AY, N_INPUTS, YAW_RATE, InputMapper, load_vehicle_dbc
 
 log = logging.getLogger(__name__)
 
@@ -47,6 +54,64 @@ PHASE_GAIN = 0.05
 
 STATE_INVALID_ON = 0xFF
 """Any stale or faulty input makes v_y and r invalid (InputHealth bits)."""
+STALE_BITS = 0x0F
+"""InputHealth STALE bits (bit i = input i)."""
+
+REJECT_REASONS: tuple[str, ...] = (
+    "dlc", "crc", "repeated", "wrong_sequence", "out_of_range", "non_finite", "time_backwards",
+    "spoofed", "other",
+)
+"""Why a frame was rejected: the keys of `Counters.rejected_by`."""
+REJECT_CODES: dict[str, int] = {
+    # reason -> the status frame's REJECT_REASON value (the DBC's value table)
+    "dlc": 1, "crc": 2, "repeated": 3, "wrong_sequence": 4, "out_of_range": 5,
+    "non_finite": 5, "time_backwards": 6, "spoofed": 7, "other": 1,
+}
+_E2E_REASON: dict[E2EStatus | None, str] = {
+    E2EStatus.CRC_ERROR: "crc",
+    E2EStatus.REPEATED: "repeated",
+    E2EStatus.WRONG_SEQUENCE: "wrong_sequence",
+}
+
+
+@dataclass(frozen=True)
+class InputChecks:
+    """Per-input plausibility beyond the E2E check, indexed YAW_RATE, AY, VX, STEER.
+
+    A *spike* is a change between two accepted samples larger than ``jump[i]·max(1, Δt/10 ms)``:
+    the sample is dropped (the last good one is held) and the input's FAULT bit is set; after
+    `spike_accept` such samples in a row the new level is taken as real (a step, not a spike).
+    A *stuck* input keeps exactly the same value for `stuck_s[i]` while its reference input
+    `stuck_ref[i]` moves by more than `stuck_move[i]`: FAULT, the learned stiffness goes back to
+    the last good values and the estimator is held (stepped with non-finite inputs, which its
+    guard holds) until the input moves. Every FAULT bit stays set `fault_hold_s` after its
+    cause ends; v_y and r are valid again only after `recover_s` of healthy inputs.
+    """
+
+    jump: tuple[float, ...] = (1.0, 15.0, 3.0, 0.1)  # per 10 ms: rad/s, m/s², m/s, rad (wheel)
+    spike_accept: int = 3  # consecutive jumps after which the new level is accepted
+    stuck_s: tuple[float, ...] = (0.5, 0.5, math.inf, 1.0)  # s unchanged (V_x: never checked)
+    stuck_ref: tuple[int, ...] = (AY, YAW_RATE, -1, YAW_RATE)  # the input that must move
+    stuck_move: tuple[float, ...] = (0.5, 0.05, math.inf, 0.05)  # its range: m/s², rad/s
+    stuck_ref_tau: float = 0.1  # s, low-pass of the reference before its range is taken, so
+    #                             that sensor noise (a_y on a real car: 0.15 m/s² RMS) is not
+    #                             mistaken for a manoeuvre while a coarsely quantized yaw rate
+    #                             rightly holds one value on a straight
+    fault_hold_s: float = 0.5  # s a FAULT bit outlives its cause
+    recover_s: float = 0.5  # s of healthy inputs before v_y, r are valid again
+    reset_hold_s: float = 0.3  # s the RESET bit stays up in the status frame after a reset
+
+
+_NAN = math.nan
+TIME_TOLERANCE_S = 0.001
+"""A frame up to this much earlier than the last one is taken at the last one's time (the
+kernel's time stamps mapped onto the monotonic clock jitter by microseconds)."""
+JUMP_DT = 0.01
+"""s: the interval `InputChecks.jump` is given for."""
+
+
+def _reject_counts() -> dict[str, int]:
+    return dict.fromkeys(REJECT_REASONS, 0)
 
 
 @dataclass
@@ -55,12 +120,21 @@ class Counters:
 
     frames_rx: int = 0  # frames received that canest maps (inputs)
     frames_tx: int = 0  # frames sent
-    frames_rejected: int = 0  # mapped frames rejected (length, CRC, counter)
+    frames_rejected: int = 0  # frames rejected, every reason (see rejected_by)
     tx_errors: int = 0  # sends that failed (bus down, queue full)
     steps: int = 0  # estimator steps
     overruns: int = 0  # times the loop fell behind by more than RESYNC_S and skipped ahead
     step_s: float = 0.0  # wall time spent in Estimator.step, s
-    rejected_by: dict[str, int] = field(default_factory=dict)
+    rejected_by: dict[str, int] = field(default_factory=_reject_counts)
+    spikes: list[int] = field(default_factory=lambda: [0] * N_INPUTS)  # samples dropped
+    stuck: list[int] = field(default_factory=lambda: [0] * N_INPUTS)  # stuck episodes
+    estimator_resets: int = 0  # estimator resets by the service (non-finite output, stuck input)
+    rx_errors: int = 0  # receive calls that failed (interface down or gone)
+    error_frames: int = 0  # CAN error frames received
+    bus_off: int = 0  # error frames reporting bus-off
+    bus_reopens: int = 0  # times the bus was closed and opened again
+    state_saves: int = 0  # learned state written
+    state_save_errors: int = 0  # learned state writes that failed
 
 
 class _Output:
@@ -81,9 +155,10 @@ class _Output:
 class Service:
     """The estimator service, independent of where frames come from and go to."""
 
-    def __init__(self, config: Config, estimator: Estimator | None = None) -> None:
+    def __init__(self, config: Config, estimator: Estimator | None = None,
+                 checks: InputChecks | None = None) -> None:
         self.config = config
-        vehicle_db = load_dbc(config.dbc.vehicle, strict=config.dbc.strict)
+        vehicle_db = load_vehicle_dbc(config.dbc.vehicle, config.dbc.strict)
         own_db = (vehicle_db if config.dbc.vehicle == config.dbc.path
                   else load_dbc(config.dbc.path, strict=True))
         params = replace(config.params, dt=config.estimator.dt)
@@ -105,29 +180,136 @@ class Service:
         ]
         self.output_ids = frozenset(o.codec.frame_id for o in self._outputs)
         self.input_ids = self.mapper.frame_ids
+        self._lengths = {m.frame_id: int(m.length) for m in vehicle_db.messages
+                         if m.frame_id in self.input_ids}
         # The yaw-rate message paces the step phase (see `receive`).
         self._phase_id = vehicle_db.get_message_by_name(config.inputs.yaw_rate.message).frame_id
         self.phase_lock = True
 
+        # --- input plausibility (all allocated here; the per-frame path allocates nothing)
+        ch = self.checks = checks or InputChecks()
+        g = params.guards
+        self._lo = (-g.r_in_max, -g.ay_max, -g.vx_max, -g.delta_max)
+        self._hi = (g.r_in_max, g.ay_max, g.vx_max, g.delta_max)
+        self._jump = tuple(j / JUMP_DT for j in ch.jump)  # largest rate of change, unit/s
+        self._good = [math.nan] * N_INPUTS  # last accepted value per input
+        self._good_t = [-math.inf] * N_INPUTS  # its time
+        self._spike_run = [0] * N_INPUTS
+        self._const_val = [math.nan] * N_INPUTS  # value held since _const_since
+        self._const_since = [math.inf] * N_INPUTS
+        self._ref_lo = [math.inf] * N_INPUTS  # range of the reference input since then
+        self._lp = [math.nan] * N_INPUTS  # low-passed accepted value per input (stuck_ref_tau)
+        self._ref_hi = [-math.inf] * N_INPUTS
+        self._refd_by = tuple(tuple(j for j in range(N_INPUTS) if ch.stuck_ref[j] == i)
+                              for i in range(N_INPUTS))
+        self._stuck_inputs = tuple(i for i in range(N_INPUTS)
+                                   if ch.stuck_ref[i] >= 0 and math.isfinite(ch.stuck_s[i]))
+        self._stuck_mask = 0  # InputHealth FAULT bits of inputs stuck now
+        self._fault_until = [-math.inf] * N_INPUTS  # FAULT bit i held up to this time
+        self._last_rx = -math.inf  # time of the last frame taken
+        self._last_reason = 0  # REJECT_REASON code since the last status frame
+        self._good_since = math.inf  # since when every input is healthy (inf: not now)
+        self._reset_until = -math.inf  # RESET shown in the status frame up to this time
+        self._pending_reset = False  # reset the estimator at this step (stuck input found)
+        # Last good learned stiffness (both valid, finite): what a reset returns to.
+        self.last_good: Learned | None = None
+        self._gcf = self._gcr = self._gvf = self._gvr = math.nan
+
     # --- frames in -------------------------------------------------------------------------
 
     def receive(self, frame_id: int, data: bytes | bytearray, t: float) -> None:
-        """Take one frame received at time t (s, the same clock as `advance`)."""
+        """Take one frame received at time t (s, the same clock as `advance`). Never raises.
+
+        Rejected (counted in `Counters.rejected_by`, shown in the status frame): canest's own
+        output IDs sent by someone else (spoofed), a time earlier than the last frame's, the
+        mapper's length and E2E checks, a value outside the guards (out_of_range, non_finite).
+        """
+        if frame_id in self.output_ids:
+            self._reject("spoofed")  # someone else sends our IDs (ours are not looped back)
+            return
+        if frame_id not in self.input_ids:
+            return
+        c = self.counters
+        c.frames_rx += 1
+        if t < self._last_rx:
+            if t < self._last_rx - TIME_TOLERANCE_S:
+                self._reject("time_backwards")
+                return
+            t = self._last_rx  # clock jitter of two time sources, not time going back
+        self._last_rx = t
         mapper = self.mapper
         before = mapper.rejected
-        mapper.feed(frame_id, data, t)
+        updated = mapper.feed(frame_id, data, t)
+        if mapper.rejected != before:
+            if len(data) != self._lengths.get(frame_id, len(data)):
+                self._reject("dlc")
+            else:
+                self._reject(_E2E_REASON.get(mapper.e2e_status(frame_id), "other"))
+            return
+        if updated:
+            self._check_samples(updated, t)
+        if frame_id == self._phase_id and self.phase_lock and self._next_step is not None:
+            # Phase lock: the steps keep their fixed rate dt on the monotonic clock, but
+            # their phase is trimmed slowly so that a step comes PHASE_LAG_S after the
+            # inputs arrive: each sample is used once, with the least latency.
+            dt = self.dt
+            err = (self._next_step - t - PHASE_LAG_S + 0.5 * dt) % dt - 0.5 * dt
+            self._next_step -= PHASE_GAIN * err
+
+    def _reject(self, reason: str) -> None:
         c = self.counters
-        if frame_id in mapper.frame_ids:
-            c.frames_rx += 1
-            if mapper.rejected != before:
-                c.frames_rejected += 1
-            elif frame_id == self._phase_id and self.phase_lock and self._next_step is not None:
-                # Phase lock: the steps keep their fixed rate dt on the monotonic clock, but
-                # their phase is trimmed slowly so that a step comes PHASE_LAG_S after the
-                # inputs arrive: each sample is used once, with the least latency.
-                dt = self.dt
-                err = (self._next_step - t - PHASE_LAG_S + 0.5 * dt) % dt - 0.5 * dt
-                self._next_step -= PHASE_GAIN * err
+        c.frames_rejected += 1
+        c.rejected_by[reason] += 1
+        self._last_reason = REJECT_CODES[reason]
+
+    def _check_samples(self, updated: int, t: float) -> None:
+        """Range, spike and stuck bookkeeping of the samples a frame just updated."""
+        mapper = self.mapper
+        values = mapper.values
+        stamps = mapper.stamps
+        good = self._good
+        good_t = self._good_t
+        rejected = ""
+        for i in range(N_INPUTS):
+            if not updated & (1 << i):
+                continue
+            v = values[i]
+            if not self._lo[i] <= v <= self._hi[i]:  # NaN fails too
+                values[i] = good[i]
+                stamps[i] = good_t[i]
+                rejected = rejected or ("out_of_range" if math.isfinite(v) else "non_finite")
+                continue
+            age = t - good_t[i]
+            # |x_k − x_good| > jump · max(Δt, 10 ms): no car moves (or measures) that fast
+            if age <= mapper.timeouts[i] and abs(v - good[i]) > self._jump[i] * max(age, JUMP_DT):
+                self.counters.spikes[i] += 1
+                self._fault_until[i] = t + self.checks.fault_hold_s
+                self._spike_run[i] += 1
+                if self._spike_run[i] < self.checks.spike_accept:
+                    values[i] = good[i]
+                    stamps[i] = good_t[i]
+                    continue
+            self._spike_run[i] = 0
+            lp = self._lp[i]
+            a = min(1.0, age / self.checks.stuck_ref_tau)  # age is inf for the first sample
+            lp = v if lp != lp else lp + a * (v - lp)  # lp != lp: NaN, no sample yet
+            self._lp[i] = lp
+            good[i] = v
+            good_t[i] = t
+            # stuck bookkeeping: when the value changes, restart the reference's range
+            if v != self._const_val[i]:
+                self._const_val[i] = v
+                self._const_since[i] = t
+                ref = self.checks.stuck_ref[i]
+                if ref >= 0:
+                    self._ref_lo[i] = self._ref_hi[i] = self._lp[ref]
+            for j in self._refd_by[i]:
+                if lp < self._ref_lo[j]:
+                    self._ref_lo[j] = lp
+                if lp > self._ref_hi[j]:
+                    self._ref_hi[j] = lp
+        if rejected:
+            self._reject(rejected)
 
     # --- steps and frames out --------------------------------------------------------------
 
@@ -158,26 +340,117 @@ class Service:
     def next_step(self) -> float | None:
         return self._next_step
 
+    def _input_faults(self, t: float) -> int:
+        """FAULT bits of the service's own checks (stuck now, or a spike/stuck held)."""
+        ch = self.checks
+        stuck = 0
+        for i in self._stuck_inputs:
+            if (t - self._const_since[i] >= ch.stuck_s[i]
+                    and self._ref_hi[i] - self._ref_lo[i] > ch.stuck_move[i]):
+                stuck |= 16 << i
+                self._fault_until[i] = t + ch.fault_hold_s
+        new = stuck & ~self._stuck_mask
+        if new:
+            for i in range(N_INPUTS):
+                if new & (16 << i):
+                    self.counters.stuck[i] += 1
+            # Found only after stuck_s: learning ran on the frozen value meanwhile.
+            self._pending_reset = True
+        self._stuck_mask = stuck
+        faults = 0
+        fu = self._fault_until
+        for i in range(N_INPUTS):
+            if t < fu[i]:
+                faults |= 16 << i
+        return faults
+
     def _step(self, t: float) -> None:
         mapper = self.mapper
-        health = mapper.health(t)
+        health = mapper.health(t) | self._input_faults(t)
         est = self.estimator
         est.frozen = health != 0
         v = mapper.values
         c = self.counters
-        if health & 0x0F:
-            # A stale input: integrating the model with a held, old sample would be worse than
-            # holding the estimate; learning is frozen and v_y, r are reported invalid.
+        if self._pending_reset:
+            # The stiffness learned while the input was stuck (before it could be detected)
+            # is not trusted: back to the last good learned values. The states are held
+            # until the input moves, then resume as after a stale input.
+            self._pending_reset = False
+            good = self.good_learned()
+            if good is not None:
+                est.restore(good)
+            self.counters.estimator_resets += 1
+            log.info("an input is stuck: learned stiffness back to the last good values")
+            word = est.status | st.RESET | st.FROZEN
+        elif self._stuck_mask:
+            # A stuck input: the estimator is told so by non-finite inputs, its guard holds
+            # the step and it resumes from fresh states once the input moves again (what it
+            # integrated from the frozen value before the detection is not kept).
+            word = (est.step(t, _NAN, _NAN, _NAN, _NAN) & ~st.INPUT_INVALID) | st.FROZEN
+        elif health & STALE_BITS:
+            # A stale input: integrating the model with a held, old sample would be worse
+            # than holding the estimate; learning is frozen and v_y, r reported invalid. The
+            # estimator is not stepped: after a short gap it carries on where it was.
             word = est.status | st.FROZEN
         else:
             t0 = time.perf_counter()
             word = est.step(t, v[0], v[1], v[2], v[3])
             c.step_s += time.perf_counter() - t0
             c.steps += 1
+            # Guard: any non-finite output is a divergence the estimator did not catch.
+            if not (est.vy - est.vy == 0.0 and est.r - est.r == 0.0 and est.cf - est.cf == 0.0
+                    and est.cr - est.cr == 0.0 and est.var_cf - est.var_cf == 0.0
+                    and est.var_cr - est.var_cr == 0.0):
+                word = self._reset_estimator("estimator output not finite")
+            elif word & (st.CF_VALID | st.CR_VALID) == st.CF_VALID | st.CR_VALID \
+                    and not word & st.RESET:
+                self._gcf = est.cf
+                self._gcr = est.cr
+                self._gvf = est.var_cf
+                self._gvr = est.var_cr
+        if word & st.RESET:
+            self._reset_until = t + self.checks.reset_hold_s
+        elif t < self._reset_until:
+            word |= st.RESET
+        # Valid bits with hysteresis: v_y, r valid only after recover_s of healthy inputs.
         if health & STATE_INVALID_ON:
+            self._good_since = math.inf
             word &= ~(st.VY_VALID | st.R_VALID)
+        else:
+            if self._good_since == math.inf:
+                self._good_since = t
+            if t - self._good_since < self.checks.recover_s - 1e-9:
+                word &= ~(st.VY_VALID | st.R_VALID)
+        if health != self.health and log.isEnabledFor(logging.DEBUG):
+            log.debug("t %.3f: input health %s -> %s", t, InputHealth(self.health).name,
+                      InputHealth(health).name)
         self.health = health
         self.status = word
+
+    def good_learned(self) -> Learned | None:
+        """The last learned stiffness that was valid and finite (what a reset returns to)."""
+        if self._gcf - self._gcf != 0.0:  # NaN: none yet
+            return self.last_good
+        return Learned(self._gcf, self._gcr, self._gvf, self._gvr)
+
+    def restore(self, learned: Learned) -> None:
+        """Start from persisted learned stiffness (already checked by `canest.persist`)."""
+        self.estimator.restore(learned)
+        self.last_good = learned
+
+    def _reset_estimator(self, why: str) -> int:
+        """Back to the initial state, then the last good learned stiffness (RESET)."""
+        est = self.estimator
+        self.counters.estimator_resets += 1
+        n = self.counters.estimator_resets
+        if n == 1 or n % 100 == 0:
+            log.warning("%s: estimator reset to the last good learned stiffness (%d resets so "
+                        "far)", why, n)
+        est.reset()
+        good = self.good_learned()
+        if good is not None:
+            est.restore(good)
+        return st.RESET
 
     def _send_due(self, t: float, send: SendFn) -> None:
         c = self.counters
@@ -207,7 +480,7 @@ class Service:
 
     def _status_filler(self, codec: MessageCodec) -> Callable[[list[float]], None]:
         """Build, once, the filler of the status frame from its DBC signal names."""
-        status_, health_, estimator_, rejected_, nis_ = range(5)
+        status_, health_, estimator_, rejected_, nis_, reason_ = range(6)
         plan: list[tuple[int, int]] = []  # (what, bit) per signal, in the frame's order
         for name in codec.signal_names:
             if name in Status.__members__:
@@ -220,6 +493,8 @@ class Service:
                 plan.append((rejected_, 0))
             elif name == "NIS_AY":
                 plan.append((nis_, 0))
+            elif name == "REJECT_REASON":
+                plan.append((reason_, 0))
             else:
                 raise DbcError(f"message {codec.name}: canest has no value for signal {name!r}")
         steps = tuple(plan)
@@ -235,8 +510,12 @@ class Service:
                     out[i] = float(self.estimator_id)
                 elif what == rejected_:
                     out[i] = float(min(self.counters.frames_rejected, 65535))
+                elif what == reason_:
+                    out[i] = float(self._last_reason)
                 else:
-                    out[i] = self.estimator.nis_ay
+                    nis = self.estimator.nis_ay
+                    out[i] = nis if nis - nis == 0.0 else 0.0
+            self._last_reason = 0  # REJECT_REASON: since the previous status frame
 
         return fill
 
@@ -254,19 +533,30 @@ def _enum_value(codec: MessageCodec, signal_name: str, choice: str) -> int:
 
 
 class BusSender:
-    """`send` for a python-can bus: never raises; counts failures and logs once per episode."""
+    """`send` for a python-can bus: never raises; counts failures and logs once per episode.
 
-    def __init__(self, bus: can.BusABC, counters: Counters) -> None:
+    `bus` may be None (the interface is being reopened): every frame counts as failed. `gone`
+    is set when a send says the interface no longer exists (ENODEV, ENXIO): reopen it.
+    """
+
+    def __init__(self, bus: can.BusABC | None, counters: Counters) -> None:
         self.bus = bus
         self.counters = counters
+        self.gone = False
         self._failing = False
 
     def __call__(self, frame_id: int, data: bytes) -> None:
+        bus = self.bus
+        if bus is None:
+            self.counters.tx_errors += 1
+            return
         msg = can.Message(arbitration_id=frame_id, data=data, is_extended_id=False)
         try:
-            self.bus.send(msg, timeout=0.0)
+            bus.send(msg, timeout=0.0)
         except (can.CanError, OSError) as err:
             self.counters.tx_errors += 1
+            if _errno(err) in GONE_ERRNOS:
+                self.gone = True
             if not self._failing:
                 self._failing = True
                 log.warning("send failed (%s); counting further failures silently", err)
@@ -274,6 +564,26 @@ class BusSender:
         if self._failing:
             self._failing = False
             log.info("sending works again after %d failed frames", self.counters.tx_errors)
+
+
+GONE_ERRNOS = frozenset({errno.ENODEV, errno.ENXIO, errno.EBADF})
+"""errno values meaning the socket's interface is gone (or the socket closed): reopen it."""
+REOPEN_AFTER_S = 1.0
+"""Receive failing for this long (any error) makes the loop close and reopen the bus."""
+BACKOFF_S = (0.1, 0.2, 0.5, 1.0, 2.0)
+"""Waits between attempts to reopen the bus (the last one repeats)."""
+DRAIN_LIMIT = 256
+"""Frames taken from the socket at most before the loop looks at its step schedule again."""
+CAN_ERR_BUSOFF = 0x40
+"""SocketCAN error class bit (in the error frame's ID): the controller went bus-off."""
+
+
+def _errno(err: BaseException) -> int | None:
+    """The OS error number behind a python-can or OS error (python-can puts it in error_code)."""
+    code = getattr(err, "errno", None) or getattr(err, "error_code", None)
+    if code is None and err.__cause__ is not None:
+        code = getattr(err.__cause__, "errno", None)
+    return code if isinstance(code, int) else None
 
 
 RECEIVE_BUFFER = 8 << 20
@@ -317,20 +627,95 @@ def kernel_filters(ids: frozenset[int]) -> list[CanFilter]:
     return [{"can_id": i, "can_mask": 0x7FF, "extended": False} for i in sorted(ids)]
 
 
-def run_live(service: Service, bus: can.BusABC, stop: threading.Event,
-             clock: Callable[[], float] = time.monotonic, duration: float | None = None) -> None:
-    """Receive frames and step at the fixed rate until `stop` is set (or `duration` s pass)."""
+def _prepare(service: Service, bus: can.BusABC) -> None:
     bus.set_filters(kernel_filters(service.input_ids | service.output_ids))
     granted = enlarge_receive_buffer(bus)
     if granted:
         log.debug("socket receive buffer: %d bytes", granted)
-    send = BusSender(bus, service.counters)
+
+
+def run_live(service: Service, bus: can.BusABC, stop: threading.Event,
+             clock: Callable[[], float] = time.monotonic, duration: float | None = None,
+             reopen: Callable[[], can.BusABC] | None = None,
+             on_tick: Callable[[float], None] | None = None,
+             kernel_time: bool = True,
+             wall: Callable[[], float] = time.time) -> can.BusABC | None:
+    """Receive frames and step at the fixed rate until `stop` is set (or `duration` s pass).
+
+    Never raises on bus trouble: a failing receive is counted (`rx_errors`) and logged once per
+    episode; the steps go on (the inputs go stale, the status frames say so). With `reopen` (a
+    function opening the bus again), a bus whose interface vanished, or whose receive fails for
+    REOPEN_AFTER_S, is shut down and reopened with the BACKOFF_S waits, then the loop resumes.
+    `on_tick(now)` is called after every step batch (e.g. to save the learned state). With
+    `kernel_time`, a frame's time is its receive time stamp (`Message.timestamp`, on `wall`'s
+    clock) mapped onto `clock`, if it is within RESYNC_S before now; else the time it is read.
+    Returns the bus in use at the end (it may not be the one passed in), or None.
+    """
+    c = service.counters
+    _prepare(service, bus)
+    current: can.BusABC | None = bus
+    send = BusSender(bus, c)
     receive = service.receive
-    own = service.output_ids
     start = clock()
     service.advance(start, send)
     end = math.inf if duration is None else start + duration
-    spoofed = 0
+    failing_since = math.inf  # receive failing since (inf: it works)
+    retry_at = 0.0
+    attempt = 0
+
+    last_rx = -math.inf  # time given to the last frame read
+
+    def pump(timeout: float, deadline: float) -> None:
+        """Wait up to `timeout` for a frame, then take what the socket holds, until `deadline`
+        or DRAIN_LIMIT frames. (One frame per loop turn would fall behind on a slow machine.)"""
+        nonlocal failing_since, last_rx
+        assert current is not None
+        for _ in range(DRAIN_LIMIT):
+            try:
+                msg = current.recv(timeout=timeout)
+            except (can.CanError, OSError, ValueError) as err:
+                c.rx_errors += 1
+                if _errno(err) in GONE_ERRNOS:
+                    send.gone = True
+                if failing_since == math.inf:
+                    failing_since = clock()
+                    log.warning("receive failed (%s); counting further failures silently", err)
+                stop.wait(min(0.01, max(0.0, deadline - clock())))  # no busy loop when dead
+                return
+            if failing_since != math.inf:
+                log.info("receiving works again after %d failed receives", c.rx_errors)
+                failing_since = math.inf
+            if msg is None:
+                return
+            now_rx = clock()
+            t_rx = now_rx
+            if kernel_time:
+                # The kernel's receive time stamp (SO_TIMESTAMPNS, wall clock) on the monotonic
+                # clock: a frame that waited in the socket keeps its arrival time. Never later
+                # than now, never before the previous frame (the two clocks jitter).
+                t_k = msg.timestamp + (now_rx - wall())
+                if t_k >= now_rx - RESYNC_S:
+                    t_rx = max(min(t_k, now_rx), last_rx)
+            last_rx = t_rx
+            if msg.is_error_frame:
+                c.error_frames += 1
+                if msg.arbitration_id & CAN_ERR_BUSOFF:
+                    c.bus_off += 1
+                    if c.bus_off == 1:
+                        log.warning("the CAN controller reports bus-off (error frame %#x)",
+                                    msg.arbitration_id)
+            else:
+                # Steps due before the frame arrived run first, with the samples of their
+                # time: after a stall the backlog and the late steps interleave as they
+                # would have, instead of late steps all using the newest sample.
+                due = service.next_step
+                if due is not None and t_rx >= due:
+                    service.advance(t_rx, send)
+                receive(msg.arbitration_id, msg.data, t_rx)
+            if now_rx >= deadline:
+                return
+            timeout = 0.0
+
     while not stop.is_set():
         now = clock()
         if now >= end:
@@ -338,18 +723,52 @@ def run_live(service: Service, bus: can.BusABC, stop: threading.Event,
         nxt = service.next_step
         assert nxt is not None
         if now >= nxt:
+            # Frames that arrived before this step first: a loop that is late (a loaded
+            # machine) must not starve the inputs by stepping back to back.
+            if current is not None:
+                pump(0.0, math.inf)
+            now = clock()
             service.advance(now, send)
+            if on_tick is not None:
+                on_tick(now)
             continue
-        try:
-            msg = bus.recv(timeout=min(nxt - now, 0.1))
-        except (can.CanError, OSError) as err:
-            log.warning("receive failed: %s", err)
-            stop.wait(0.1)
+        if current is not None and reopen is not None and (
+                send.gone or now - failing_since > REOPEN_AFTER_S):
+            log.warning("closing the bus to reopen it (%s)",
+                        "interface gone" if send.gone else "receive failing")
+            _shutdown(current)
+            current = send.bus = None
+            retry_at = now
+            attempt = 0
+        if current is None:
+            if now < retry_at:
+                stop.wait(min(nxt, retry_at) - now)
+                continue
+            assert reopen is not None
+            try:
+                current = reopen()
+                _prepare(service, current)
+            except (can.CanError, OSError, ValueError) as err:
+                if current is not None:
+                    _shutdown(current)
+                    current = None
+                if attempt == 0:
+                    log.warning("cannot reopen the bus (%s); retrying with back-off", err)
+                retry_at = now + BACKOFF_S[min(attempt, len(BACKOFF_S) - 1)]
+                attempt += 1
+                continue
+            c.bus_reopens += 1
+            send.bus = current
+            send.gone = False
+            failing_since = math.inf
+            log.info("bus reopened after %d attempts", attempt + 1)
             continue
-        if msg is None or msg.is_error_frame:
-            continue
-        if msg.arbitration_id in own:
-            spoofed += 1  # someone else sends our IDs (ours are not looped back to us)
-            service.counters.rejected_by["spoofed"] = spoofed
-            continue
-        receive(msg.arbitration_id, msg.data, clock())
+        pump(min(nxt - now, 0.1), nxt)
+    return current
+
+
+def _shutdown(bus: can.BusABC) -> None:
+    try:
+        bus.shutdown()
+    except (can.CanError, OSError) as err:
+        log.debug("bus shutdown failed: %s", err)

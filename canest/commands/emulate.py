@@ -3,12 +3,17 @@
 from __future__ import annotations
 
 import argparse
+import json
 import logging
+import math
 import threading
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from canest.commands._bus import add_bus_arguments, add_sim_arguments, bus_kwargs, load, sim_params
 from canest.sim.scenarios import scenario_names
+
+if TYPE_CHECKING:
+    from canest.faults import FaultSpec
 
 log = logging.getLogger("canest.emulate")
 
@@ -29,7 +34,61 @@ def register(subparsers: Any) -> None:
                    help="stop after S simulated seconds (default: the scenario's duration)")
     p.add_argument("--no-truth", action="store_true", help="do not send the truth frames")
     add_sim_arguments(p)
+    add_fault_arguments(p)
     p.set_defaults(func=run)
+
+
+def add_fault_arguments(p: argparse.ArgumentParser) -> None:
+    from canest.frames.mapping import INPUTS
+
+    names = ", ".join(INPUTS)
+    g = p.add_argument_group(
+        "fault injection (canest.faults; input frames only, inside --fault-window)")
+    g.add_argument("--drop", type=float, default=0.0, metavar="RATE",
+                   help="drop each input frame with probability RATE")
+    g.add_argument("--delay", type=float, default=0.0, metavar="S",
+                   help="send the input frames S seconds late")
+    g.add_argument("--spike", default=None, metavar="INPUT[:RATE]",
+                   help=f"add a spike to INPUT ({names}) with probability RATE per frame "
+                        "(default 0.02)")
+    g.add_argument("--stuck", default=None, metavar="INPUT",
+                   help="freeze INPUT at its value at the window start")
+    g.add_argument("--fault-bias", default=None, metavar="INPUT:VALUE",
+                   help="add VALUE (the DBC signal's unit, e.g. deg/s) to INPUT (--bias is "
+                        "the simulator's constant sensor bias)")
+    g.add_argument("--bad-crc", type=float, default=0.0, metavar="RATE",
+                   help="corrupt the CRC of each input frame with probability RATE")
+    g.add_argument("--bad-counter", type=float, default=0.0, metavar="RATE",
+                   help="repeat or skip the alive counter with probability RATE")
+    g.add_argument("--burst", type=float, default=0.0, metavar="RATE",
+                   help="also send RATE random frames per second (random ID, DLC 0-8)")
+    g.add_argument("--fault-window", default=None, metavar="T0:T1",
+                   help="faults only from T0 to T1 s of scenario time (default: always)")
+    g.add_argument("--fault-seed", type=int, default=None, metavar="N",
+                   help="seed of the fault generator (default: --seed)")
+
+
+def fault_spec(args: argparse.Namespace) -> FaultSpec:
+    """The `FaultSpec` of the command line (ValueError with the option's name if bad)."""
+    from canest.faults import (
+        DEFAULT_SPIKE_RATE,
+        FaultSpec,
+        parse_bias,
+        parse_input_rate,
+        parse_window,
+    )
+
+    spike, spike_rate = (None, DEFAULT_SPIKE_RATE)
+    if args.spike is not None:
+        spike, spike_rate = parse_input_rate(args.spike, DEFAULT_SPIKE_RATE)
+    return FaultSpec(
+        drop=args.drop, delay=args.delay, spike=spike, spike_rate=spike_rate, stuck=args.stuck,
+        bias=None if args.fault_bias is None else parse_bias(args.fault_bias),
+        bad_crc=args.bad_crc,
+        bad_counter=args.bad_counter, burst=args.burst,
+        window=(0.0, math.inf) if args.fault_window is None else parse_window(args.fault_window),
+        seed=args.seed if args.fault_seed is None else args.fault_seed,
+    )
 
 
 def run(args: argparse.Namespace) -> int:
@@ -37,16 +96,19 @@ def run(args: argparse.Namespace) -> int:
 
     from canest.emulator import Emulator, default_speed, run_emulator
     from canest.errors import BusError
+    from canest.faults import FaultInjector
     from canest.frames.codec import Codec, load_dbc
     from canest.service import install_stop_signals
     from canest.sim.scenarios import get_scenario
 
     speed = default_speed(args.speed)
+    spec = fault_spec(args)
     config = load(args)
     params = sim_params(config, args.noise, args.bias)
     scenario = get_scenario(args.scenario, params.vehicle)
-    emu = Emulator(Codec(load_dbc(config.dbc.path)), scenario, params, args.seed,
-                   truth=not args.no_truth)
+    codec = Codec(load_dbc(config.dbc.path))
+    emu = Emulator(codec, scenario, params, args.seed, truth=not args.no_truth)
+    faults = FaultInjector(codec, spec) if spec.active else None
     if args.duration is not None:
         emu.car.n = min(emu.car.n, max(1, round(args.duration / emu.dt)))
     kw = bus_kwargs(args, config)
@@ -58,9 +120,13 @@ def run(args: argparse.Namespace) -> int:
         raise BusError(f"cannot open the bus {kw}: {err}") from err
     log.info("emulating %s (%g s) at %gx on %s %s", scenario.name, emu.duration, speed,
              kw["interface"], kw["channel"])
+    if faults is not None:
+        log.info("injecting faults: %s", spec)
     try:
-        failed = run_emulator(emu, bus, stop, speed)
+        failed = run_emulator(emu, bus, stop, speed, faults=faults)
     finally:
         bus.shutdown()
     log.info("sent %d frames, %d failed", emu.frames_tx - failed, failed)
+    if faults is not None:
+        log.info("faults injected: %s", json.dumps(faults.injected.counts))
     return 0

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import logging
+import math
 import threading
 from typing import Any
 
@@ -31,10 +32,16 @@ def run(args: argparse.Namespace) -> int:
     import can
 
     from canest.errors import BusError
+    from canest.persist import StateStore
     from canest.service import Service, install_stop_signals, run_live
 
     config = load(args)
     service = Service(config)
+    store = StateStore(config) if config.state.path is not None else None
+    if store is not None:
+        learned = store.load()
+        if learned is not None:
+            service.restore(learned)
     kw = bus_kwargs(args, config)
     stop = threading.Event()
     install_stop_signals(stop)
@@ -46,11 +53,41 @@ def run(args: argparse.Namespace) -> int:
              service.dt, kw["interface"], kw["channel"],
              ", ".join(f"{i:#x}" for i in sorted(service.input_ids)),
              ", ".join(f"{i:#x}" for i in sorted(service.output_ids)))
-    try:
-        run_live(service, bus, stop, duration=args.duration)
-    finally:
-        bus.shutdown()
     c = service.counters
-    log.info("stopped: %d steps, %d frames received, %d rejected, %d sent, %d send errors",
-             c.steps, c.frames_rx, c.frames_rejected, c.frames_tx, c.tx_errors)
+
+    def save(now: float | None = None) -> None:
+        assert store is not None
+        store.save(service.good_learned(), now)
+        c.state_saves, c.state_save_errors = store.saves, store.errors
+
+    def on_tick(now: float) -> None:
+        assert store is not None
+        if store.next_save == math.inf:
+            store.start(now)
+        elif store.due(now):
+            save(now)
+
+    def reopen() -> can.BusABC:
+        return can.Bus(**kw)
+
+    last: can.BusABC | None = bus
+    try:
+        last = run_live(service, bus, stop, duration=args.duration, reopen=reopen,
+                        on_tick=on_tick if store is not None else None)
+    finally:
+        if last is not None:
+            last.shutdown()  # (a bus the loop replaced was shut down by the loop)
+        if store is not None:
+            save()  # on SIGTERM/SIGINT (stop set) and at the end of --duration
+    log.info("stopped: %d steps, %d frames received, %d rejected, %d sent, %d send errors, "
+             "%d overruns", c.steps, c.frames_rx, c.frames_rejected, c.frames_tx, c.tx_errors,
+             c.overruns)
+    rejected = {k: v for k, v in c.rejected_by.items() if v}
+    if rejected or any(c.spikes) or any(c.stuck) or c.estimator_resets or c.rx_errors:
+        log.info("faults: rejected %s, spikes %s, stuck %s, estimator resets %d, receive errors "
+                 "%d, error frames %d, bus reopens %d", rejected, c.spikes, c.stuck,
+                 c.estimator_resets, c.rx_errors, c.error_frames, c.bus_reopens)
+    if store is not None:
+        log.info("learned state saved %d times to %s (%d failures)", store.saves, store.path,
+                 store.errors)
     return 0

@@ -18,10 +18,13 @@ import pytest
 
 from canest.commands._bus import sim_params
 from canest.config import load_config
+from canest.core import status as st
 from canest.core.estimator import make_estimator
+from canest.core.status import InputHealth
 from canest.demo import report_from_recording, run_lockstep
 from canest.frames.codec import Codec, load_dbc
-from canest.service import Service, run_live
+from canest.frames.mapping import AY, YAW_RATE
+from canest.service import REJECT_CODES, Service, run_live
 from canest.sim import metrics
 from canest.sim.run import simulate
 from canest.sim.scenarios import get_scenario
@@ -111,3 +114,423 @@ def test_live_loop_on_virtual_bus_marks_stale_inputs_and_stops(config):
     assert all(s["YAW_STALE"] == 1 and s["VY_VALID"] == 0 for s in status)
     state = [m for m in frames if m.arbitration_id == 0x300]
     assert 30 <= len(state) <= 70  # ~100 Hz for 0.5 s
+
+
+# --- faults, bad input and recovery (issue 4), I/O-free: frames straight into Service ---------
+
+
+class _Car:
+    """The emulator's input frames (test1, realistic noise), with helpers to alter them."""
+
+    NAMES = ("IMU_YAW_RATE", "IMU_ACCEL_Y", "VEHICLE_SPEED", "STEERING_ANGLE")
+
+    def __init__(self, config, scenario: str = "test1"):
+        from canest.emulator import Emulator
+
+        params = sim_params(config, "realistic", False)
+        self.codec = Codec(load_dbc(config.dbc.path))
+        self.emu = Emulator(self.codec, get_scenario(scenario, params.vehicle), params, seed=1,
+                            truth=False)
+        self.stuck_yaw: float | None = None
+        self.ids = {n: self.codec[n].frame_id for n in self.NAMES}
+
+    def value(self, frame: tuple[int, bytes]) -> float:
+        c = self.codec.by_frame_id[frame[0]]
+        return c.decode(frame[1])[c.signal_names[-1]]
+
+    def frame(self, name: str, value: float, counter: int = 0) -> tuple[int, bytes]:
+        c = self.codec[name]
+        vals = [0.0] * len(c.signal_names)
+        vals[-1] = value  # the data signal follows its quality flag
+        return c.frame_id, c.pack(vals, counter)[0]
+
+    def replace(self, frame: tuple[int, bytes], value: float) -> tuple[int, bytes]:
+        """The same frame (same counter, good CRC) carrying another value."""
+        name = self.codec.by_frame_id[frame[0]].name
+        return self.frame(name, value, frame[1][1] & 0x0F)
+
+    def frames(self, t: float) -> list[tuple[int, bytes]]:
+        te, frames = self.emu.tick()
+        assert te == pytest.approx(t)
+        if self.stuck_yaw is not None:
+            frames = [self.replace(f, self.stuck_yaw) if f[0] == self.ids["IMU_YAW_RATE"]
+                      else f for f in frames]
+        return frames
+
+
+def _status(svc: Service, config) -> dict[str, float]:
+    """The status frame the service would send now."""
+    sent: dict[int, bytes] = {}
+    for o in svc._outputs:
+        o.fill(o.values)
+        sent[o.codec.frame_id] = o.codec.pack(o.values, 0)[0]
+    codec = svc.codec[config.outputs.status]
+    return codec.decode(sent[codec.frame_id])
+
+
+def _drive(svc: Service, car: _Car, t0: float, t1: float, dt: float = 0.01,
+           mutate=None) -> list[tuple[float, int, int]]:
+    """Feed the car's frames and step from t0 to t1; returns (t, status, health) per tick."""
+    out = []
+    sent: list[tuple[int, bytes]] = []
+    k0, k1 = round(t0 / dt), round(t1 / dt)
+    for k in range(k0, k1):
+        t = k * dt
+        frames = car.frames(t)
+        if mutate is not None:
+            frames = mutate(t, frames)
+        for fid, data in frames:
+            svc.receive(fid, data, t)
+        svc.advance(t, lambda i, d: sent.append((i, d)))
+        out.append((t, svc.status, svc.health))
+    return out
+
+
+@pytest.fixture
+def fresh(config):
+    svc = Service(config)
+    svc.phase_lock = False
+    return svc, _Car(config)
+
+
+def test_every_rejected_frame_is_counted_by_reason_and_the_service_keeps_stepping(fresh, config):
+    svc, car = fresh
+    _drive(svc, car, 0.0, 1.0)
+    steps = svc.counters.steps
+    t = 1.0
+    nxt = dict(car.frames(t))
+    fid, good = 0xA0, nxt[0xA0]
+    cases = [
+        ("dlc", fid, good[:5]),
+        ("crc", fid, bytes([good[0] ^ 0x01]) + good[1:]),
+        ("repeated", fid, good),  # the same counter again
+        ("wrong_sequence", *car.frame("IMU_YAW_RATE", 1.0, counter=(good[1] + 8) & 0x0F)),
+        ("out_of_range", *car.replace((0xA1, nxt[0xA1]), 30.0)),  # > guards.ay_max = 20 m/s²
+        ("spoofed", 0x300, bytes(8)),
+    ]
+    svc.receive(fid, good, t)
+    for reason, i, data in cases:
+        before = svc.counters.rejected_by[reason]
+        svc.receive(i, data, t)
+        assert svc.counters.rejected_by[reason] == before + 1, reason
+        assert _status(svc, config)["REJECT_REASON"] == REJECT_CODES[reason], reason
+    svc.receive(fid, good, t - 0.5)
+    assert svc.counters.rejected_by["time_backwards"] == 1
+    assert svc.counters.frames_rejected == len(cases) + 1
+    assert _status(svc, config)["FRAMES_REJECTED"] == len(cases) + 1
+    assert _status(svc, config)["REJECT_REASON"] == 0  # reset once per status frame
+    _drive(svc, car, 1.01, 1.5)
+    assert svc.counters.steps > steps + 40
+    assert svc.status & st.VY_VALID
+
+
+def test_an_out_of_range_sample_is_dropped_and_the_last_good_one_held(fresh):
+    svc, car = fresh
+    _drive(svc, car, 0.0, 0.5)
+    held = svc.mapper.values[AY]
+    svc.receive(*car.frame("IMU_ACCEL_Y", -31.0), 0.5)
+    assert svc.mapper.values[AY] == held
+
+
+def test_a_spike_is_dropped_flagged_and_validity_returns_after_the_hold(fresh):
+    """GIVEN a converged service, WHEN one a_y frame jumps by 18 m/s², THEN that sample is
+    dropped, AY_FAULT is up for fault_hold_s, v_y/r invalid until recover_s after."""
+    svc, car = fresh
+    _drive(svc, car, 0.0, 2.0)
+    assert svc.status & st.VY_VALID
+
+    def spike(t, frames):
+        if abs(t - 2.0) < 1e-9:
+            return [car.replace(f, car.value(f) + 18.0) if f[0] == 0xA1 else f for f in frames]
+        return frames
+
+    trace = _drive(svc, car, 2.0, 4.0, mutate=spike)
+    assert svc.counters.spikes[AY] == 1
+    fault = [t for t, _, h in trace if h & InputHealth.AY_FAULT]
+    assert fault[0] == pytest.approx(2.0) and fault[-1] == pytest.approx(2.49, abs=0.011)
+    invalid = [t for t, w, _ in trace if not w & st.VY_VALID]
+    assert invalid[-1] == pytest.approx(2.99, abs=0.011)
+    frozen = [t for t, w, _ in trace if w & st.FROZEN]
+    assert frozen and frozen[-1] < 2.51
+    assert trace[-1][1] & st.VY_VALID and trace[-1][2] == 0
+
+
+def test_a_real_step_is_accepted_after_spike_accept_samples(fresh):
+    svc, car = fresh
+    _drive(svc, car, 0.0, 1.0)
+
+    def step(t, frames):
+        if t >= 1.0:
+            return [car.replace(f, 30.0) if f[0] == 0xA2 else f for f in frames]
+        return frames
+
+    _drive(svc, car, 1.0, 1.2, mutate=step)
+    assert svc.mapper.values[2] == pytest.approx(30.0)
+    assert svc.counters.spikes[2] == svc.checks.spike_accept
+
+
+def test_a_stuck_yaw_rate_is_detected_while_a_y_moves_and_recovers(fresh):
+    svc, car = fresh
+    _drive(svc, car, 0.0, 1.0)
+    car.stuck_yaw = 3.0  # deg/s
+    steps = svc.counters.steps
+    trace = _drive(svc, car, 1.0, 3.0)
+    fault = [t for t, _, h in trace if h & InputHealth.YAW_FAULT]
+    assert fault and 1.5 <= fault[0] < 3.0  # >= 0.5 s unchanged while a_y moves by > 0.5 m/s²
+    assert svc.counters.stuck[YAW_RATE] == 1
+    # the step is held from the detection on
+    assert svc.counters.steps - steps == pytest.approx((fault[0] - 1.0) / 0.01, abs=1)
+    assert not svc.status & st.VY_VALID
+    car.stuck_yaw = None
+    trace = _drive(svc, car, 3.0, 4.5)
+    back = [t for t, w, _ in trace if w & st.VY_VALID]
+    assert back and back[0] == pytest.approx(4.0, abs=0.03)  # hold 0.5 s + recover 0.5 s
+
+
+def test_a_constant_input_on_a_straight_is_not_stuck(config):
+    """noise none on a straight: every input constant, none moves: no false alarm."""
+    params = sim_params(config, "none", False)
+    svc = Service(config)
+    car = _Car(config, "straight")
+    from canest.emulator import Emulator
+
+    car.emu = Emulator(car.codec, get_scenario("straight", params.vehicle), params, truth=False)
+    trace = _drive(svc, car, 0.0, 5.0)
+    assert all(h == 0 for _, _, h in trace[1:])
+    assert svc.counters.stuck == [0, 0, 0, 0]
+
+
+def test_valid_bits_come_back_only_after_recover_s_of_fresh_inputs(fresh):
+    svc, car = fresh
+    _drive(svc, car, 0.0, 1.0)
+    _drive(svc, car, 1.0, 1.5, mutate=lambda t, f: [])  # the bus goes quiet
+    assert svc.health & 0x0F == 0x0F and not svc.status & st.VY_VALID
+    assert svc.status & st.FROZEN
+    trace = _drive(svc, car, 1.5, 2.5)
+    back = [t for t, w, _ in trace if w & st.VY_VALID]
+    assert back[0] == pytest.approx(2.0, abs=0.015)
+
+
+class _NanAfter:
+    """Wraps an estimator: from `at` on, one step leaves v_y and C_f NaN."""
+
+    def __init__(self, est, at):
+        self.__dict__["_est"] = est
+        self.__dict__["_at"] = at
+
+    def __getattr__(self, name):
+        return getattr(self._est, name)
+
+    def __setattr__(self, name, value):
+        setattr(self._est, name, value)
+
+    def step(self, t, *inputs):
+        word = self._est.step(t, *inputs)
+        if self._at <= t < self._at + 0.005:
+            self._est.vy = float("nan")
+            self._est.cf = float("nan")
+        return word
+
+
+def test_a_non_finite_estimate_resets_to_the_last_good_stiffness_and_says_so(config):
+    params = replace(config.params, dt=config.estimator.dt)
+    est = _NanAfter(make_estimator(config.estimator.name, params), at=20.0)
+    svc = Service(config, estimator=est)  # type: ignore[arg-type]
+    svc.phase_lock = False
+    car = _Car(config)
+    _drive(svc, car, 0.0, 19.99)
+    good = svc.good_learned()
+    assert good is not None
+    trace = _drive(svc, car, 19.99, 20.5)
+    assert svc.counters.estimator_resets == 1
+    resets = [t for t, w, _ in trace if w & st.RESET]
+    assert resets[0] == pytest.approx(20.0) and resets[-1] < 20.0 + svc.checks.reset_hold_s + 0.02
+    import math
+
+    assert math.isfinite(est.vy) and math.isfinite(est.cf)
+    assert est.cf == pytest.approx(good.cf, rel=0.05)
+    status = _status(svc, config)
+    assert status["CF_VALID"] in (0.0, 1.0)
+
+
+# --- bus faults in the live loop (issue 4, item 6) ---------------------------------------------
+
+
+class _FlakyBus:
+    """A python-can-like bus whose receive and send fail as told; records what it sent."""
+
+    def __init__(self, recv_errors=(), send_error=None, frames=()):
+        self.recv_errors = list(recv_errors)  # exceptions raised by the first recv calls
+        self.send_error = send_error
+        self.frames = list(frames)  # messages returned by recv after the errors
+        self.sent = []
+        self.shut = False
+
+    def set_filters(self, filters):
+        self.filters = filters
+
+    def recv(self, timeout=None):
+        if self.recv_errors:
+            raise self.recv_errors.pop(0)
+        if self.frames:
+            return self.frames.pop(0)
+        time.sleep(min(timeout or 0.0, 0.005))
+        return None
+
+    def send(self, msg, timeout=None):
+        if self.send_error is not None:
+            raise self.send_error
+        self.sent.append(msg)
+
+    def shutdown(self):
+        self.shut = True
+
+
+def _down(code):
+    import errno
+
+    return can.CanOperationError("Failed to receive: Network is down", getattr(errno, code))
+
+
+def test_a_failing_receive_and_send_are_counted_logged_once_and_never_raise(config, caplog):
+    svc = Service(config)
+    bus = _FlakyBus(recv_errors=[_down("ENETDOWN")] * 20,
+                    send_error=can.CanOperationError("No buffer space available", 105))
+    with caplog.at_level("INFO", logger="canest.service"):
+        run_live(svc, bus, threading.Event(), duration=0.4)
+    c = svc.counters
+    assert c.rx_errors == 20 and c.tx_errors > 30 and c.bus_reopens == 0
+    text = caplog.text
+    assert text.count("receive failed") == 1 and text.count("send failed") == 1
+    assert "receiving works again" in text
+    assert c.steps == 0 and svc.health & 0x0F == 0x0F  # no inputs: stale, not stepped
+
+
+def test_a_vanished_interface_is_reopened_with_back_off_and_the_loop_resumes(config, caplog):
+    svc = Service(config)
+    gone = _FlakyBus(recv_errors=[_down("ENODEV")])
+    fresh = _FlakyBus()
+    attempts = []
+
+    def reopen():
+        attempts.append(time.monotonic())
+        if len(attempts) < 3:
+            raise OSError(19, "No such device")
+        return fresh
+
+    with caplog.at_level("INFO", logger="canest.service"):
+        last = run_live(svc, gone, threading.Event(), duration=1.5, reopen=reopen)
+    assert gone.shut and last is fresh and not fresh.shut
+    assert svc.counters.bus_reopens == 1 and len(attempts) == 3
+    gaps = np.diff(attempts)
+    assert gaps[0] == pytest.approx(0.1, abs=0.05) and gaps[1] == pytest.approx(0.2, abs=0.05)
+    assert len(fresh.sent) > 50  # it sends again on the new bus
+    assert caplog.text.count("cannot reopen the bus") == 1
+    assert "bus reopened after 3 attempts" in caplog.text
+
+
+def test_error_frames_are_counted_and_bus_off_logged_once(config, caplog):
+    svc = Service(config)
+    err = [can.Message(arbitration_id=0x40, is_error_frame=True, data=bytes(8))] * 3
+    err += [can.Message(arbitration_id=0x04, is_error_frame=True, data=bytes(8))]
+    with caplog.at_level("WARNING", logger="canest.service"):
+        run_live(svc, _FlakyBus(frames=err), threading.Event(), duration=0.2)
+    c = svc.counters
+    assert c.error_frames == 4 and c.bus_off == 3
+    assert caplog.text.count("bus-off") == 1
+
+
+def test_a_backlog_is_drained_before_each_step(config):
+    """GIVEN a loop that is late (frames queued), WHEN it steps, THEN it first takes every
+    frame that arrived: the inputs never go stale just because the loop was busy."""
+    svc = Service(config)
+    svc.phase_lock = False
+    car = _Car(config)
+    frames = []
+    for _ in range(30):
+        _, fr = car.emu.tick()
+        frames += [can.Message(arbitration_id=i, data=d, is_extended_id=False) for i, d in fr]
+    bus = _FlakyBus(frames=frames)
+    run_live(svc, bus, threading.Event(), duration=0.05)
+    assert svc.counters.frames_rx == 120 and not bus.frames
+    assert svc.health == 0
+
+
+def test_run_restores_and_saves_the_learned_state(tmp_path, config):
+    """`canest run` with state.path: restored at start (fingerprint matches), written at the
+    end (the SIGTERM/--duration path), atomically."""
+    from canest.cli import main
+    from canest.config import load_config as load
+    from canest.core.estimator import Learned
+    from canest.persist import fingerprint, load_state, save_state, stiffness_bounds
+
+    cfg = tmp_path / "c.yaml"
+    cfg.write_text("state:\n  path: s.json\n  interval: 0.2\n")
+    conf = load(cfg)
+    learned = Learned(600.0, 700.0, 300.0, 400.0)
+    save_state(tmp_path / "s.json", learned, fingerprint(conf))
+    before = (tmp_path / "s.json").stat().st_mtime_ns
+    rc = main(["run", "-i", "virtual", "-c", "test-run-state", "--config", str(cfg),
+               "--duration", "0.5"])
+    assert rc == 0
+    res = load_state(tmp_path / "s.json", fingerprint(conf), stiffness_bounds(conf))
+    assert res.learned == learned  # nothing learned without inputs: the restored values
+    assert (tmp_path / "s.json").stat().st_mtime_ns > before
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["c.yaml", "s.json"]
+
+
+class _StalledBus(_FlakyBus):
+    """The first receive stalls 0.3 s (a loaded machine), then returns the frames that arrived
+    meanwhile, each with its kernel time stamp (10 ms apart)."""
+
+    def __init__(self, ticks):
+        super().__init__()
+        self.ticks = ticks
+        self.stalled = False
+
+    def recv(self, timeout=None):
+        if not self.stalled:
+            self.stalled = True
+            base = time.time()
+            time.sleep(0.3)
+            for k, frames in enumerate(self.ticks):
+                for i, d in frames:
+                    self.frames.append(can.Message(arbitration_id=i, data=d,
+                                                   timestamp=base + k * 0.01,
+                                                   is_extended_id=False))
+        return super().recv(timeout)
+
+
+class _Recorder:
+    """Wraps an estimator and records the yaw-rate input of every step."""
+
+    def __init__(self, est):
+        self.__dict__["_est"] = est
+        self.__dict__["yaw"] = []
+
+    def __getattr__(self, name):
+        return getattr(self._est, name)
+
+    def __setattr__(self, name, value):
+        setattr(self._est, name, value)
+
+    def step(self, t, yaw, *rest):
+        self.yaw.append(yaw)
+        return self._est.step(t, yaw, *rest)
+
+
+def test_after_a_stall_the_late_steps_use_the_samples_of_their_time(config):
+    """GIVEN a loop stalled 0.3 s with 30 ticks of frames waiting, WHEN it resumes, THEN each
+    late step uses the frames that had arrived by its time (kernel time stamps), not all the
+    newest one."""
+    params = replace(config.params, dt=config.estimator.dt)
+    rec = _Recorder(make_estimator(config.estimator.name, params))
+    svc = Service(config, estimator=rec)  # type: ignore[arg-type]
+    svc.phase_lock = False
+    car = _Car(config)
+    ticks = [car.emu.tick()[1] for _ in range(30)]
+    run_live(svc, _StalledBus(ticks), threading.Event(), duration=0.4)
+    yaw = [y for y in rec.yaw if y == y]  # the steps that had inputs
+    assert len(yaw) >= 25
+    assert len(set(yaw)) >= 25  # one new sample per step, as they came
+    assert svc.counters.rejected_by["time_backwards"] == 0

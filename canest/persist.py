@@ -1,0 +1,225 @@
+"""Learned stiffness that survives a restart: an atomic JSON file with a fingerprint.
+
+The file (``state.path`` of the configuration) holds the last good learned C_f, C_r and their
+variances, and the fingerprint of what they were learned with::
+
+    {"format": "canest-state", "version": 1,
+     "fingerprint": "sha256 of the vehicle parameters, the estimator name and the DBC paths",
+     "saved_unix": 1765532345.2,
+     "learned": {"cf": 1012.5, "cr": 987.1, "var_cf": 52.3, "var_cr": 48.9}}
+
+Writing is atomic (POSIX): the JSON goes to a temporary file in the same folder, is flushed to
+disk (fsync), renamed over the old file (an atomic replace within one file system), then the
+folder is fsync'd so the rename itself is durable. A crash, a SIGKILL or a power cut at any
+moment leaves either the previous file or the new one, never a mixture.
+
+Reading never raises for a bad file: a missing, unreadable, truncated, corrupt or foreign file,
+a fingerprint of another vehicle/estimator/DBC, or values that are not finite or not within
+the stiffness bounds are all ignored (`load_state` says why); the estimator then starts from
+its defaults.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import hashlib
+import json
+import logging
+import math
+import os
+import time
+from dataclasses import asdict
+from pathlib import Path
+from typing import Any, NamedTuple
+
+from canest.config import Config
+from canest.core.estimator import Learned
+from canest.errors import ConfigError
+
+log = logging.getLogger(__name__)
+
+FORMAT = "canest-state"
+VERSION = 1
+MAX_BYTES = 64 * 1024
+"""A state file is ~300 bytes; anything much larger is not ours (and is not read whole)."""
+MAX_VARIANCE = 1e12
+"""(N/deg)², a variance above this is not a learned value."""
+
+
+def fingerprint(config: Config) -> str:
+    """What the learned values belong to: vehicle parameters, estimator name, DBC paths."""
+    what = {
+        "vehicle": asdict(config.params.vehicle),
+        "estimator": config.estimator.name,
+        "dbc": str(Path(config.dbc.path).resolve()),
+        "dbc_vehicle": str(Path(config.dbc.vehicle).resolve()),
+    }
+    text = json.dumps(what, sort_keys=True, separators=(",", ":"))
+    return hashlib.sha256(text.encode()).hexdigest()
+
+
+def stiffness_bounds(config: Config) -> tuple[float, float]:
+    """N/deg: the range a restored stiffness must lie in (the EKF's clamp bounds)."""
+    return config.params.ekf.c_lower, config.params.ekf.c_upper
+
+
+def encode_state(learned: Learned, fp: str, saved_unix: float | None = None) -> bytes:
+    doc = {
+        "format": FORMAT,
+        "version": VERSION,
+        "fingerprint": fp,
+        "saved_unix": time.time() if saved_unix is None else saved_unix,
+        "learned": learned._asdict(),
+    }
+    return (json.dumps(doc, indent=1, allow_nan=False) + "\n").encode()
+
+
+def write_atomic(path: Path, data: bytes) -> None:
+    """Replace `path` by `data` atomically and durably (temp file, fsync, rename, fsync dir).
+
+    Raises OSError (the temporary file is removed); `path` is then left as it was.
+    """
+    path = Path(path)
+    folder = path.parent
+    tmp = folder / f".{path.name}.{os.getpid()}.tmp"
+    fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_TRUNC | os.O_CLOEXEC, 0o600)
+    try:
+        try:
+            view = memoryview(data)
+            while view:
+                n = os.write(fd, view)
+                view = view[n:]
+            os.fsync(fd)
+        finally:
+            os.close(fd)
+        os.replace(tmp, path)
+    except BaseException:
+        with contextlib.suppress(OSError):
+            os.unlink(tmp)
+        raise
+    dfd = os.open(folder, os.O_RDONLY | os.O_DIRECTORY | os.O_CLOEXEC)
+    try:
+        os.fsync(dfd)
+    finally:
+        os.close(dfd)
+
+
+def save_state(path: Path, learned: Learned, fp: str) -> None:
+    """Write the learned values (raises OSError, ValueError for non-finite values)."""
+    write_atomic(path, encode_state(learned, fp))
+
+
+class Loaded(NamedTuple):
+    learned: Learned | None  # None: nothing usable, start from the defaults
+    reason: str  # why not (or "restored")
+
+
+def load_state(path: Path, fp: str, bounds: tuple[float, float]) -> Loaded:
+    """Read and check a state file. Never raises; `learned` None if unusable, with the reason."""
+    try:
+        with open(path, "rb") as f:
+            raw = f.read(MAX_BYTES + 1)
+    except FileNotFoundError:
+        return Loaded(None, "no state file yet")
+    except OSError as err:
+        return Loaded(None, f"cannot read it: {err}")
+    if len(raw) > MAX_BYTES:
+        return Loaded(None, f"expected at most {MAX_BYTES} bytes, got more")
+    try:
+        doc = json.loads(raw.decode("utf-8"), parse_constant=_no_constant)
+    except (UnicodeDecodeError, ValueError) as err:
+        return Loaded(None, f"expected JSON, got a corrupt or truncated file ({err})")
+    return check_state(doc, fp, bounds)
+
+
+def _no_constant(name: str) -> Any:
+    raise ValueError(f"expected finite numbers, got {name}")
+
+
+def check_state(doc: Any, fp: str, bounds: tuple[float, float]) -> Loaded:
+    if not isinstance(doc, dict) or doc.get("format") != FORMAT:
+        return Loaded(None, f"expected a {FORMAT} document, got something else")
+    if doc.get("version") != VERSION:
+        return Loaded(None, f"expected version {VERSION}, got {doc.get('version')!r}")
+    if doc.get("fingerprint") != fp:
+        return Loaded(None, "learned with another vehicle, estimator or DBC (fingerprint differs)")
+    values = doc.get("learned")
+    if not isinstance(values, dict) or set(values) != set(Learned._fields):
+        return Loaded(None, f"expected learned values {', '.join(Learned._fields)}")
+    nums = [values[k] for k in Learned._fields]
+    if not all(isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v)
+               for v in nums):
+        return Loaded(None, f"expected finite numbers, got {nums}")
+    learned = Learned(*(float(v) for v in nums))
+    lo, hi = bounds
+    if not (lo <= learned.cf <= hi and lo <= learned.cr <= hi):
+        return Loaded(None, f"expected C_f, C_r within [{lo:g}, {hi:g}] N/deg, "
+                            f"got {learned.cf:g}, {learned.cr:g}")
+    if not (0.0 < learned.var_cf < MAX_VARIANCE and 0.0 < learned.var_cr < MAX_VARIANCE):
+        return Loaded(None, f"expected variances in (0, {MAX_VARIANCE:g}), "
+                            f"got {learned.var_cf:g}, {learned.var_cr:g}")
+    return Loaded(learned, "restored")
+
+
+class StateStore:
+    """The service's persistence: restore at start, save every `interval` s and at the end.
+
+    `save` never raises: a failed write is counted and logged once per episode (the service
+    must not stop because a disk is full or read-only).
+    """
+
+    def __init__(self, config: Config) -> None:
+        if config.state.path is None:
+            raise ConfigError("state.path", "expected a file, got none")
+        self.path = Path(config.state.path)
+        if not self.path.parent.is_dir():
+            raise ConfigError("state.path", f"expected a file in an existing folder, got "
+                              f"{str(self.path)!r} ({self.path.parent} is no folder)")
+        if self.path.is_dir():
+            raise ConfigError("state.path", f"expected a file, got the folder {str(self.path)!r}")
+        self.interval = config.state.interval
+        self.fp = fingerprint(config)
+        self.bounds = stiffness_bounds(config)
+        self.next_save = math.inf
+        self.saves = 0
+        self.errors = 0
+        self._failing = False
+        self._last: Learned | None = None
+
+    def load(self) -> Learned | None:
+        res = load_state(self.path, self.fp, self.bounds)
+        if res.learned is not None:
+            log.info("restored learned stiffness from %s: C_f %.1f, C_r %.1f N/deg", self.path,
+                     res.learned.cf, res.learned.cr)
+        elif res.reason == "no state file yet":
+            log.info("no learned state in %s yet: starting from the defaults", self.path)
+        else:
+            log.warning("ignoring the state file %s: %s", self.path, res.reason)
+        return res.learned
+
+    def start(self, now: float) -> None:
+        self.next_save = now + self.interval
+
+    def due(self, now: float) -> bool:
+        return now >= self.next_save
+
+    def save(self, learned: Learned | None, now: float | None = None) -> bool:
+        """Write `learned` (None: nothing learned yet, nothing written). True if written."""
+        if now is not None:
+            self.next_save = now + self.interval
+        if learned is None or learned == self._last:
+            return False
+        try:
+            save_state(self.path, learned, self.fp)
+        except (OSError, ValueError) as err:
+            self.errors += 1
+            if not self._failing:
+                self._failing = True
+                log.warning("cannot save the learned state to %s: %s", self.path, err)
+            return False
+        if self._failing:
+            self._failing = False
+            log.info("saving the learned state works again")
+        self.saves += 1
+        self._last = learned
+        return True

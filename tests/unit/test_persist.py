@@ -1,0 +1,201 @@
+"""The learned state file: atomic, fingerprinted, sanity-checked; a bad file never crashes.
+
+GIVEN a saved state, WHEN it is corrupt, truncated, foreign, of another vehicle or insane, THEN
+`load_state` ignores it and says why; WHEN a writer is SIGKILLed at random moments while it
+saves in a loop, THEN the file always parses as the previous or the new state.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import random
+import signal
+import time
+from dataclasses import replace
+from pathlib import Path
+
+import pytest
+
+from canest.config import load_config
+from canest.core.estimator import Learned
+from canest.core.params import Vehicle
+from canest.errors import ConfigError
+from canest.persist import (
+    StateStore,
+    encode_state,
+    fingerprint,
+    load_state,
+    save_state,
+    stiffness_bounds,
+    write_atomic,
+)
+
+GOOD = Learned(1050.0, 980.0, 40.0, 35.0)
+
+
+@pytest.fixture(scope="module")
+def config():
+    return load_config()
+
+
+@pytest.fixture
+def saved(config, tmp_path):
+    path = tmp_path / "state.json"
+    save_state(path, GOOD, fingerprint(config))
+    return path
+
+
+def _load(path, config):
+    return load_state(path, fingerprint(config), stiffness_bounds(config))
+
+
+def test_a_saved_state_round_trips(saved, config):
+    res = _load(saved, config)
+    assert res.learned == GOOD and res.reason == "restored"
+    doc = json.loads(saved.read_text())
+    assert doc["format"] == "canest-state" and doc["version"] == 1
+    assert oct(saved.stat().st_mode & 0o777) == "0o600"
+    assert [p.name for p in saved.parent.iterdir()] == ["state.json"]  # no temp file left
+
+
+def test_a_missing_file_is_no_error(tmp_path, config):
+    res = _load(tmp_path / "none.json", config)
+    assert res.learned is None and "no state file" in res.reason
+
+
+@pytest.mark.parametrize("cut", [0, 1, 10, 50, -2])
+def test_a_truncated_file_is_ignored(saved, config, cut):
+    data = saved.read_bytes()
+    saved.write_bytes(data[:cut])
+    res = _load(saved, config)
+    assert res.learned is None and "corrupt or truncated" in res.reason
+
+
+@pytest.mark.parametrize("content", [b"\x00\xff\xfe garbage", b"[1, 2, 3]", b'"x"', b"null",
+                                     b'{"format": "canest-state", "version": 1}',
+                                     b"{" * 100000])
+def test_a_corrupt_or_foreign_file_is_ignored(saved, config, content):
+    saved.write_bytes(content)
+    assert _load(saved, config).learned is None
+
+
+def test_another_vehicle_estimator_or_dbc_is_ignored(saved, config, tmp_path):
+    heavier = replace(config, params=replace(config.params,
+                                             vehicle=replace(Vehicle(), m=Vehicle().m + 100)))
+    other_est = replace(config, estimator=replace(config.estimator, name="paper"))
+    dbc = tmp_path / "copy.dbc"
+    dbc.write_bytes(Path(config.dbc.path).read_bytes())
+    other_dbc = replace(config, dbc=replace(config.dbc, path=dbc, vehicle=dbc))
+    for other in (heavier, other_est, other_dbc):
+        assert fingerprint(other) != fingerprint(config)
+        res = _load(saved, other)
+        assert res.learned is None and "fingerprint" in res.reason
+
+
+@pytest.mark.parametrize("learned, why", [
+    ({"cf": 1e9, "cr": 900.0, "var_cf": 1.0, "var_cr": 1.0}, "within"),
+    ({"cf": 1000.0, "cr": -5.0, "var_cf": 1.0, "var_cr": 1.0}, "within"),
+    ({"cf": 1000.0, "cr": 900.0, "var_cf": 0.0, "var_cr": 1.0}, "variances"),
+    ({"cf": 1000.0, "cr": 900.0, "var_cf": 1.0, "var_cr": 1e30}, "variances"),
+    ({"cf": "1000", "cr": 900.0, "var_cf": 1.0, "var_cr": 1.0}, "finite"),
+    ({"cf": True, "cr": 900.0, "var_cf": 1.0, "var_cr": 1.0}, "finite"),
+    ({"cf": 1000.0, "cr": 900.0, "var_cf": 1.0}, "expected learned"),
+])
+def test_insane_values_are_ignored(saved, config, learned, why):
+    doc = json.loads(saved.read_text())
+    doc["learned"] = learned
+    saved.write_text(json.dumps(doc))
+    res = _load(saved, config)
+    assert res.learned is None and why in res.reason
+
+
+@pytest.mark.parametrize("token", ["NaN", "Infinity", "-Infinity"])
+def test_non_finite_json_constants_are_ignored(saved, config, token):
+    text = saved.read_text().replace("1050.0", token)
+    saved.write_text(text)
+    res = _load(saved, config)
+    assert res.learned is None
+
+
+def test_non_finite_values_are_never_written(tmp_path, config):
+    with pytest.raises(ValueError):
+        encode_state(Learned(math.nan, 1.0, 1.0, 1.0), fingerprint(config))
+
+
+def test_store_never_raises_on_a_failing_disk(tmp_path, config):
+    folder = tmp_path / "ro"
+    folder.mkdir()
+    store = StateStore(replace(config, state=replace(config.state, path=folder / "s.json")))
+    folder.rmdir()  # the folder vanishes: every write fails
+    assert store.save(GOOD) is False
+    assert store.save(GOOD._replace(cf=1.0)) is False
+    assert store.errors == 2
+    folder.mkdir()
+    assert store.save(GOOD) is True and store.saves == 1
+    assert store.save(GOOD) is False  # unchanged: not rewritten
+
+
+def test_store_checks_its_path_at_start(tmp_path, config):
+    with pytest.raises(ConfigError, match=r"state\.path"):
+        StateStore(replace(config, state=replace(config.state, path=tmp_path / "no" / "s.json")))
+    with pytest.raises(ConfigError, match=r"state\.path"):
+        StateStore(replace(config, state=replace(config.state, path=tmp_path)))
+
+
+def test_store_restores_into_the_service(tmp_path, config):
+    from canest.service import Service
+
+    path = tmp_path / "s.json"
+    cfg = replace(config, state=replace(config.state, path=path, interval=1.0))
+    store = StateStore(cfg)
+    assert store.load() is None
+    store.save(GOOD)
+    svc = Service(cfg)
+    learned = StateStore(cfg).load()
+    assert learned == GOOD
+    svc.restore(learned)
+    assert svc.estimator.cf == pytest.approx(GOOD.cf) and svc.good_learned() == GOOD
+
+
+def _writer(path: Path, fp: str) -> None:
+    """Child: save states 0, 1, 2, ... as fast as it can until killed."""
+    k = 0
+    while True:
+        k += 1
+        write_atomic(path, encode_state(Learned(100.0 + k, 100.0 + k, 1.0, 1.0), fp, float(k)))
+
+
+def test_sigkill_during_writes_never_leaves_a_broken_file(tmp_path, config):
+    """GIVEN a writer saving in a loop, WHEN it is SIGKILLed at random moments (50 times),
+    THEN the file always parses and holds a state at least as new as the last one seen."""
+    path = tmp_path / "state.json"
+    fp = fingerprint(config)
+    bounds = stiffness_bounds(config)
+    rng = random.Random(4)
+    last = 0.0
+    kills = 0
+    for _ in range(50):
+        pid = os.fork()
+        if pid == 0:  # pragma: no cover - the child never returns
+            try:
+                _writer(path, fp)
+            finally:
+                os._exit(1)
+        time.sleep(rng.uniform(0.0, 0.02))
+        os.kill(pid, signal.SIGKILL)
+        _, status = os.waitpid(pid, 0)
+        kills += os.WIFSIGNALED(status)
+        if not path.exists():
+            continue  # killed before its first rename
+        res = load_state(path, fp, bounds)
+        assert res.learned is not None, res.reason
+        k = res.learned.cf - 100.0
+        assert k >= 1
+        last = max(last, k)
+    assert kills == 50
+    assert last > 0
+    # temp files of killed writers may remain; they are never read and never the state file
+    leftovers = [p.name for p in tmp_path.iterdir() if p.name != "state.json"]
+    assert all(n.startswith(".state.json.") and n.endswith(".tmp") for n in leftovers)

@@ -1,0 +1,162 @@
+"""End to end on a real SocketCAN vcan: `canest emulate` and `canest run` as separate OS
+processes, the bus recorded by can-utils' `candump -L`, every assertion made on that recording.
+
+GIVEN the service running on vcan0, WHEN the emulator drives 22 s of test1 in real time,
+THEN every ID keeps its DBC cycle time, every estimate frame decodes with cantools and passes
+its counter and CRC check, the estimates match the truth frames as well as the simulator does
+for the same settings, and `candump | python -m cantools decode` prints the named signals.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from dataclasses import replace
+from pathlib import Path
+
+import cantools
+import numpy as np
+import pytest
+from cantools.autosar.end_to_end import check_profile2_crc
+from conftest import CandumpRecording
+
+from canest.commands._bus import sim_params
+from canest.config import load_config
+from canest.core.estimator import make_estimator
+from canest.demo import BusRecording, report_from_recording
+from canest.frames import default_dbc_path
+from canest.frames.codec import Codec
+from canest.frames.e2e import parse_data_ids
+from canest.sim import metrics
+from canest.sim.run import simulate
+from canest.sim.scenarios import get_scenario
+
+ROOT = Path(__file__).resolve().parents[2]
+DBC = ROOT / "dbc" / "canest.dbc"
+DURATION = 22.0  # s of test1, real time
+SEED = 5
+OUTPUTS = ("CANEST_STATE", "CANEST_STIFFNESS", "CANEST_STATUS")
+
+
+def _canest(*args: str) -> list[str]:
+    return [sys.executable, "-m", "canest", *args]
+
+
+@pytest.fixture(scope="module")
+def session(_vcan_ready, tmp_path_factory):
+    """Run the whole bus session once; the tests below assert on its recording."""
+    tmp = tmp_path_factory.mktemp("e2e")
+    env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+    rec = CandumpRecording(tmp / "bus.log", ("vcan0",))
+    svc_log = (tmp / "service.err").open("w")
+    svc = subprocess.Popen(_canest("-v", "run", "-i", "socketcan", "-c", "vcan0"),
+                           stderr=svc_log, env=env, cwd=tmp)
+    time.sleep(1.5)  # start-up: imports, DBC compile; the service then sends stale status
+    decode = subprocess.run(
+        f"timeout 1.5 candump vcan0 | {sys.executable} -m cantools decode {DBC}",
+        shell=True, capture_output=True, text=True, cwd=tmp)
+    emu = subprocess.run(
+        _canest("emulate", "-i", "socketcan", "-c", "vcan0", "--scenario", "test1",
+                "--duration", str(DURATION), "--seed", str(SEED)),
+        capture_output=True, text=True, env=env, cwd=tmp, timeout=DURATION + 60)
+    time.sleep(0.3)
+    svc.send_signal(signal.SIGTERM)
+    try:
+        svc_rc = svc.wait(timeout=10)
+    except subprocess.TimeoutExpired:
+        svc.kill()
+        svc_rc = None
+    svc_log.close()
+    path = rec.stop()
+    return {"log": path, "emu": emu, "svc_rc": svc_rc, "decode": decode,
+            "svc_err": (tmp / "service.err").read_text()}
+
+
+@pytest.fixture(scope="module")
+def frames(session):
+    from conftest import parse_candump_line
+
+    return [parse_candump_line(ln) for ln in session["log"].read_text().splitlines() if ln]
+
+
+@pytest.fixture(scope="module")
+def db():
+    return cantools.database.load_file(DBC, strict=True)
+
+
+def test_processes_exit_cleanly(session):
+    assert session["emu"].returncode == 0, session["emu"].stderr
+    assert session["svc_rc"] == 0, session["svc_err"]
+    assert "Traceback" not in session["svc_err"]
+
+
+def test_every_id_at_its_dbc_cycle_time(frames, db):
+    by_id: dict[int, list[float]] = {}
+    for f in frames:
+        by_id.setdefault(f.arbitration_id, []).append(f.timestamp)
+    assert {m.frame_id for m in db.messages} <= set(by_id), "some DBC message never appeared"
+    for msg in db.messages:
+        t = np.array(by_id[msg.frame_id])
+        mean_period = (t[-1] - t[0]) / (len(t) - 1)
+        assert mean_period == pytest.approx(msg.cycle_time / 1000.0, rel=0.10), msg.name
+        assert len(t) > 10
+
+
+def test_every_estimate_frame_decodes_and_passes_counter_and_crc(frames, db):
+    for name in OUTPUTS:
+        msg = db.get_message_by_name(name)
+        data_ids = parse_data_ids(msg.dbc.attributes["E2E_DataIDList"].value)
+        own = [f for f in frames if f.arbitration_id == msg.frame_id]
+        assert len(own) > 100 if name == "CANEST_STATE" else len(own) > 10
+        last = None
+        for f in own:
+            values = msg.decode(f.data)  # raises on an undecodable frame
+            assert set(values) >= {s.name for s in msg.signals}
+            counter = f.data[1] & 0x0F
+            assert check_profile2_crc(f.data, data_ids[counter]), f"{name}: bad CRC"
+            if last is not None:
+                assert counter == (last + 1) % 16, f"{name}: counter {last} -> {counter}"
+            last = counter
+
+
+def test_estimates_match_truth_like_the_simulator(frames, db):
+    config = load_config()
+    params = sim_params(config, "realistic", False)
+    scenario = replace(get_scenario("test1", params.vehicle), duration=DURATION)
+    codec = Codec(db)
+    rec = BusRecording(frames=[(f.timestamp, f.arbitration_id, f.data) for f in frames
+                               if f.arbitration_id in codec.by_frame_id])
+    # From the first truth frame on (the service ran before the emulator started).
+    t_truth = next(f.timestamp for f in frames
+                   if f.arbitration_id == db.get_message_by_name("SIM_TRUTH_STATE").frame_id)
+    rec.frames = [r for r in rec.frames if r[0] >= t_truth]
+    rec.decode(db, codec)
+    assert rec.e2e_errors == {}
+    name = config.estimator.name
+    bus = report_from_recording(rec, scenario, name, "realistic", "paper", config.params,
+                                None, 0, {})
+    est_params = replace(config.params, dt=config.estimator.dt)
+    trace = simulate(scenario, make_estimator(name, est_params), replace(params, dt=est_params.dt),
+                     seed=SEED)
+    sim = metrics.report(trace, name, "realistic", "paper", est_params)
+    (seg_bus, *_), (seg_sim, *_) = bus["segments"], sim["segments"]
+    # Real time: the service's steps and the emulator's samples are not phase-locked, so a
+    # sample may be used twice or skipped; allow a little beyond the simulator's own error.
+    for k in ("cf", "cr"):
+        assert abs(seg_bus[f"{k}_err_ident_pct"]) <= abs(seg_sim[f"{k}_err_ident_pct"]) + 3.0, k
+    assert bus["vy_rms"] <= 1.5 * sim["vy_rms"] + 0.003
+    assert bus["r_rms"] <= 1.5 * sim["r_rms"] + 0.002
+
+
+def test_candump_piped_into_cantools_decode_prints_named_signals(session):
+    out = session["decode"].stdout
+    for text in ("CANEST_STATUS(", "VY_VALID:", "YAW_STALE:", "CANEST_STATE(", "VY:",
+                 "YAW_RATE:", "CANEST_STIFFNESS(", "CF:"):
+        assert text in out, f"{text!r} missing from cantools decode output:\n{out[:2000]}"
+
+
+def test_default_dbc_is_the_repository_dbc():
+    assert default_dbc_path().resolve() == DBC.resolve()
