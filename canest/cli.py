@@ -26,6 +26,8 @@ COMMANDS: list[str] = [
     "run",
     "emulate",
     "simulate",
+    "replay",
+    "monitor",
 ]
 """Subcommand modules under `canest.commands`, in the order `canest --help` lists them."""
 

@@ -1,0 +1,115 @@
+"""`canest replay LOG [--config FILE.yaml | --vehicle NAME]`: a recorded log through the service."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+from dataclasses import replace
+from pathlib import Path
+from typing import Any
+
+from canest.commands._bus import add_bus_arguments, bus_kwargs
+
+log = logging.getLogger("canest.replay")
+
+EPILOG = """\
+The recorded timestamps are the clock: before each frame the estimator steps due up to its time
+run, then the frame is taken; as fast as the machine allows (--realtime: at the recorded pace,
+onto a bus). Logs: anything can.LogReader reads (candump .log, .asc, .blf, .trc; also .gz).
+--out by suffix: .csv the estimates per step (t, v_y, r, C_f, C_r, status and input-health
+bits, inputs); .log/.asc/.blf the estimate frames (canest's DBC) with the recording's times.
+
+vehicle profiles (--vehicle): {vehicles}. A profile names the vehicle DBC it needs; give it
+with --vehicle-dbc PATH or put its folder in CANEST_DBC_PATH.
+
+examples:
+  canest replay drive.log.gz --vehicle toyota-rav4-2018 --vehicle-dbc toyota_2017.dbc \\
+      --plot rav4.png --out rav4.csv
+  canest replay drive.asc --config my-car.yaml --out estimates.log
+  canest replay drive.log --vehicle toyota-rav4-2018 --realtime -i socketcan -c vcan0
+"""
+
+
+def register(subparsers: Any) -> None:
+    from canest.replay import vehicle_names
+
+    p = subparsers.add_parser(
+        "replay", help="replay a recorded CAN log through the estimator; summary, CSV, plot",
+        description="Feed the frames of a recorded CAN log to the estimator service at their "
+                    "recorded times, write the estimates and print a summary.",
+        epilog=EPILOG.format(vehicles=", ".join(vehicle_names()) or "none"),
+        formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("log", type=Path, metavar="LOG", help="the recorded log")
+    add_bus_arguments(p)  # --config, and -i/-c/-b for --realtime
+    p.add_argument("--vehicle", default=None, metavar="NAME",
+                   help="a packaged vehicle profile instead of --config")
+    p.add_argument("--vehicle-dbc", type=Path, default=None, metavar="PATH",
+                   help="the vehicle's DBC (replaces the configuration's dbc.vehicle)")
+    p.add_argument("--estimator", default=None, metavar="NAME",
+                   help="override the configuration's estimator (paper, paper-literal, ekf)")
+    p.add_argument("--out", type=Path, default=None, metavar="FILE",
+                   help="write the estimates: .csv, or .log/.asc/.blf (estimate frames)")
+    p.add_argument("--plot", type=Path, default=None, metavar="FILE.png",
+                   help="draw inputs, estimates and status over time (needs matplotlib)")
+    p.add_argument("--json", type=Path, default=None, metavar="FILE.json",
+                   help="write the summary as JSON")
+    p.add_argument("--realtime", action="store_true",
+                   help="at the recorded pace, sending the recorded and the estimate frames "
+                        "onto the bus of -i/-c (like canplayer)")
+    p.add_argument("--speed", type=float, default=1.0, metavar="X",
+                   help="with --realtime, X times faster (default: 1)")
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    import can
+
+    from canest.core.estimator import estimator_names
+    from canest.emulator import default_speed
+    from canest.errors import BusError
+    from canest.progress import ProgressBar
+    from canest.replay import FrameLog, format_summary, load_vehicle_config, plot_replay, replay
+    from canest.replay import write_csv as write_trace_csv
+
+    config = load_vehicle_config(args.config, args.vehicle, args.vehicle_dbc)
+    if args.estimator is not None:
+        if args.estimator not in estimator_names():
+            raise ValueError(f"unknown estimator {args.estimator!r}: expected one of "
+                             f"{', '.join(estimator_names())}")
+        config = replace(config, estimator=replace(config.estimator, name=args.estimator))
+    out: Path | None = args.out
+    frame_log = None
+    if out is not None and out.suffix.lower() != ".csv":
+        frame_log = FrameLog(out)  # ValueError (exit 2) for a suffix python-can does not know
+    bus = None
+    if args.realtime:
+        kw = bus_kwargs(args, config)
+        try:
+            bus = can.Bus(**kw)
+        except (can.CanError, OSError, ValueError) as err:
+            raise BusError(f"cannot open the bus {kw}: {err}") from err
+    try:
+        with ProgressBar(f"replay {args.log.name}", unit="B") as bar:
+            result = replay(config, args.log, sink=frame_log, progress=bar, realtime_bus=bus,
+                            speed=default_speed(args.speed))
+    finally:
+        if frame_log is not None:
+            frame_log.close()
+        if bus is not None:
+            bus.shutdown()
+    print(format_summary(result))
+    if out is not None:
+        if frame_log is None:
+            write_trace_csv(result, out)
+        print(f"out        {out}")
+    if args.json is not None:
+        args.json.parent.mkdir(parents=True, exist_ok=True)
+        args.json.write_text(json.dumps(result.summary(), indent=2) + "\n")
+        print(f"json       {args.json}")
+    if args.plot is not None:
+        ratio = config.inputs.steer.steering_ratio
+        title = (f"canest replay {args.log.name}: {config.source.stem if config.source else ''}"
+                 f", estimator {result.estimator}, dt {result.dt * 1e3:g} ms")
+        print(f"plot       {plot_replay(result, args.plot, title, steering_ratio=ratio)}")
+    return 0
