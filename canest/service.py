@@ -47,8 +47,11 @@ SendFn = Callable[[int, bytes], None]
 RESYNC_S = 0.5
 """If the loop falls this far behind its step schedule it skips ahead instead of catching up."""
 
-PHASE_LAG_S = 0.002
-"""Target delay from the arrival of the yaw-rate frame to the step that uses it."""
+PHASE_LAG = 0.5
+"""Target delay, in steps, from the arrival of the yaw-rate frame to the step that uses it.
+Half a step is the most margin both ways: the other inputs of the same cycle may come up to
+dt/2 later (a busy gateway, a one-CPU VM) and still be used with it, and the next cycle's
+frames may come up to dt/2 early without being mixed in."""
 PHASE_GAIN = 0.05
 """Fraction of the phase error corrected per yaw-rate frame (a slow first-order lock)."""
 
@@ -173,6 +176,8 @@ class Service:
         self.health = 0  # InputHealth word of the last step
         self.status = 0  # Status word as sent (estimator's, masked by input health)
         self._next_step: float | None = None
+        self._steps_run = 0  # steps since start (the phase lock corrects once per step)
+        self._phase_mark = -1  # the step count at the last phase correction
         self._outputs = [
             _Output(self.codec[out.state], self._fill_state),
             _Output(self.codec[out.stiffness], self._fill_stiffness),
@@ -248,12 +253,16 @@ class Service:
             return
         if updated:
             self._check_samples(updated, t)
-        if frame_id == self._phase_id and self.phase_lock and self._next_step is not None:
+        if (frame_id == self._phase_id and self.phase_lock and self._next_step is not None
+                and self._phase_mark != self._steps_run):
+            # At most one correction per step: a yaw sender faster than the step (or a
+            # babbling one) must not drag the schedule along with it.
+            self._phase_mark = self._steps_run
             # Phase lock: the steps keep their fixed rate dt on the monotonic clock, but
-            # their phase is trimmed slowly so that a step comes PHASE_LAG_S after the
-            # inputs arrive: each sample is used once, with the least latency.
+            # their phase is trimmed slowly so that a step comes PHASE_LAG·dt after the
+            # inputs arrive: each sample is used once, and all inputs of a cycle together.
             dt = self.dt
-            err = (self._next_step - t - PHASE_LAG_S + 0.5 * dt) % dt - 0.5 * dt
+            err = (self._next_step - t - PHASE_LAG * dt + 0.5 * dt) % dt - 0.5 * dt
             self._next_step -= PHASE_GAIN * err
 
     def _reject(self, reason: str) -> None:
@@ -328,6 +337,7 @@ class Service:
         while self._next_step <= now + eps:
             t = self._next_step
             self._step(t)
+            self._steps_run += 1
             n += 1
             self._next_step = t + dt
             self._send_due(t, send)
@@ -616,7 +626,10 @@ def install_stop_signals(stop: threading.Event) -> None:
     """SIGINT and SIGTERM set `stop` (main thread only) for a clean exit."""
 
     def handler(signum: int, frame: Any) -> None:
-        stop.set()
+        # Not stop.set() here: the handler runs in the main thread between two bytecodes,
+        # possibly while that thread holds the Event's lock (inside stop.wait()), and the
+        # lock is not reentrant. A short-lived thread sets it once the lock is free.
+        threading.Thread(target=stop.set, name="canest-stop", daemon=True).start()
 
     signal.signal(signal.SIGINT, handler)
     signal.signal(signal.SIGTERM, handler)

@@ -534,3 +534,22 @@ def test_after_a_stall_the_late_steps_use_the_samples_of_their_time(config):
     assert len(yaw) >= 25
     assert len(set(yaw)) >= 25  # one new sample per step, as they came
     assert svc.counters.rejected_by["time_backwards"] == 0
+
+
+def test_a_yaw_sender_faster_than_the_step_does_not_drag_the_schedule(config):
+    """GIVEN yaw-rate frames at 5 kHz (a babbling sender) for 1 s, THEN the service still
+    runs its 100 steps per second: the phase lock corrects at most once per step."""
+    from canest.frames.codec import Codec
+
+    svc = Service(config)
+    yaw = Codec(load_dbc(config.dbc.path))["IMU_YAW_RATE"]
+    sent: list[int] = []
+    svc.advance(0.0, lambda i, d: sent.append(i))
+    for k in range(1, 5001):
+        t = k * 0.0002
+        data, _ = yaw.pack([0.0] * len(yaw.signal_names), k - 1)
+        svc.receive(yaw.frame_id, data, t)
+        svc.advance(t, lambda i, d: sent.append(i))
+    state = sum(1 for i in sent if i == 0x300)
+    assert 98 <= state <= 102, state
+    assert svc.next_step is not None and 1.0 <= svc.next_step <= 1.02

@@ -45,10 +45,14 @@ def _canest(*args: str) -> list[str]:
     return [sys.executable, "-m", "canest", *args]
 
 
-@pytest.fixture(scope="module")
-def session(_vcan_ready, tmp_path_factory):
-    """Run the whole bus session once; the tests below assert on its recording."""
-    tmp = tmp_path_factory.mktemp("e2e")
+STALL_S = 0.1
+"""A gap this long between two input frames means the VM (one vCPU on a shared host) stalled
+the emulator: the session is run again, up to ATTEMPTS times, since a stalled real-time run
+measures the host, not canest."""
+ATTEMPTS = 3
+
+
+def _run_session(tmp: Path) -> dict:
     env = {**os.environ, "PYTHONUNBUFFERED": "1"}
     rec = CandumpRecording(tmp / "bus.log", ("vcan0",))
     svc_log = (tmp / "service.err").open("w")
@@ -73,6 +77,27 @@ def session(_vcan_ready, tmp_path_factory):
     path = rec.stop()
     return {"log": path, "emu": emu, "svc_rc": svc_rc, "decode": decode,
             "svc_err": (tmp / "service.err").read_text()}
+
+
+def _longest_input_gap(path: Path) -> float:
+    from conftest import parse_candump_line
+
+    t = [f.timestamp for f in map(parse_candump_line, path.read_text().splitlines())
+         if f.arbitration_id == 0x0A0]
+    return float(np.max(np.diff(t))) if len(t) > 1 else float("inf")
+
+
+@pytest.fixture(scope="module")
+def session(_vcan_ready, tmp_path_factory):
+    """Run the whole bus session (again while the VM stalls it); the tests assert on it."""
+    for k in range(ATTEMPTS):
+        tmp = tmp_path_factory.mktemp(f"e2e{k}")
+        s = _run_session(tmp)
+        s["gap"] = _longest_input_gap(s["log"])
+        if s["gap"] < STALL_S:
+            break
+        print(f"\nattempt {k + 1}: the emulator stalled for {s['gap']:.2f} s; again")
+    return s
 
 
 @pytest.fixture(scope="module")
@@ -139,16 +164,19 @@ def test_estimates_match_truth_like_the_simulator(frames, db):
     bus = report_from_recording(rec, scenario, name, "realistic", "paper", config.params,
                                 None, 0, {})
     est_params = replace(config.params, dt=config.estimator.dt)
-    trace = simulate(scenario, make_estimator(name, est_params), replace(params, dt=est_params.dt),
-                     seed=SEED)
-    sim = metrics.report(trace, name, "realistic", "paper", est_params)
-    (seg_bus, *_), (seg_sim, *_) = bus["segments"], sim["segments"]
-    # Real time: the service's steps and the emulator's samples are not phase-locked, so a
-    # sample may be used twice or skipped; allow a little beyond the simulator's own error.
+    # The simulator's accuracy for the same settings: the envelope over a few noise seeds
+    # (the bus run is one more realization, with real-time sampling jitter on top).
+    sims = []
+    for seed in (SEED, 0, 1, 2, 3):
+        trace = simulate(scenario, make_estimator(name, est_params),
+                         replace(params, dt=est_params.dt), seed=seed)
+        sims.append(metrics.report(trace, name, "realistic", "paper", est_params))
+    seg_bus = bus["segments"][0]
     for k in ("cf", "cr"):
-        assert abs(seg_bus[f"{k}_err_ident_pct"]) <= abs(seg_sim[f"{k}_err_ident_pct"]) + 3.0, k
-    assert bus["vy_rms"] <= 1.5 * sim["vy_rms"] + 0.003
-    assert bus["r_rms"] <= 1.5 * sim["r_rms"] + 0.002
+        worst = max(abs(r["segments"][0][f"{k}_err_ident_pct"]) for r in sims)
+        assert abs(seg_bus[f"{k}_err_ident_pct"]) <= worst + 2.0, (k, seg_bus, worst)
+    assert bus["vy_rms"] <= 1.5 * max(r["vy_rms"] for r in sims) + 0.002
+    assert bus["r_rms"] <= 1.5 * max(r["r_rms"] for r in sims) + 0.001
 
 
 def test_candump_piped_into_cantools_decode_prints_named_signals(session):
