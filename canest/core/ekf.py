@@ -613,7 +613,6 @@ class EkfEstimator(Estimator):
                 p11 += (ic + idd) * cr * cr
                 cz = cj = cj2 = 0.0
                 self.changes += 1
-                self.n_anneal = self.n_anneal0
                 # P changed: recompute u = P·ψ and S.
                 u0 = p00 * c0 + p01 * c1 + p03
                 u1 = p01 * c0 + p11 * c1 + p13
@@ -718,7 +717,9 @@ class EkfEstimator(Estimator):
             self.fl00 = p00
             self.fl11 = p11
         if learn and self.n_anneal > 0:
-            # Annealing (E18): after a reset or a road change, and while it lasts, the stiffness
+            # Annealing (E18): after a reset (not after a road change: a false detection on a
+            # steady manoeuvre re-armed it and, at 1 ms, ran `step-steer` into a wrong
+            # solution, docs/estimator.md), and while it lasts, the stiffness
             # std is held up to a floor that decays to zero, so that the information taken at
             # the first, far-off linearization points is forgotten:
             #   σ_floor = f0·(n/N)  (n: learning steps left of N)

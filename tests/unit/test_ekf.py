@@ -312,6 +312,9 @@ def test_change_detector_fires_on_a_road_change() -> None:
     assert est.changes >= 1
     assert est.cf == pytest.approx(DRY[0], rel=0.1)
     assert est.cr == pytest.approx(DRY[1], rel=0.1)
+    # A detection inflates P_CC but does not re-arm the annealing floor (E18): its count runs
+    # on from the reset (0.5 s settle, then 13.5 s of learning), not from the change at ~8 s.
+    assert est.n_anneal == est.n_anneal0 - round(13.5 / 0.01)
 
 
 @pytest.mark.parametrize("seed", [0, 1, 2, 3])  # seed 1 ran away at start-up before E19 = 20 ms
