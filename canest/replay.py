@@ -1,13 +1,15 @@
 """Replay a recorded CAN log through the service, as fast as the machine allows.
 
-    log file ──> can.LogReader ──> Service.receive(id, data, t) ──> estimate frames ──> sink
-                                   Service.advance(t) before each frame (the recorded clock)
+    log file ──> read_log ──> Service.receive(id, data, t) ──> estimate frames ──> sink
+                              Service.advance(t) before each frame (the recorded clock)
 
 Any format python-can reads (`can.LogReader`: candump ``.log``, ``.asc``, ``.blf``, ``.trc``,
-each also ``.gz``). The recorded timestamps are the service's clock: before each frame at time
-t the steps due up to t run (``advance(t)``), then the frame is taken (``receive``), so a step
-uses the latest sample of each input recorded before it (zero-order hold, as live). The
-schedule is anchored at the first frame: steps at t0, t0 + dt, ...; phase lock is off.
+each also ``.gz``; candump ``.log``/``.log.gz`` are read by canest's own `CandumpReader`: the
+same frames, several times faster). The recorded timestamps are the service's clock: before
+each frame at time t the steps due up to t run (``advance(t)``), then the frame is taken
+(``receive``), so a step uses the latest sample of each input recorded before it (zero-order
+hold, as live). The schedule is anchored at the first frame: steps at t0, t0 + dt, ...; phase
+lock is off.
 
 Outputs: a `ReplayTrace` (one row per estimate frame, i.e. per step when the state frame's cycle
 is at most dt) with the estimates, the status and input-health words and the mapped inputs;
@@ -28,11 +30,11 @@ import io
 import math
 import os
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
-from typing import Any
+from typing import IO, Any
 
 import can
 import numpy as np
@@ -240,6 +242,92 @@ def _position(reader: Any) -> Callable[[], int] | None:
     return None
 
 
+Frame = tuple[float, int, bytes | bytearray, can.Message | None]
+"""A data frame of a log: time (s), arbitration ID, data, and python-can's Message if any."""
+
+CAN_ERR_FLAG = 0x20000000
+CAN_ERR_BUSERROR = 0x00000080
+
+
+def is_candump_log(path: Path) -> bool:
+    """A candump (`candump -L`) log by its name: ``.log`` or ``.log.gz``."""
+    suffixes = [x.lower() for x in path.suffixes[-2:]]
+    return suffixes[-1:] == [".log"] or suffixes == [".log", ".gz"]
+
+
+class CandumpReader:
+    """Reads a candump ``.log``/``.log.gz`` as `can.LogReader` does, without a `can.Message`.
+
+    Lines ``(ts) iface ID#DATA`` (optionally `` R``/`` T`` at the end); CAN FD ``ID##FDATA``
+    frames are taken; remote frames (``ID#R``) and error frames (CAN_ERR_FLAG with
+    CAN_ERR_BUSERROR, LogReader's rule) are skipped and counted in `skipped`. Yields `Frame`
+    tuples (Message None).
+    """
+
+    def __init__(self, path: Path) -> None:
+        if "".join(path.suffixes[-2:]).lower() == ".log.gz":
+            self.file: IO[str] = gzip.open(path, "rt", encoding="utf-8")  # noqa: SIM115
+        else:
+            self.file = open(path, encoding="utf-8")  # noqa: SIM115 (closed by stop())
+        self.skipped = 0
+
+    def __iter__(self) -> Iterator[Frame]:
+        fromhex = bytes.fromhex
+        for line in self.file:
+            parts = line.split()
+            n = len(parts)
+            if n != 3:
+                if n == 0:
+                    continue
+                if n != 4 or parts[3].lower() not in ("r", "t"):
+                    raise ValueError(f"not a candump line: {line.strip()!r}")
+            ident, sep, data = parts[2].partition("#")
+            if not sep:
+                raise ValueError(f"not a candump frame: {parts[2]!r}")
+            can_id = int(ident, 16)
+            if data[:1] == "#":  # CAN FD: ##<flags><data>
+                data = data[2:]
+            if data[:1] in ("R", "r") or (can_id & CAN_ERR_FLAG and can_id & CAN_ERR_BUSERROR):
+                self.skipped += 1
+                continue
+            yield float(parts[0][1:-1]), can_id & 0x1FFFFFFF, fromhex(data), None
+        self.stop()
+
+    def stop(self) -> None:
+        self.file.close()
+
+
+class _MessageFrames:
+    """`can.LogReader` as `Frame` tuples (error and remote frames skipped, counted)."""
+
+    def __init__(self, reader: Any) -> None:
+        self.reader = reader
+        self.file = getattr(reader, "file", None)
+        self.skipped = 0
+
+    def __iter__(self) -> Iterator[Frame]:
+        for msg in self.reader:
+            if msg.is_error_frame or msg.is_remote_frame:
+                self.skipped += 1
+                continue
+            yield msg.timestamp, msg.arbitration_id, msg.data, msg
+
+    def stop(self) -> None:
+        stop = getattr(self.reader, "stop", None)
+        if stop is not None:
+            stop()
+
+
+def read_log(path: str | Path, messages: bool = False) -> CandumpReader | _MessageFrames:
+    """The data frames of a log as `Frame` tuples: candump logs with the fast `CandumpReader`
+    (unless `messages`: python-can Messages wanted), any other format with `can.LogReader`.
+    Iterate it once; `.skipped` counts the error and remote frames left out; `.stop()` closes."""
+    path = Path(path)
+    if not messages and is_candump_log(path):
+        return CandumpReader(path)
+    return _MessageFrames(can.LogReader(path))
+
+
 class _Recorder:
     """The service's `send`: keeps a row per state frame and hands every frame to the sink."""
 
@@ -301,7 +389,7 @@ def replay(config: Config, log_path: str | Path, sink: Sink | None = None,
     else:
         rec = _Recorder(svc, state_id, sink)
     try:
-        reader = can.LogReader(path)
+        reader = read_log(path, messages=realtime_bus is not None)
     except (ValueError, OSError) as err:
         raise CanestError(f"log {str(path)!r}: cannot be read: {err}") from err
     size = path.stat().st_size
@@ -310,16 +398,12 @@ def replay(config: Config, log_path: str | Path, sink: Sink | None = None,
     advance = svc.advance
     mapped_ids = svc.input_ids
     mapped_by_id: dict[int, int] = {}
-    read = skipped = 0
+    read = 0
     t0 = t_last = math.nan
     due = -math.inf  # the service's next step time (the first frame anchors the schedule)
     wall0 = time.perf_counter()
     try:
-        for msg in reader:
-            if msg.is_error_frame or msg.is_remote_frame:
-                skipped += 1
-                continue
-            t = msg.timestamp
+        for t, fid, data, msg in reader:
             if read == 0:
                 t0 = t
             read += 1
@@ -328,14 +412,14 @@ def replay(config: Config, log_path: str | Path, sink: Sink | None = None,
                 delay = wall0 + (t - t0) / speed - time.perf_counter()
                 if delay > 0.0:
                     time.sleep(delay)
+                assert msg is not None
                 put(msg)
             if t + ADVANCE_EPS >= due:  # a step is due (advance would do nothing otherwise)
                 advance(t, rec)
                 due = svc.next_step if svc.next_step is not None else -math.inf
-            fid = msg.arbitration_id
             if fid in mapped_ids:
                 mapped_by_id[fid] = mapped_by_id.get(fid, 0) + 1
-                receive(fid, msg.data, t)
+                receive(fid, data, t)
             if progress is not None and read % PROGRESS_EVERY == 0:
                 if tell is not None:
                     progress(tell(), size)
@@ -344,9 +428,8 @@ def replay(config: Config, log_path: str | Path, sink: Sink | None = None,
     except (ValueError, OSError, EOFError) as err:
         raise CanestError(f"log {str(path)!r}: unreadable after {read} frames: {err}") from err
     finally:
-        stop = getattr(reader, "stop", None)
-        if stop is not None:
-            stop()
+        reader.stop()
+    skipped = reader.skipped
     wall = time.perf_counter() - wall0
     if progress is not None:
         if tell is not None:

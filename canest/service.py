@@ -21,7 +21,10 @@ from __future__ import annotations
 import errno
 import logging
 import math
+import select
 import signal
+import socket
+import struct
 import threading
 import time
 from collections.abc import Callable
@@ -111,6 +114,11 @@ TIME_TOLERANCE_S = 0.001
 kernel's time stamps mapped onto the monotonic clock jitter by microseconds)."""
 JUMP_DT = 0.01
 """s: the interval `InputChecks.jump` is given for."""
+
+
+_ALL_INPUTS = (1 << N_INPUTS) - 1
+_SET_BITS = tuple(tuple(i for i in range(N_INPUTS) if m >> i & 1) for m in range(1 << N_INPUTS))
+"""The input indices whose bits are set, per bit mask of updated inputs."""
 
 
 def _reject_counts() -> dict[str, int]:
@@ -279,18 +287,17 @@ class Service:
         good = self._good
         good_t = self._good_t
         rejected = ""
-        for i in range(N_INPUTS):
-            if not updated & (1 << i):
-                continue
+        lo, hi, jump, timeouts = self._lo, self._hi, self._jump, mapper.timeouts
+        for i in _SET_BITS[updated & _ALL_INPUTS]:
             v = values[i]
-            if not self._lo[i] <= v <= self._hi[i]:  # NaN fails too
+            if not lo[i] <= v <= hi[i]:  # NaN fails too
                 values[i] = good[i]
                 stamps[i] = good_t[i]
                 rejected = rejected or ("out_of_range" if math.isfinite(v) else "non_finite")
                 continue
             age = t - good_t[i]
             # |x_k − x_good| > jump · max(Δt, 10 ms): no car moves (or measures) that fast
-            if age <= mapper.timeouts[i] and abs(v - good[i]) > self._jump[i] * max(age, JUMP_DT):
+            if age <= timeouts[i] and abs(v - good[i]) > jump[i] * max(age, JUMP_DT):
                 self.counters.spikes[i] += 1
                 self._fault_until[i] = t + self.checks.fault_hold_s
                 self._spike_run[i] += 1
@@ -546,24 +553,47 @@ class BusSender:
     """`send` for a python-can bus: never raises; counts failures and logs once per episode.
 
     `bus` may be None (the interface is being reopened): every frame counts as failed. `gone`
-    is set when a send says the interface no longer exists (ENODEV, ENXIO): reopen it.
+    is set when a send says the interface no longer exists (ENODEV, ENXIO): reopen it. On a
+    SocketCAN bus the frame goes straight to its raw socket (one non-blocking `send` of a
+    header prebuilt per ID + the data); other buses get a `can.Message` through `bus.send`.
     """
 
     def __init__(self, bus: can.BusABC | None, counters: Counters) -> None:
-        self.bus = bus
         self.counters = counters
         self.gone = False
         self._failing = False
+        self._headers: dict[tuple[int, int], bytes] = {}
+        self.bus = bus
+
+    @property
+    def bus(self) -> can.BusABC | None:
+        return self._bus
+
+    @bus.setter
+    def bus(self, bus: can.BusABC | None) -> None:
+        self._bus = bus
+        self._sock = can_socket(bus)
 
     def __call__(self, frame_id: int, data: bytes) -> None:
-        bus = self.bus
+        bus = self._bus
         if bus is None:
             self.counters.tx_errors += 1
             return
-        msg = can.Message(arbitration_id=frame_id, data=data, is_extended_id=False)
+        sock = self._sock
         try:
-            bus.send(msg, timeout=0.0)
-        except (can.CanError, OSError) as err:
+            if sock is not None:
+                n = len(data)
+                key = (frame_id, n)
+                header = self._headers.get(key)
+                if header is None:
+                    if n > 8 or frame_id > 0x7FF:
+                        raise ValueError(f"not a classic standard CAN frame: {frame_id:#x}/{n}")
+                    header = self._headers[key] = _CAN_HEADER.pack(frame_id, n)
+                sock.send(header + data + _PAD[n], socket.MSG_DONTWAIT)
+            else:
+                msg = can.Message(arbitration_id=frame_id, data=data, is_extended_id=False)
+                bus.send(msg, timeout=0.0)
+        except (can.CanError, OSError, ValueError) as err:
             self.counters.tx_errors += 1
             if _errno(err) in GONE_ERRNOS:
                 self.gone = True
@@ -574,6 +604,33 @@ class BusSender:
         if self._failing:
             self._failing = False
             log.info("sending works again after %d failed frames", self.counters.tx_errors)
+
+
+_CAN_HEADER = struct.Struct("=IB3x")
+"""struct can_frame's header: can_id, len (DLC), padding; the data follow at offset 8."""
+_PAD = tuple(bytes(8 - n) for n in range(9))
+_CAN_TIMESPEC = struct.Struct("@ll")
+"""The SO_TIMESTAMPNS control message: struct timespec (seconds, nanoseconds)."""
+_ANC_SIZE = socket.CMSG_SPACE(_CAN_TIMESPEC.size) if hasattr(socket, "CMSG_SPACE") else 0
+_CAN_MTU_FD = 72
+"""Bytes read per frame: a CAN FD frame if the bus has FD on, else the kernel gives 16."""
+CAN_EFF_FLAG = 0x80000000
+CAN_RTR_FLAG = 0x40000000
+CAN_ERR_FLAG = 0x20000000
+CAN_EFF_MASK = 0x1FFFFFFF
+CAN_SFF_MASK = 0x7FF
+RX_BATCH = 64
+"""Frames drained between two clock reads (and looks at the step deadline) in the fast path."""
+
+
+def can_socket(bus: can.BusABC | None) -> socket.socket | None:
+    """The raw AF_CAN socket of a python-can SocketCAN bus, or None (any other bus)."""
+    sock = getattr(bus, "socket", None)
+    af_can = getattr(socket, "AF_CAN", None)
+    if (not isinstance(sock, socket.socket) or af_can is None or sock.family != af_can
+            or sock.type != socket.SOCK_RAW):
+        return None
+    return sock
 
 
 GONE_ERRNOS = frozenset({errno.ENODEV, errno.ENXIO, errno.EBADF})
@@ -729,6 +786,70 @@ def run_live(service: Service, bus: can.BusABC, stop: threading.Event,
                 return
             timeout = 0.0
 
+    def fail(err: BaseException, deadline: float) -> None:
+        nonlocal failing_since
+        c.rx_errors += 1
+        if _errno(err) in GONE_ERRNOS:
+            send.gone = True
+        if failing_since == math.inf:
+            failing_since = clock()
+            log.warning("receive failed (%s); counting further failures silently", err)
+        stop.wait(min(0.01, max(0.0, deadline - clock())))  # no busy loop when dead
+
+    def pump_raw(sock: socket.socket, timeout: float, deadline: float) -> None:
+        """`pump` on the raw SocketCAN socket: one select() for the wait, then non-blocking
+        reads of what it holds (no python-can Message, one clock read per RX_BATCH frames)."""
+        nonlocal failing_since, last_rx
+        try:
+            if timeout > 0.0 and not select.select((sock,), (), (), timeout)[0]:
+                return
+        except (OSError, ValueError) as err:
+            fail(err, deadline)
+            return
+        recvmsg = sock.recvmsg
+        header = _CAN_HEADER.unpack_from
+        timespec = _CAN_TIMESPEC.unpack_from
+        n = 0
+        while n < DRAIN_LIMIT:
+            now_rx = clock()
+            offset = now_rx - wall()
+            for _ in range(RX_BATCH):
+                try:
+                    cf, anc, _flags, _addr = recvmsg(_CAN_MTU_FD, _ANC_SIZE, socket.MSG_DONTWAIT)
+                except BlockingIOError:
+                    return
+                except (OSError, ValueError) as err:
+                    fail(err, deadline)
+                    return
+                if failing_since != math.inf:
+                    log.info("receiving works again after %d failed receives", c.rx_errors)
+                    failing_since = math.inf
+                n += 1
+                t_rx = now_rx
+                if kernel_time and anc:
+                    # as in pump: the kernel's time stamp (wall clock) on the monotonic clock
+                    sec, nsec = timespec(anc[0][2])
+                    t_k = sec + nsec * 1e-9 + offset
+                    if t_k >= now_rx - RESYNC_S:
+                        t_rx = max(min(t_k, now_rx), last_rx)
+                last_rx = t_rx
+                can_id, dlc = header(cf)
+                if can_id & CAN_ERR_FLAG:
+                    c.error_frames += 1
+                    if can_id & CAN_ERR_BUSOFF:
+                        c.bus_off += 1
+                        if c.bus_off == 1:
+                            log.warning("the CAN controller reports bus-off (error frame %#x)",
+                                        can_id & CAN_EFF_MASK)
+                    continue
+                due = service.next_step
+                if due is not None and t_rx >= due:
+                    service.advance(t_rx, send)
+                receive(can_id & (CAN_EFF_MASK if can_id & CAN_EFF_FLAG else CAN_SFF_MASK),
+                        cf[8:8 + dlc], t_rx)
+            if now_rx >= deadline:
+                return
+
     while not stop.is_set():
         now = clock()
         if now >= end:
@@ -739,7 +860,11 @@ def run_live(service: Service, bus: can.BusABC, stop: threading.Event,
             # Frames that arrived before this step first: a loop that is late (a loaded
             # machine) must not starve the inputs by stepping back to back.
             if current is not None:
-                pump(0.0, math.inf)
+                raw = can_socket(current)
+                if raw is not None:
+                    pump_raw(raw, 0.0, math.inf)
+                else:
+                    pump(0.0, math.inf)
             now = clock()
             service.advance(now, send)
             if on_tick is not None:
@@ -776,7 +901,11 @@ def run_live(service: Service, bus: can.BusABC, stop: threading.Event,
             failing_since = math.inf
             log.info("bus reopened after %d attempts", attempt + 1)
             continue
-        pump(min(nxt - now, 0.1), nxt)
+        raw = can_socket(current)
+        if raw is not None:
+            pump_raw(raw, min(nxt - now, 0.1), nxt)
+        else:
+            pump(min(nxt - now, 0.1), nxt)
     return current
 
 

@@ -314,3 +314,55 @@ def test_a_log_of_canest_frames_replays_with_the_default_config_and_checks_e2e(
     assert res.frames_read == res.frames_mapped == 800
     assert res.frames_rejected == res.rejected_e2e == 1 and res.rejected_length == 0
     assert res.summary()["non_finite"] == 0 and res.steps > 190
+
+
+def test_the_fast_candump_reader_yields_what_logreader_yields(tmp_path: Path) -> None:
+    # GIVEN a candump log (plain and gzipped) with standard, extended, short, empty, CAN FD,
+    # remote and error frames, and rx/tx flags
+    import gzip
+    import random
+
+    from canest.replay import CandumpReader, read_log
+
+    rng = random.Random(5)
+    lines = []
+    t = 1_700_000_000.0
+    for k in range(3000):
+        t += rng.random() * 0.002
+        fid = rng.choice((0x0A0, 0x0B0, 0x123, 0x7FF, 0x18DAF110))
+        ident = f"{fid:08X}" if fid > 0x7FF else f"{fid:03X}"
+        kind = k % 50
+        if kind == 7:
+            frame = f"{ident}#R"
+        elif kind == 8:
+            frame = f"{ident}#R4"
+        elif kind == 9:
+            frame = "20000080#0000000000000000"  # error frame
+        elif kind == 10:
+            frame = f"{ident}##1" + bytes(rng.randrange(256) for _ in range(12)).hex().upper()
+        else:
+            n = rng.randrange(9)
+            frame = f"{ident}#" + bytes(rng.randrange(256) for _ in range(n)).hex()
+        tail = " R" if kind == 11 else (" T" if kind == 12 else "")
+        lines.append(f"({t:.6f}) can0 {frame}{tail}")
+        if kind == 13:
+            lines.append("")
+    text = "\n".join(lines) + "\n"
+    plain = tmp_path / "x.log"
+    plain.write_text(text)
+    packed = tmp_path / "x.log.gz"
+    with gzip.open(packed, "wt") as f:
+        f.write(text)
+    want = [(m.timestamp, m.arbitration_id, bytes(m.data)) for m in can.LogReader(plain)
+            if not (m.is_error_frame or m.is_remote_frame)]
+    n_skipped = sum(1 for m in can.LogReader(plain) if m.is_error_frame or m.is_remote_frame)
+    assert len(want) > 2500 and n_skipped == 180
+    for path in (plain, packed):
+        # WHEN the fast reader reads it
+        reader = read_log(path)
+        assert isinstance(reader, CandumpReader)
+        got = [(t, fid, data) for t, fid, data, _ in reader]
+        # THEN it gives LogReader's data frames: IDs, data and times, and the same skip count
+        assert [g[1:] for g in got] == [w[1:] for w in want]
+        assert np.allclose([g[0] for g in got], [w[0] for w in want], rtol=0, atol=1e-6)
+        assert reader.skipped == n_skipped
