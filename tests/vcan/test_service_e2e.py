@@ -60,7 +60,9 @@ def _run_session(tmp: Path) -> dict:
                            stderr=svc_log, env=env, cwd=tmp)
     time.sleep(1.5)  # start-up: imports, DBC compile; the service then sends stale status
     decode = subprocess.run(
-        f"timeout 1.5 candump vcan0 | {sys.executable} -m cantools decode {DBC}",
+        # -n: candump exits by itself after 200 frames (~1.7 s of the service's output), so
+        # its stdio buffer is flushed; a `timeout` kill would drop the unflushed tail.
+        f"timeout 20 candump -n 200 vcan0 | {sys.executable} -m cantools decode {DBC}",
         shell=True, capture_output=True, text=True, cwd=tmp)
     emu = subprocess.run(
         _canest("emulate", "-i", "socketcan", "-c", "vcan0", "--scenario", "test1",
