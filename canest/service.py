@@ -744,13 +744,7 @@ def run_live(service: Service, bus: can.BusABC, stop: threading.Event,
             try:
                 msg = current.recv(timeout=timeout)
             except (can.CanError, OSError, ValueError) as err:
-                c.rx_errors += 1
-                if _errno(err) in GONE_ERRNOS:
-                    send.gone = True
-                if failing_since == math.inf:
-                    failing_since = clock()
-                    log.warning("receive failed (%s); counting further failures silently", err)
-                stop.wait(min(0.01, max(0.0, deadline - clock())))  # no busy loop when dead
+                fail(err, deadline)
                 return
             if failing_since != math.inf:
                 log.info("receiving works again after %d failed receives", c.rx_errors)

@@ -21,18 +21,16 @@ import shlex
 import subprocess
 import sys
 import time
-from dataclasses import asdict, dataclass, replace
+from dataclasses import asdict, dataclass
 from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
 from canest.core.estimator import estimator_names, make_estimator
-from canest.core.params import Params
 from canest.progress import ProgressBar
 from canest.sim.metrics import report, summary
-from canest.sim.run import simulate
+from canest.sim.run import sim_params, simulate
 from canest.sim.scenarios import get_scenario, scenario_names
-from canest.sim.sensors import BIAS, NOISE_LEVELS
 
 ROOT = Path(__file__).resolve().parent.parent
 ESTIMATORS = ("paper", "paper-literal", "ekf")
@@ -80,12 +78,7 @@ def run_job(job: Job) -> dict[str, Any]:
     """One simulator run → its report (with `wall_s`), or {"job", "error"} if it raised."""
     start = time.perf_counter()
     try:
-        sensors = NOISE_LEVELS[job.noise]
-        if job.bias:
-            sensors = replace(sensors, **BIAS)
-        params = Params(dt=job.dt, sensors=sensors)
-        if job.nominal == "exact":
-            params = params.with_exact_nominal()
+        params = sim_params(job.dt, job.noise, job.bias, job.nominal)
         scenario = get_scenario(job.scenario, params.vehicle)
         trace = simulate(scenario, make_estimator(job.estimator, params), params, seed=SEED)
         rep = report(trace, job.estimator, job.noise, job.nominal, params, bias=job.bias,

@@ -89,21 +89,14 @@ def register(subparsers: Any) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from canest.core.estimator import make_estimator
-    from canest.core.params import Params
     from canest.progress import ProgressBar
     from canest.sim.metrics import report
-    from canest.sim.run import simulate
+    from canest.sim.run import sim_params, simulate
     from canest.sim.scenarios import get_scenario
-    from canest.sim.sensors import BIAS, NOISE_LEVELS
 
     if args.dt > 0.1:
         raise ValueError(f"--dt: expected a step of at most 0.1 s, got {args.dt:g}")
-    sensors = NOISE_LEVELS[args.noise]
-    if args.bias:
-        sensors = replace(sensors, **BIAS)
-    params = Params(dt=args.dt, sensors=sensors)
-    if args.nominal == "exact":
-        params = params.with_exact_nominal()
+    params = sim_params(args.dt, args.noise, args.bias, args.nominal)
     scenario = get_scenario(args.scenario, params.vehicle)
     if args.duration is not None:
         scenario = replace(scenario, duration=args.duration)

@@ -9,13 +9,14 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
 from canest.core.estimator import Estimator
 from canest.core.params import Params
 from canest.sim.scenarios import Scenario
+from canest.sim.sensors import BIAS, NOISE_LEVELS
 from canest.sim.vehicle import VehicleSim
 
 Progress = Callable[[int, int], None]  # (steps done, steps total)
@@ -47,6 +48,16 @@ class SimTrace:
     @property
     def steps(self) -> int:
         return len(self.t)
+
+
+def sim_params(dt: float, noise: str, bias: bool, nominal: str) -> Params:
+    """The parameters of a simulator run: `noise` (a `NOISE_LEVELS` name), `bias` (`BIAS`),
+    `nominal` "paper" (m0, Iz0 as printed) or "exact" (the plant's m, Iz)."""
+    sensors = NOISE_LEVELS[noise]
+    if bias:
+        sensors = replace(sensors, **BIAS)
+    params = Params(dt=dt, sensors=sensors)
+    return params.with_exact_nominal() if nominal == "exact" else params
 
 
 def simulate(scenario: Scenario, estimator: Estimator, params: Params, seed: int = 0,
