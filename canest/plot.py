@@ -198,6 +198,11 @@ def plot_run(path: str | Path, *, t: npt.ArrayLike, delta: npt.ArrayLike, vx: np
     if title:
         fig.suptitle(title, fontsize=13)
 
+    return save_figure(fig, path, dpi)
+
+
+def save_figure(fig: Any, path: str | Path, dpi: int) -> Path:
+    """Write a figure (format by the suffix), creating the folder; CanestError if it cannot."""
     out = Path(path)
     try:
         out.parent.mkdir(parents=True, exist_ok=True)

@@ -649,10 +649,6 @@ def plot_replay(result: ReplayResult, path: str | Path, title: str = "",
     if n:
         ax[0].set_xlim(0.0, t_end)
     fig.suptitle(title or f"canest replay {result.path.name}", fontsize=13)
-    out = Path(path)
-    try:
-        out.parent.mkdir(parents=True, exist_ok=True)
-        fig.savefig(out, dpi=dpi)
-    except OSError as err:
-        raise CanestError(f"cannot write the plot {str(out)!r}: {err}") from err
-    return out
+    from canest.plot import save_figure
+
+    return save_figure(fig, path, dpi)

@@ -68,6 +68,18 @@ def bus_kwargs(args: argparse.Namespace, config: Config,
     return kw
 
 
+def open_bus(kw: dict[str, Any]) -> Any:
+    """`can.Bus(**kw)`, or a BusError saying which bus could not be opened and why."""
+    import can
+
+    from canest.errors import BusError
+
+    try:
+        return can.Bus(**kw)
+    except (can.CanError, OSError, ValueError) as err:
+        raise BusError(f"cannot open the bus {kw}: {err}") from err
+
+
 def load(args: argparse.Namespace) -> Config:
     """The configuration, with `--estimator` (if the command has it) applied."""
     config = load_config(getattr(args, "config", None))

@@ -9,7 +9,14 @@ import math
 import threading
 from typing import TYPE_CHECKING, Any
 
-from canest.commands._bus import add_bus_arguments, add_sim_arguments, bus_kwargs, load, sim_params
+from canest.commands._bus import (
+    add_bus_arguments,
+    add_sim_arguments,
+    bus_kwargs,
+    load,
+    open_bus,
+    sim_params,
+)
 from canest.sim.scenarios import scenario_names
 
 if TYPE_CHECKING:
@@ -92,10 +99,8 @@ def fault_spec(args: argparse.Namespace) -> FaultSpec:
 
 
 def run(args: argparse.Namespace) -> int:
-    import can
 
     from canest.emulator import Emulator, default_speed, run_emulator
-    from canest.errors import BusError
     from canest.faults import FaultInjector
     from canest.frames.codec import Codec, load_dbc
     from canest.service import install_stop_signals
@@ -114,10 +119,7 @@ def run(args: argparse.Namespace) -> int:
     kw = bus_kwargs(args, config)
     stop = threading.Event()
     install_stop_signals(stop)
-    try:
-        bus = can.Bus(**kw)
-    except (can.CanError, OSError, ValueError) as err:
-        raise BusError(f"cannot open the bus {kw}: {err}") from err
+    bus = open_bus(kw)
     log.info("emulating %s (%g s) at %gx on %s %s", scenario.name, emu.duration, speed,
              kw["interface"], kw["channel"])
     if faults is not None:

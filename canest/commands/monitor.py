@@ -6,7 +6,7 @@ import argparse
 import sys
 from typing import Any
 
-from canest.commands._bus import add_bus_arguments, bus_kwargs, load
+from canest.commands._bus import add_bus_arguments, bus_kwargs, load, open_bus
 
 EPILOG = """\
 Shows the estimate, stiffness and status frames (and the simulator's truth, when the emulator
@@ -43,9 +43,6 @@ def run(args: argparse.Namespace) -> int:
     import signal
     import threading
 
-    import can
-
-    from canest.errors import BusError
     from canest.frames.codec import load_dbc
     from canest.monitor import Monitor, run_monitor
     from canest.service import install_stop_signals
@@ -55,10 +52,7 @@ def run(args: argparse.Namespace) -> int:
     kw = bus_kwargs(args, config)
     if args.interval is not None and not args.interval > 0.0:
         raise ValueError(f"--interval: expected a positive number, got {args.interval}")
-    try:
-        bus = can.Bus(**kw)
-    except (can.CanError, OSError, ValueError) as err:
-        raise BusError(f"cannot open the bus {kw}: {err}") from err
+    bus = open_bus(kw)
     tty = sys.stdout.isatty() and not args.plain and not args.once
     stop = threading.Event()
     previous = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}

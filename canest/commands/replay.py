@@ -9,7 +9,7 @@ from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
-from canest.commands._bus import add_bus_arguments, bus_kwargs
+from canest.commands._bus import add_bus_arguments, bus_kwargs, open_bus
 
 log = logging.getLogger("canest.replay")
 
@@ -63,11 +63,9 @@ def register(subparsers: Any) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    import can
 
     from canest.core.estimator import estimator_names
     from canest.emulator import default_speed
-    from canest.errors import BusError
     from canest.progress import ProgressBar
     from canest.replay import FrameLog, format_summary, load_vehicle_config, plot_replay, replay
     from canest.replay import write_csv as write_trace_csv
@@ -85,10 +83,7 @@ def run(args: argparse.Namespace) -> int:
     bus = None
     if args.realtime:
         kw = bus_kwargs(args, config)
-        try:
-            bus = can.Bus(**kw)
-        except (can.CanError, OSError, ValueError) as err:
-            raise BusError(f"cannot open the bus {kw}: {err}") from err
+        bus = open_bus(kw)
     try:
         with ProgressBar(f"replay {args.log.name}", unit="B") as bar:
             result = replay(config, args.log, sink=frame_log, progress=bar, realtime_bus=bus,

@@ -8,7 +8,7 @@ import math
 import threading
 from typing import Any
 
-from canest.commands._bus import add_bus_arguments, bus_kwargs, load
+from canest.commands._bus import add_bus_arguments, bus_kwargs, load, open_bus
 
 log = logging.getLogger("canest.run")
 
@@ -31,7 +31,6 @@ def register(subparsers: Any) -> None:
 def run(args: argparse.Namespace) -> int:
     import can
 
-    from canest.errors import BusError
     from canest.persist import StateStore
     from canest.service import Service, install_stop_signals, run_live
 
@@ -45,10 +44,7 @@ def run(args: argparse.Namespace) -> int:
     kw = bus_kwargs(args, config)
     stop = threading.Event()
     install_stop_signals(stop)
-    try:
-        bus = can.Bus(**kw)
-    except (can.CanError, OSError, ValueError) as err:
-        raise BusError(f"cannot open the bus {kw}: {err}") from err
+    bus = open_bus(kw)
     log.info("running %s at dt %g s on %s %s; inputs %s; outputs %s", service.estimator.name,
              service.dt, kw["interface"], kw["channel"],
              ", ".join(f"{i:#x}" for i in sorted(service.input_ids)),
