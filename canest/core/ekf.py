@@ -13,6 +13,13 @@ Design and measurements: docs/estimator.md. In short:
 * The model is discretized exactly (2×2 matrix exponential by Cayley–Hamilton, scaling and
   squaring), so 10 ms steps do not bias the stiffness; V_x is smoothed by a lag-free α-β
   tracker (its per-sample noise would otherwise bias the stiffness).
+* A window re-fit (E23) re-linearizes: the learning samples of the last 20 s (as 20 ms block
+  means) are re-simulated at the current estimate in the background, a few blocks per step,
+  and one Gauss–Newton step of the output-error criterion over them (taken in the compliance
+  1/C, in which the steady-state response is linear) replaces the recursive estimate when
+  that lies outside the window's confidence region. The recursive filter alone linearizes
+  each sample once, at the estimate of its time, and so keeps what it learned at far-off
+  points: from a start 40 % off it crept towards the truth for 30 s, even noise-free.
 * Road changes are found by a GLR test on the innovations in the direction of a common-mode
   stiffness jump; a detection inflates the stiffness covariance. In steady state the stiffness
   random walk is small, so the memory is long.
@@ -26,7 +33,8 @@ Design and measurements: docs/estimator.md. In short:
   feeds back into θ̂, whose output-error path stays unbiased.
 * A step is a fixed sequence of float operations on locals and preallocated lists: it
   allocates nothing, never raises, bounds every state and variance. It is split into a few
-  functions (`_predict`, `_phi_series`, `_step`, `_finish`, `_correct`) so that no frame holds
+  functions (`_predict`, `_phi_series`, `_step`, `_finish`, `_correct`, the re-fit's
+  `_window`, `_job_sample`, `_job_solve`, `_job_finish`) so that no frame holds
   more float temporaries than CPython's float free list (100), see docs/estimator.md "Cost".
 
 Units: v_y m/s, r rad/s, C N/deg per tire (the paper's unit), b_r rad/s, b_ay m/s², t s.
@@ -45,6 +53,7 @@ Model (paper eqs (1)–(8) with ERRATA 1; (E1)… are this module's equations):
 from __future__ import annotations
 
 import math
+from array import array
 
 from canest.core import status as st
 from canest.core.estimator import Estimator, Learned, register
@@ -157,6 +166,11 @@ class EkfEstimator(Estimator):
         self.n_settle0 = round(tu.settle_time / h)
         self.n_settle = 0
         self.fl_decay = math.exp(-h / tu.var_decay_time)
+        self.c_step = tu.c_rate_max * h  # largest |ΔC|/C of one scalar update (E24)
+        self.n_free0 = round(tu.c_rate_free / h)
+        self.n_clip0 = max(1, round(tu.cd_tau / h))
+        self.n_clip = 0  # steps left in which the detector is off (the trust region clipped)
+        self.n_free = 0  # steps left without the trust region (after a road change)
         self.fl00 = 0.0
         self.fl11 = 0.0
         self.in_w = min(1.0, max(0.0, 0.5 - tu.input_delay / h))
@@ -189,6 +203,41 @@ class EkfEstimator(Estimator):
         self.nis_r = 0.0  # last yaw-rate innovation test ratio y²/S
         self.var_vy = 0.0  # (m/s)², v_y variance implied by the stiffness one, W·P_CC·Wᵀ
         self.var_r = 0.0  # (rad/s)²
+        # Window re-fit (E23): ring buffers of block means of the learning samples, a job.
+        m = max(1, round(tu.refit_block / h))
+        hb = m * h  # s, block length (the job's step)
+        n_w = round(tu.refit_window / hb) if tu.refit_window > 0.0 else 0
+        self.wr_on = n_w > 0
+        self.wr_m = m
+        self.wr_h = hb
+        self.wr_in_w = min(1.0, max(0.0, 0.5 - tu.input_delay / hb))
+        self.wr_in_d = min(0.5, max(0.0, tu.input_delay / hb))
+        self.wr_wt = (m + 1) / (2.0 * m)  # block mean ≈ (1 − w)·y(start) + w·y(end)
+        self.wr_n = n_w + 2  # ring capacity: the window, its initial block, one slack
+        self.wr_max = n_w + 1  # most blocks a window holds (its initial one included)
+        zeros = array("d", [0.0]) * self.wr_n
+        self.wb_d = array("d", zeros)  # rad, δ at each block's end
+        self.wb_v = array("d", zeros)  # m/s, tracked V_x there
+        self.wb_r = array("d", zeros)  # rad/s, block mean of the measured yaw rate
+        self.wb_a = array("d", zeros)  # m/s², block mean of the measured a_y
+        self.wb_xv = array("d", zeros)  # m/s, the filter's simulated v_y (a job's initial state)
+        self.wb_xr = array("d", zeros)  # rad/s, its r
+        self.wr_min = max(2, round(tu.refit_min / hb))
+        self.wr_burn = round(tu.refit_burn / hb)
+        self.wr_fast = tu.refit_rate / m  # blocks re-simulated per step while converging
+        self.wr_slow = 2.0 / m  # and while consistent (2 s of window per s: it catches up)
+        self.wr_fastn = round(tu.refit_fast / hb)  # blocks: a shorter window is not yet settled
+        self.wr_ir = m / self.r_var_r  # 1/R of a block mean
+        self.wr_ia = m / self.r_var_ay
+        self.wr_dmax = tu.refit_max_step
+        self.wr_prior = 1.0 / (tu.refit_prior_std * tu.refit_prior_std)
+        self.wr_gate = tu.refit_gate
+        self.jb_th = [0.0] * 4  # θ the job simulates with
+        self.jb_j = [0.0] * 10  # its normal matrix Σψψᵀ/R (upper triangle, like P)
+        self.jb_g = [0.0] * 4  # and gradient Σψν/R
+        self.jb_p = [0.0] * 10  # the window's covariance J⁻¹
+        self.jb_y = [0.0] * 6  # outputs at the previous block end: r̂, ψ_r (2), â_y, ψ_a (2)
+        self.refits = 0  # window re-fits applied since reset (diagnostic)
         self.reset()
 
     # ----------------------------------------------------------------------------------------
@@ -268,6 +317,23 @@ class EkfEstimator(Estimator):
         self.changes = 0
         self.resets = 0
         self.status = 0
+        self.learning = False  # the last step learned the stiffness
+        self.n_free = 0
+        self.n_clip = 0
+        self.wr_head = 0  # next ring index written
+        self.wr_run = 0  # consecutive learning blocks stored (≤ wr_max)
+        self.ws_n = 0  # samples in the block being summed
+        self.ws_r = 0.0
+        self.ws_a = 0.0
+        self.jb_credit = 0.0
+        self.wr_seen = 0  # changes + resets when the run started (a new one ends it)
+        self.jb_on = False
+        self.jb_fast = True
+        self.jb_i = 0
+        self.jb_n = 0
+        self.jb_vy = self.jb_r = 0.0
+        self.jb_wvf = self.jb_wvr = self.jb_wrf = self.jb_wrr = 0.0
+        self.refits = 0
 
     def restore(self, learned: Learned) -> None:
         """Start from persisted stiffness; ignored (kept as is) if it is not sane."""
@@ -285,6 +351,8 @@ class EkfEstimator(Estimator):
         self.good_var_cr = vr
         self.learned_once = True
         self.n_anneal = 0
+        self.wr_run = 0
+        self.jb_on = False
 
     def _diverged(self) -> None:
         """Back to the last good learned stiffness, biases 0, states 0 (RESET)."""
@@ -303,7 +371,8 @@ class EkfEstimator(Estimator):
         self.resets += 1
 
     def _predict(self, vy: float, r: float, wvf: float, wvr: float, wrf: float, wrr: float,
-                 cf: float, cr: float, delta: float, vprev: float, vx: float
+                 cf: float, cr: float, dp: float, delta: float, vprev: float, vx: float,
+                 h: float, in_d: float, in_w: float
                  ) -> tuple[float, float, float, float, float, float]:
         """One model step of the simulated state and its sensitivity (E2)–(E6).
 
@@ -311,7 +380,6 @@ class EkfEstimator(Estimator):
         free list) before the updates run: a step then stays within the free list and
         makes no traced allocation (docs/estimator.md, "Cost").
         """
-        h = self.dt
         lf = self.lf
         lr = self.lr
         gm = self.gm
@@ -325,12 +393,10 @@ class EkfEstimator(Estimator):
         # τ_δ (the actuation/plant hold behind the sample), u(s) = u_a + (δ_k − δ_{k−1})·s/h
         # with u_a = δ_{k−1} − (τ_δ/h)(δ_k − δ_{k−1}) (first-order hold). V_x is slow: its
         # mean over the step, V̄ = V_{k−1} + w·(V_k − V_{k−1}), w = 1/2 − τ_δ/h.
-        dp = self.delta_prev
         dsl = delta - dp
-        ua = dp - self.in_d * dsl
+        ua = dp - in_d * dsl
         dmid = ua + 0.5 * dsl
-        self.delta_prev = delta
-        vm = vprev + self.in_w * (vx - vprev)
+        vm = vprev + in_w * (vx - vprev)
         ivm = 1.0 / vm
         af = ua - (vy + lf * r) * ivm
         ar = (lr * r - vy) * ivm
@@ -403,11 +469,344 @@ class EkfEstimator(Estimator):
         r += dr
         return vy, r, wvf, wvr, wrf, wrr
 
+    def _trust(self, dcf: float, dcr: float, cf: float, cr: float) -> float:
+        """Trust region (E24): the factor κ ≤ 1 that keeps |ΔC|/C ≤ c_step on both axles."""
+        if self.n_free > 0:
+            return 1.0
+        lim = self.c_step
+        a = (dcf if dcf >= 0.0 else -dcf) - lim * cf
+        b = (dcr if dcr >= 0.0 else -dcr) - lim * cr
+        if a <= 0.0 and b <= 0.0:
+            return 1.0
+        kf = lim * cf / (a + lim * cf) if a > 0.0 else 1.0
+        kr = lim * cr / (b + lim * cr) if b > 0.0 else 1.0
+        return kf if kf < kr else kr
+
+    # ---- Window re-fit (E23) ------------------------------------------------------------
+    # The recursive filter linearizes each sample once, at the estimate of its time: far from
+    # the truth (a start, a road change) that information is taken at the wrong point, and the
+    # filter then creeps towards the truth at the pace of its random walk (Test#2, noise-free:
+    # still −5 % after 15 s; docs/estimator.md). So the learning samples of the last
+    # refit_window seconds are kept, and a job re-simulates them at the current estimate θ_j,
+    # refit_rate samples per step, from the filter's state at the window start (its first
+    # refit_burn s only simulated, while that state's error decays), accumulating the normal
+    # equations of the output-error criterion over both measurements:
+    #   J = Σ ψψᵀ/R + Λ,  g = Σ ψ·ν/R    (ψ_r = [W_rf, W_rr, 1, 0], ψ_a = [c0, c1, 0, 1]:
+    #   the filter's regressors (E10), on the re-simulated trajectory and sensitivities)
+    # with a weak prior Λ around θ_j (relative std refit_prior_std; the bias priors of P0).
+    # When the job has caught up with the newest sample, one Gauss–Newton step
+    #   Δ = J⁻¹·g  (its stiffness part bounded to refit_max_step),  θ ← θ_j + Δ,
+    #   x̂ ← x_j + W_j·Δ_C,  W ← W_j,  P ← J⁻¹
+    # replaces the recursive estimate: the window's maximum-likelihood estimate after a few
+    # jobs (each starts at the last result), with the window's information as covariance.
+    # A window is a run of learning steps: no excitation, a hold, a reset or a detected road
+    # change ends it (and the job), so a straight never re-fits and a window never spans two
+    # roads.
+    def _window(self, r_m: float, a_m: float, delta: float) -> None:
+        seen = self.changes + self.resets
+        if not self.learning or seen != self.wr_seen:
+            self.wr_seen = seen
+            self.wr_run = 0
+            self.ws_n = 0
+            self.ws_r = self.ws_a = 0.0
+            self.jb_on = False
+            self.jb_fast = True
+            return
+        # Block means of the measurements (the noise averages; the job steps block to block)
+        self.ws_r += r_m
+        self.ws_a += a_m
+        self.ws_n += 1
+        stored = self.ws_n == self.wr_m
+        if stored:
+            m = self.wr_m
+            i = self.wr_head
+            self.wb_d[i] = delta
+            self.wb_v[i] = self.vf
+            self.wb_r[i] = self.ws_r / m
+            self.wb_a[i] = self.ws_a / m
+            self.wb_xv[i] = self.vys
+            self.wb_xr[i] = self.rs
+            self.ws_n = 0
+            self.ws_r = self.ws_a = 0.0
+            i += 1
+            if i == self.wr_n:
+                i = 0
+            self.wr_head = i
+            if self.wr_run < self.wr_max:
+                self.wr_run += 1
+        if not self.jb_on:
+            if not stored or self.wr_run < self.wr_min:
+                return
+            self._job_start()
+        rate = self.wr_fast if self.jb_fast else self.wr_slow
+        credit = self.jb_credit + rate
+        while credit >= 1.0 and self.jb_i != self.wr_head:
+            self._job_sample()
+            credit -= 1.0
+        self.jb_credit = credit if credit < 1.0 + rate else 1.0 + rate
+        if stored and self.jb_i == self.wr_head:
+            # caught up with the block that ends now: the job's state is at this step
+            self._job_finish()
+
+    def _job_start(self) -> None:
+        n = self.wr_n
+        i0 = self.wr_head - self.wr_run
+        if i0 < 0:
+            i0 += n
+        vy = self.wb_xv[i0]
+        r = self.wb_xr[i0]
+        self.jb_vy = vy
+        self.jb_r = r
+        self.jb_wvf = self.jb_wvr = self.jb_wrf = self.jb_wrr = 0.0
+        self.jb_i = i0 + 1 if i0 + 1 < n else 0
+        self.jb_n = 0
+        self.jb_credit = 0.0
+        th = self.theta
+        jt = self.jb_th
+        for k in range(4):
+            jt[k] = th[k]
+            self.jb_g[k] = 0.0
+        jj = self.jb_j
+        for k in range(10):
+            jj[k] = 0.0
+        # outputs at the initial block's end (W = 0 there)
+        cf = jt[0]
+        cr = jt[1]
+        iv = 1.0 / self.wb_v[i0]
+        gm = self.gm
+        y = self.jb_y
+        y[0] = r
+        y[1] = y[2] = y[4] = y[5] = 0.0
+        y[3] = gm * (cf * (self.wb_d[i0] - (vy + self.lf * r) * iv)
+                     + cr * (self.lr * r - vy) * iv)
+        self.jb_on = True
+
+    def _job_sample(self) -> None:
+        """Re-simulate one window block at θ_j and add it to the normal equations."""
+        j = self.jb_i
+        jp = j - 1 if j > 0 else self.wr_n - 1
+        jt = self.jb_th
+        cf = jt[0]
+        cr = jt[1]
+        vy, r, wvf, wvr, wrf, wrr = self._predict(
+            self.jb_vy, self.jb_r, self.jb_wvf, self.jb_wvr, self.jb_wrf, self.jb_wrr, cf, cr,
+            self.wb_d[jp], self.wb_d[j], self.wb_v[jp], self.wb_v[j], self.wr_h,
+            self.wr_in_d, self.wr_in_w)
+        self.jb_vy = vy
+        self.jb_r = r
+        self.jb_wvf = wvf
+        self.jb_wvr = wvr
+        self.jb_wrf = wrf
+        self.jb_wrr = wrr
+        self.jb_i = j + 1 if j + 1 < self.wr_n else 0
+        self.jb_n += 1
+        # outputs and regressors at this block's end (as the filter's (E10))
+        gm = self.gm
+        lf = self.lf
+        lr = self.lr
+        iv = 1.0 / self.wb_v[j]
+        af = self.wb_d[j] - (vy + lf * r) * iv
+        ar = (lr * r - vy) * iv
+        ya = gm * (cf * af + cr * ar)
+        hv = -gm * (cf + cr) * iv
+        hr = gm * (lr * cr - lf * cf) * iv
+        c0 = hv * wvf + hr * wrf + gm * af
+        c1 = hv * wvr + hr * wrr + gm * ar
+        # the block mean of an output ≈ (1 − w)·(previous end) + w·(this end)
+        y = self.jb_y
+        w = self.wr_wt
+        u = 1.0 - w
+        mr = u * y[0] + w * r
+        mr0 = u * y[1] + w * wrf
+        mr1 = u * y[2] + w * wrr
+        ma = u * y[3] + w * ya
+        ma0 = u * y[4] + w * c0
+        ma1 = u * y[5] + w * c1
+        y[0] = r
+        y[1] = wrf
+        y[2] = wrr
+        y[3] = ya
+        y[4] = c0
+        y[5] = c1
+        if self.jb_n <= self.wr_burn:
+            return
+        nu_r = self.wb_r[j] - mr - jt[2]
+        nu_a = self.wb_a[j] - ma - jt[3]
+        jj = self.jb_j
+        g = self.jb_g
+        ir = self.wr_ir
+        if nu_r * nu_r * ir <= self.gate2:
+            a0 = mr0 * ir
+            a1 = mr1 * ir
+            jj[0] += mr0 * a0
+            jj[1] += mr1 * a0
+            jj[2] += a0
+            jj[4] += mr1 * a1
+            jj[5] += a1
+            jj[7] += ir
+            g[0] += a0 * nu_r
+            g[1] += a1 * nu_r
+            g[2] += ir * nu_r
+        ia = self.wr_ia
+        if nu_a * nu_a * ia <= self.gate2:
+            a0 = ma0 * ia
+            a1 = ma1 * ia
+            jj[0] += ma0 * a0
+            jj[1] += ma1 * a0
+            jj[3] += a0
+            jj[4] += ma1 * a1
+            jj[6] += a1
+            jj[9] += ia
+            g[0] += a0 * nu_a
+            g[1] += a1 * nu_a
+            g[3] += ia * nu_a
+
+    def _job_solve(self) -> bool:
+        """J⁻¹ of the job into jb_p (Cholesky J = UᵀU, J⁻¹ = U⁻¹U⁻ᵀ); False if J is not
+        positive definite. (A function of its own: its floats are released before the step
+        is applied, "Cost".)"""
+        jt = self.jb_th
+        jj = self.jb_j
+        tu = self._tu
+        cf = jt[0]
+        cr = jt[1]
+        a00 = jj[0] + self.wr_prior / (cf * cf)
+        a11 = jj[4] + self.wr_prior / (cr * cr)
+        a22 = jj[7] + 1.0 / (tu.br0_std * tu.br0_std)
+        a33 = jj[9] + 1.0 / (tu.bay0_std * tu.bay0_std)
+        if not a00 > 0.0:
+            return False
+        u00 = math.sqrt(a00)
+        u01 = jj[1] / u00
+        u02 = jj[2] / u00
+        u03 = jj[3] / u00
+        d = a11 - u01 * u01
+        if not d > 0.0:
+            return False
+        u11 = math.sqrt(d)
+        u12 = (jj[5] - u01 * u02) / u11
+        u13 = (jj[6] - u01 * u03) / u11
+        d = a22 - u02 * u02 - u12 * u12
+        if not d > 0.0:
+            return False
+        u22 = math.sqrt(d)
+        u23 = (jj[8] - u02 * u03 - u12 * u13) / u22
+        d = a33 - u03 * u03 - u13 * u13 - u23 * u23
+        if not d > 0.0:
+            return False
+        u33 = math.sqrt(d)
+        v00 = 1.0 / u00
+        v11 = 1.0 / u11
+        v22 = 1.0 / u22
+        v33 = 1.0 / u33
+        v01 = -u01 * v11 * v00
+        v12 = -u12 * v22 * v11
+        v02 = -(u01 * v12 + u02 * v22) * v00
+        v23 = -u23 * v33 * v22
+        v13 = -(u12 * v23 + u13 * v33) * v11
+        v03 = -(u01 * v13 + u02 * v23 + u03 * v33) * v00
+        p = self.jb_p
+        p[0] = v00 * v00 + v01 * v01 + v02 * v02 + v03 * v03
+        p[1] = v01 * v11 + v02 * v12 + v03 * v13
+        p[2] = v02 * v22 + v03 * v23
+        p[3] = v03 * v33
+        p[4] = v11 * v11 + v12 * v12 + v13 * v13
+        p[5] = v12 * v22 + v13 * v23
+        p[6] = v13 * v33
+        p[7] = v22 * v22 + v23 * v23
+        p[8] = v23 * v33
+        p[9] = v33 * v33
+        return True
+
+    def _job_finish(self) -> None:
+        """The Gauss–Newton step of the window, applied (or not: the gate)."""
+        self.jb_on = False
+        if not self._job_solve():
+            return
+        jt = self.jb_th
+        g = self.jb_g
+        cf = jt[0]
+        cr = jt[1]
+        p = self.jb_p
+        g0, g1, g2, g3 = g
+        dcf = p[0] * g0 + p[1] * g1 + p[2] * g2 + p[3] * g3
+        dcr = p[1] * g0 + p[4] * g1 + p[5] * g2 + p[6] * g3
+        dbr = p[2] * g0 + p[5] * g1 + p[7] * g2 + p[8] * g3
+        dba = p[3] * g0 + p[6] * g1 + p[8] * g2 + p[9] * g3
+        # bound the stiffness step (a far-off start point: the quadratic model is local)
+        lim = self.wr_dmax
+        sc = 1.0
+        if (dcf if dcf >= 0.0 else -dcf) > lim * cf:
+            sc = lim * cf / (dcf if dcf >= 0.0 else -dcf)
+        if (dcr if dcr >= 0.0 else -dcr) * sc > lim * cr:
+            sc = lim * cr / (dcr if dcr >= 0.0 else -dcr)
+        dcf *= sc
+        dcr *= sc
+        # The step is taken in the compliance κ = 1/C, in which the steady-state response is
+        # linear (understeer ∝ l_r/C_f − l_f/C_r): κ ← κ + Δκ, Δκ = −Δ_C/C² (the same
+        # linearization), i.e. C ← C²/(C − Δ_C), exact in one step for a 1/C response, where
+        # the step in C falls short from below (C_{n+1} = C_n·(2 − C_n/C)). Its covariance
+        # moves with it: P_C = C⁴·P_κ, so the rows of C_f, C_r scale by (C_new/C_old)².
+        ncf = cf * cf / (cf - dcf)
+        ncr = cr * cr / (cr - dcr)
+        if not (self.c_lo <= ncf <= self.c_hi and self.c_lo <= ncr <= self.c_hi):
+            return
+        sf = ncf / cf
+        sf *= sf
+        sr = ncr / cr
+        sr *= sr
+        p[0] *= sf * sf
+        p[1] *= sf * sr
+        p[2] *= sf
+        p[3] *= sf
+        p[4] *= sr * sr
+        p[5] *= sr
+        p[6] *= sr
+        dcf = ncf - cf
+        dcr = ncr - cr
+        # Gate: the recursive estimate stays unless it lies outside the window's confidence
+        # region, (θ_f − θ_w)ᵀ·P_w⁻¹·(θ_f − θ_w) > refit_gate (a short window after a change
+        # carries less information than the filter already has).
+        th = self.theta
+        ef = th[0] - ncf
+        er = th[1] - ncr
+        det = p[0] * p[4] - p[1] * p[1]
+        if not det > 0.0 or (ef * ef * p[4] - 2.0 * ef * er * p[1] + er * er * p[0]) \
+                <= self.wr_gate * det:
+            # consistent: half rate from now, unless the window is still short
+            self.jb_fast = self.wr_run < self.wr_fastn
+            return
+        self.jb_fast = True
+        pp = self.p
+        for k in range(10):
+            pp[k] = p[k]
+        th[0] = ncf
+        th[1] = ncr
+        th[2] = jt[2] + dbr * sc
+        th[3] = jt[3] + dba * sc
+        self.vys = self.jb_vy + self.jb_wvf * dcf + self.jb_wvr * dcr
+        self.rs = self.jb_r + self.jb_wrf * dcf + self.jb_wrr * dcr
+        w = self.w
+        w[0] = self.jb_wvf
+        w[1] = self.jb_wvr
+        w[2] = self.jb_wrf
+        w[3] = self.jb_wrr
+        self.cf = ncf
+        self.cr = ncr
+        self.var_cf = p[0]
+        self.var_cr = p[4]
+        self.fl00 = p[0]
+        self.fl11 = p[4]
+        self.cd_z = self.cd_j = self.cd_j2 = 0.0
+        self.refits += 1
+
     # ----------------------------------------------------------------------------------------
     def step(self, t: float, yaw_rate: float, ay: float, vx: float, delta: float) -> int:
         # The parameter path, then the output correction (E21), each in a method of its own so
         # that the float temporaries of one are released before the other runs ("Cost").
         word = self._step(t, yaw_rate, ay, vx, delta)
+        if self.wr_on:
+            self._window(yaw_rate, ay, delta)
         if self.ran:
             th = self.theta
             self._correct(yaw_rate - th[2], ay - th[3], self.vys, self.rs, self.cf, self.cr,
@@ -423,6 +822,7 @@ class EkfEstimator(Estimator):
             # Hold every estimate; a stale v_y, r is not valid. Resume from a fresh simulation.
             self.have_prev = False
             self.ran = False
+            self.learning = False
             self.nis_ay = 0.0
             self.nis_r = 0.0
             word = hold
@@ -454,6 +854,9 @@ class EkfEstimator(Estimator):
         if settling:
             self.n_settle -= 1
         learn = self.excited and not frozen and not settling
+        self.learning = learn
+        if learn and self.n_free > 0:
+            self.n_free -= 1
         # The biases also learn without excitation (a straight shows them best) (E10).
         learn_b = not frozen and not settling
 
@@ -485,8 +888,10 @@ class EkfEstimator(Estimator):
             predicted = False
         else:
             predicted = True
-            vy, r, wvf, wvr, wrf, wrr = self._predict(vy, r, wvf, wvr, wrf, wrr, cf, cr, delta,
-                                                      vprev, vx)
+            vy, r, wvf, wvr, wrf, wrr = self._predict(vy, r, wvf, wvr, wrf, wrr, cf, cr,
+                                                      self.delta_prev, delta, vprev, vx, h,
+                                                      self.in_d, self.in_w)
+            self.delta_prev = delta
         # (P and the biases are read only now: fewer live floats while predicting, "Cost")
         br = th[2]
         ba = th[3]
@@ -529,6 +934,14 @@ class EkfEstimator(Estimator):
                 k1 = u1 * inv_s
                 dcf = k0 * nu_r
                 dcr = k1 * nu_r
+                kap = self._trust(dcf, dcr, cf, cr)
+                if kap < 1.0:
+                    self.n_clip = self.n_clip0
+                    dcf *= kap
+                    dcr *= kap
+                    kap *= 2.0 - kap
+                    k0 *= kap
+                    k1 *= kap
                 cf += dcf
                 cr += dcr
                 vy += wvf * dcf + wvr * dcr
@@ -602,7 +1015,12 @@ class EkfEstimator(Estimator):
             inc = wr_ * g_r + wa_ * g_a
             cj = lam * self.cd_j + inc
             cj2 = self.cd_lam2 * self.cd_j2 + inc
-            if cz * cz > self.cd_thr * cj2 and (cz if cz >= 0.0 else -cz) > self.cd_min * cj:
+            if self.n_clip > 0:
+                # The trust region (E24) held the stiffness back within the last τ_cd: the
+                # innovations show that lag, not a change of road. Start the test afresh.
+                self.n_clip -= 1
+                cz = cj = cj2 = 0.0
+            elif cz * cz > self.cd_thr * cj2 and (cz if cz >= 0.0 else -cz) > self.cd_min * cj:
                 eps = cz / cj
                 ic = self.cd_inf * eps * eps
                 if ic < self.cd_inf_min:
@@ -613,6 +1031,7 @@ class EkfEstimator(Estimator):
                 p11 += (ic + idd) * cr * cr
                 cz = cj = cj2 = 0.0
                 self.changes += 1
+                self.n_free = self.n_free0
                 # P changed: recompute u = P·ψ and S.
                 u0 = p00 * c0 + p01 * c1 + p03
                 u1 = p01 * c0 + p11 * c1 + p13
@@ -631,6 +1050,14 @@ class EkfEstimator(Estimator):
                 k1 = u1 * inv_s
                 dcf = k0 * nu
                 dcr = k1 * nu
+                kap = self._trust(dcf, dcr, cf, cr)
+                if kap < 1.0:
+                    self.n_clip = self.n_clip0
+                    dcf *= kap
+                    dcr *= kap
+                    kap *= 2.0 - kap
+                    k0 *= kap
+                    k1 *= kap
                 cf += dcf
                 cr += dcr
                 vy += wvf * dcf + wvr * dcr

@@ -130,8 +130,22 @@ class EkfTuning:
     settle_time: float = 0.5  # s, nothing learns this long after the simulation (re)starts
     # Convergence from far off
     var_decay_time: float = 0.02  # s, the stiffness variance falls at most e-fold in this time
+    c_rate_max: float = 1.0  # 1/s, largest relative stiffness change per s of the filter (E24)
+    c_rate_free: float = 3.0  # s after a detected road change without that limit
     anneal_time: float = 20.0  # s of learning over which the stiffness std floor decays to 0
     anneal_std: float = 0.05  # -, relative stiffness std floor at the start of the annealing
+    # Window re-fit (E23): a Gauss–Newton step over the last refit_window s of learning data,
+    # re-simulated at the current estimate, replaces the recursive estimate (0: off)
+    refit_window: float = 20.0  # s, longest window re-fitted
+    refit_min: float = 2.0  # s of uninterrupted learning before the first re-fit of a window
+    refit_burn: float = 1.0  # s at the window's start simulated but not fitted (initial state)
+    refit_rate: float = 4.0  # s of window re-simulated per s while converging (> 1; cost)
+    refit_block: float = 0.02  # s, the job's step: measurements averaged over blocks this long
+    refit_fast: float = 10.0  # s, window below which jobs run at refit_rate even if consistent
+    refit_max_step: float = 0.3  # -, largest relative stiffness change of one re-fit
+    refit_prior_std: float = 0.5  # -, relative std of the weak prior around the start point
+    refit_gate: float = 9.0  # -, χ²(2): a re-fit replaces the recursive estimate only if that
+    #                          lies this far outside the window's confidence region
     # Bounds
     c_lower: float = 50.0  # N/deg, stiffness bounds (CLAMPED when hit)
     c_upper: float = 4000.0  # N/deg

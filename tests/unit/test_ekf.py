@@ -124,8 +124,8 @@ def _load(est: EkfEstimator, x: np.ndarray, th: np.ndarray, P: np.ndarray, W: np
 
 
 def _quiet_params(dt: float) -> Params:
-    """Detector, gate and annealing out of the way, so that one step is the bare filter."""
-    tu = replace(EkfTuning(), cd_threshold=1e30, gate=1e6, anneal_std=0.0)
+    """Detector, gate, annealing and trust region out of the way: one step is the bare filter."""
+    tu = replace(EkfTuning(), cd_threshold=1e30, gate=1e6, anneal_std=0.0, c_rate_max=1e9)
     return Params(dt=dt, ekf=tu).with_exact_nominal()
 
 
@@ -279,12 +279,14 @@ def test_registered_as_the_default() -> None:
 def test_a_step_allocates_nothing() -> None:
     est = EkfEstimator(Params(dt=0.001).with_exact_nominal())
     rows = [(k * 0.001, 0.05 * math.sin(k * 0.0016), 0.5 * math.sin(k * 0.0016), 10.0,
-             0.018 * math.sin(k * 0.0016)) for k in range(11000)]
+             0.018 * math.sin(k * 0.0016)) for k in range(16000)]
     tracemalloc.start()
-    for t, r, ay, vx, d in rows[:1000]:
+    # warm-up past the first window re-fit (E23): every attribute has held a traced value
+    for t, r, ay, vx, d in rows[:6000]:
         est.step(t, r, ay, vx, d)
+    assert est.refits + est.jb_on > 0  # the re-fit path ran in the warm-up
     before = tracemalloc.get_traced_memory()[0]
-    for t, r, ay, vx, d in rows[1000:]:
+    for t, r, ay, vx, d in rows[6000:]:
         est.step(t, r, ay, vx, d)
     after = tracemalloc.get_traced_memory()[0]
     tracemalloc.stop()
@@ -355,3 +357,79 @@ def test_the_outputs_track_the_measurements_when_the_stiffness_is_wrong() -> Non
     r_cor, vy_cor = _frozen_wrong_run(EkfTuning())
     assert r_cor < 0.6 * r_sim
     assert vy_cor < 1.05 * vy_sim
+
+
+# ----------------------------------------------------------------------------------------------
+# Window re-fit (E23) and trust region (E24), on the simulator at 10 ms.
+
+
+def _scenario_run(scenario: str, seed: int, **tuning: float) -> tuple[EkfEstimator, object]:
+    from canest.sim.run import simulate
+    from canest.sim.scenarios import get_scenario
+    from canest.sim.sensors import NOISE_LEVELS
+
+    params = Params(dt=0.01, sensors=NOISE_LEVELS["realistic"],
+                    ekf=replace(EkfTuning(), **tuning)).with_exact_nominal()
+    est = EkfEstimator(params)
+    return est, simulate(get_scenario(scenario, params.vehicle), est, params, seed=seed)
+
+
+def _mean_err_pct(tr: object, t0: float, t1: float) -> tuple[float, float]:
+    t = tr.t  # type: ignore[attr-defined]
+    m = (t >= t0) & (t < t1)
+    cf = tr.cf_est[m].mean() / tr.cf_true[m].mean() - 1.0  # type: ignore[attr-defined]
+    cr = tr.cr_est[m].mean() / tr.cr_true[m].mean() - 1.0  # type: ignore[attr-defined]
+    return 100.0 * float(cf), 100.0 * float(cr)
+
+
+def test_the_window_refit_ends_the_slow_creep_of_test2() -> None:
+    # GIVEN Test#2 seed 3, where the recursive filter alone creeps up from 40 % below for 40 s
+    _, off = _scenario_run("test2", 3, refit_window=0.0)
+    est, on = _scenario_run("test2", 3)
+    # THEN without the re-fit C_r is still > 5 % low over [30, 40) s, with it within 2 %
+    assert _mean_err_pct(off, 30.0, 40.0)[1] < -5.0
+    assert est.refits > 0
+    cf, cr = _mean_err_pct(on, 30.0, 40.0)
+    assert abs(cf) < 2.0 and abs(cr) < 2.0
+
+
+def test_the_trust_region_stops_the_start_up_runaway_of_test1_fw() -> None:
+    # GIVEN the 16.5° front-wheel sine from c0 = 1000 N/deg on snow, seed 0 (ran away at 10 ms)
+    _, off = _scenario_run("test1-fw", 0, c_rate_max=1e9)
+    _, on = _scenario_run("test1-fw", 0)
+    # THEN without the trust region the snow segment ends far off, with it within 2 %
+    assert min(_mean_err_pct(off, 10.0, 20.0)) < -20.0
+    assert max(abs(e) for e in _mean_err_pct(on, 10.0, 20.0)) < 2.0
+
+
+def test_a_straight_never_refits() -> None:
+    est = EkfEstimator(Params(dt=0.01).with_exact_nominal())
+    _steps(est, 3000)  # 30 s straight at 15 m/s: no excitation, no learning
+    assert not est.learning
+    assert est.refits == 0 and not est.jb_on and est.wr_run == 0
+
+
+def test_a_road_change_ends_the_window() -> None:
+    from canest.sim.run import simulate
+    from canest.sim.sensors import NOISE_LEVELS
+
+    sc = Scenario("t", "test", 14.0, lambda t: 10.0,
+                  lambda t: 16.5 * DEG * math.sin(0.5 * math.pi * t), 16.0,
+                  (Segment("snow", 0.0, 8.0, *SNOW), Segment("dry", 8.0, 14.0, *DRY)))
+    params = Params(dt=0.01, sensors=NOISE_LEVELS["realistic"]).with_exact_nominal()
+    est = EkfEstimator(params)
+    runs_at_change: list[int] = []
+    step = est.step
+
+    def recording_step(t: float, *inputs: float) -> int:
+        before = est.changes
+        word = step(t, *inputs)
+        if est.changes != before:
+            runs_at_change.append(est.wr_run)
+        return word
+
+    est.step = recording_step  # type: ignore[method-assign,assignment]
+    simulate(sc, est, params, seed=0)
+    # THEN the detection emptied the window (no re-fit mixes the snow and the dry road)
+    assert runs_at_change and all(n == 0 for n in runs_at_change)
+    assert est.cf == pytest.approx(DRY[0], rel=0.1)

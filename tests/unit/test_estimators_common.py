@@ -96,11 +96,13 @@ ALLOWED = 1024  # bytes: a few transient objects at most, e.g. a status int abov
 
 @pytest.mark.parametrize("name", NAMES)
 def test_a_step_allocates_nothing(name: str) -> None:
-    samples = realistic_samples(12000)
+    samples = realistic_samples(18000)
     est = make_estimator(name, Params())
-    for s in samples[:1500]:  # warm-up: caches, first learning, lazily built state
+    # warm-up: caches, first learning, lazily built state (the ekf's first window re-fit job
+    # starts after 2 s of learning, so the traced part of the warm-up runs one)
+    for s in samples[:5000]:
         est.step(*s)
-    net, peak = traced_growth(est, samples[1500:2000], samples[2000:])
+    net, peak = traced_growth(est, samples[5000:8000], samples[8000:])
     assert net < ALLOWED, f"{name}: {net} B retained over 10,000 steps"
     assert peak < ALLOWED, f"{name}: {peak} B transient peak over 10,000 steps"
 
