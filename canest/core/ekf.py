@@ -34,7 +34,7 @@ Design and measurements: docs/estimator.md. In short:
 * A step is a fixed sequence of float operations on locals and preallocated lists: it
   allocates nothing, never raises, bounds every state and variance. It is split into a few
   functions (`_predict`, `_phi_series`, `_step`, `_finish`, `_correct`, the re-fit's
-  `_window`, `_job_sample`, `_job_solve`, `_job_finish`) so that no frame holds
+  `_window`, `_job_run`, `_job_solve`, `_job_finish`) so that no frame holds
   more float temporaries than CPython's float free list (100), see docs/estimator.md "Cost".
 
 Units: v_y m/s, r rad/s, C N/deg per tire (the paper's unit), b_r rad/s, b_ay m/s², t s.
@@ -540,9 +540,11 @@ class EkfEstimator(Estimator):
             self._job_start()
         rate = self.wr_fast if self.jb_fast else self.wr_slow
         credit = self.jb_credit + rate
-        while credit >= 1.0 and self.jb_i != self.wr_head:
-            self._job_sample()
-            credit -= 1.0
+        nblk = int(credit)
+        if nblk > 0 and self.jb_i != self.wr_head:
+            before = self.jb_n
+            self._job_run(nblk)
+            credit -= self.jb_n - before
         self.jb_credit = credit if credit < 1.0 + rate else 1.0 + rate
         if stored and self.jb_i == self.wr_head:
             # caught up with the block that ends now: the job's state is at this step
@@ -581,85 +583,135 @@ class EkfEstimator(Estimator):
                      + cr * (self.lr * r - vy) * iv)
         self.jb_on = True
 
-    def _job_sample(self) -> None:
-        """Re-simulate one window block at θ_j and add it to the normal equations."""
+    def _job_run(self, n: int) -> None:
+        """Re-simulate up to n window blocks at θ_j (not past the newest) and add them to the
+        normal equations. The job's state and sums stay in locals over the blocks."""
+        head = self.wr_head
         j = self.jb_i
-        jp = j - 1 if j > 0 else self.wr_n - 1
+        if n <= 0 or j == head:
+            return
+        size = self.wr_n
+        wb_d = self.wb_d
+        wb_v = self.wb_v
+        wb_r = self.wb_r
+        wb_a = self.wb_a
+        predict = self._predict
         jt = self.jb_th
         cf = jt[0]
         cr = jt[1]
-        vy, r, wvf, wvr, wrf, wrr = self._predict(
-            self.jb_vy, self.jb_r, self.jb_wvf, self.jb_wvr, self.jb_wrf, self.jb_wrr, cf, cr,
-            self.wb_d[jp], self.wb_d[j], self.wb_v[jp], self.wb_v[j], self.wr_h,
-            self.wr_in_d, self.wr_in_w)
+        br = jt[2]
+        ba = jt[3]
+        hb = self.wr_h
+        in_d = self.wr_in_d
+        in_w = self.wr_in_w
+        gm = self.gm
+        lf = self.lf
+        lr = self.lr
+        w = self.wr_wt
+        u = 1.0 - w
+        ir = self.wr_ir
+        ia = self.wr_ia
+        gate2 = self.gate2
+        burn = self.wr_burn
+        nb = self.jb_n
+        vy = self.jb_vy
+        r = self.jb_r
+        wvf = self.jb_wvf
+        wvr = self.jb_wvr
+        wrf = self.jb_wrf
+        wrr = self.jb_wrr
+        y = self.jb_y
+        y0, y1, y2, y3, y4, y5 = y
+        jj = self.jb_j
+        j00, j01, j02, j03, j11, j12, j13, j22, j23, j33 = jj
+        g = self.jb_g
+        g0, g1, g2, g3 = g
+        while n > 0 and j != head:
+            n -= 1
+            jp = j - 1 if j > 0 else size - 1
+            dj = wb_d[j]
+            vj = wb_v[j]
+            vy, r, wvf, wvr, wrf, wrr = predict(vy, r, wvf, wvr, wrf, wrr, cf, cr, wb_d[jp],
+                                                dj, wb_v[jp], vj, hb, in_d, in_w)
+            nb += 1
+            # outputs and regressors at this block's end (as the filter's (E10))
+            iv = 1.0 / vj
+            af = dj - (vy + lf * r) * iv
+            ar = (lr * r - vy) * iv
+            ya = gm * (cf * af + cr * ar)
+            hv = -gm * (cf + cr) * iv
+            hr = gm * (lr * cr - lf * cf) * iv
+            c0 = hv * wvf + hr * wrf + gm * af
+            c1 = hv * wvr + hr * wrr + gm * ar
+            # the block mean of an output ≈ (1 − w)·(previous end) + w·(this end)
+            mr = u * y0 + w * r
+            mr0 = u * y1 + w * wrf
+            mr1 = u * y2 + w * wrr
+            ma = u * y3 + w * ya
+            ma0 = u * y4 + w * c0
+            ma1 = u * y5 + w * c1
+            y0 = r
+            y1 = wrf
+            y2 = wrr
+            y3 = ya
+            y4 = c0
+            y5 = c1
+            if nb > burn:
+                nu = wb_r[j] - mr - br
+                if nu * nu * ir <= gate2:
+                    a0 = mr0 * ir
+                    a1 = mr1 * ir
+                    j00 += mr0 * a0
+                    j01 += mr1 * a0
+                    j02 += a0
+                    j11 += mr1 * a1
+                    j12 += a1
+                    j22 += ir
+                    g0 += a0 * nu
+                    g1 += a1 * nu
+                    g2 += ir * nu
+                nu = wb_a[j] - ma - ba
+                if nu * nu * ia <= gate2:
+                    a0 = ma0 * ia
+                    a1 = ma1 * ia
+                    j00 += ma0 * a0
+                    j01 += ma1 * a0
+                    j03 += a0
+                    j11 += ma1 * a1
+                    j13 += a1
+                    j33 += ia
+                    g0 += a0 * nu
+                    g1 += a1 * nu
+                    g3 += ia * nu
+            j = j + 1 if j + 1 < size else 0
+        self.jb_i = j
+        self.jb_n = nb
         self.jb_vy = vy
         self.jb_r = r
         self.jb_wvf = wvf
         self.jb_wvr = wvr
         self.jb_wrf = wrf
         self.jb_wrr = wrr
-        self.jb_i = j + 1 if j + 1 < self.wr_n else 0
-        self.jb_n += 1
-        # outputs and regressors at this block's end (as the filter's (E10))
-        gm = self.gm
-        lf = self.lf
-        lr = self.lr
-        iv = 1.0 / self.wb_v[j]
-        af = self.wb_d[j] - (vy + lf * r) * iv
-        ar = (lr * r - vy) * iv
-        ya = gm * (cf * af + cr * ar)
-        hv = -gm * (cf + cr) * iv
-        hr = gm * (lr * cr - lf * cf) * iv
-        c0 = hv * wvf + hr * wrf + gm * af
-        c1 = hv * wvr + hr * wrr + gm * ar
-        # the block mean of an output ≈ (1 − w)·(previous end) + w·(this end)
-        y = self.jb_y
-        w = self.wr_wt
-        u = 1.0 - w
-        mr = u * y[0] + w * r
-        mr0 = u * y[1] + w * wrf
-        mr1 = u * y[2] + w * wrr
-        ma = u * y[3] + w * ya
-        ma0 = u * y[4] + w * c0
-        ma1 = u * y[5] + w * c1
-        y[0] = r
-        y[1] = wrf
-        y[2] = wrr
-        y[3] = ya
-        y[4] = c0
-        y[5] = c1
-        if self.jb_n <= self.wr_burn:
-            return
-        nu_r = self.wb_r[j] - mr - jt[2]
-        nu_a = self.wb_a[j] - ma - jt[3]
-        jj = self.jb_j
-        g = self.jb_g
-        ir = self.wr_ir
-        if nu_r * nu_r * ir <= self.gate2:
-            a0 = mr0 * ir
-            a1 = mr1 * ir
-            jj[0] += mr0 * a0
-            jj[1] += mr1 * a0
-            jj[2] += a0
-            jj[4] += mr1 * a1
-            jj[5] += a1
-            jj[7] += ir
-            g[0] += a0 * nu_r
-            g[1] += a1 * nu_r
-            g[2] += ir * nu_r
-        ia = self.wr_ia
-        if nu_a * nu_a * ia <= self.gate2:
-            a0 = ma0 * ia
-            a1 = ma1 * ia
-            jj[0] += ma0 * a0
-            jj[1] += ma1 * a0
-            jj[3] += a0
-            jj[4] += ma1 * a1
-            jj[6] += a1
-            jj[9] += ia
-            g[0] += a0 * nu_a
-            g[1] += a1 * nu_a
-            g[3] += ia * nu_a
+        y[0] = y0
+        y[1] = y1
+        y[2] = y2
+        y[3] = y3
+        y[4] = y4
+        y[5] = y5
+        jj[0] = j00
+        jj[1] = j01
+        jj[2] = j02
+        jj[3] = j03
+        jj[4] = j11
+        jj[5] = j12
+        jj[6] = j13
+        jj[7] = j22
+        jj[8] = j23
+        jj[9] = j33
+        g[0] = g0
+        g[1] = g1
+        g[2] = g2
+        g[3] = g3
 
     def _job_solve(self) -> bool:
         """J⁻¹ of the job into jb_p (Cholesky J = UᵀU, J⁻¹ = U⁻¹U⁻ᵀ); False if J is not
