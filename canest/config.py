@@ -31,6 +31,11 @@ Sections (all optional; a missing key takes its default):
                (default: 5 × the message's GenMsgCycleTime, 0.1 s if it has none)
     state      path: file persisting the learned stiffness (default none: no persistence),
                interval: s between saves (default 60)
+    checks     the service's input plausibility checks, `InputChecks` field by field: jump,
+               stuck_s, stuck_ref, stuck_move per input (a mapping yaw_rate, ay, vx, steer ->
+               value; a missing input keeps its default; null turns jump / stuck_s off),
+               spike_accept, stuck_ref_tau, fault_hold_s, recover_s, reset_hold_s; see
+               docs/faults.md
 
 YAML 1.1 (PyYAML) reads ``1e-4`` (no dot) as a string; a string that parses as a finite number is
 accepted where a number is expected.
@@ -52,7 +57,15 @@ from canest.core.params import Params
 from canest.errors import ConfigError
 from canest.frames import default_dbc_path
 from canest.frames.codec import did_you_mean
-from canest.frames.mapping import COMBINE, INPUTS, UNITS, InputSpec, InputSpecs
+from canest.frames.mapping import (
+    AY,
+    COMBINE,
+    INPUTS,
+    UNITS,
+    YAW_RATE,
+    InputSpec,
+    InputSpecs,
+)
 
 ESTIMATOR_NAMES: tuple[str, ...] = ("paper", "paper-literal", "ekf")
 """The estimators `estimator.name` may choose (the DBC's ESTIMATOR value table: 0, 1, 2)."""
@@ -105,6 +118,36 @@ class Timeouts:
 
 
 @dataclass(frozen=True)
+class InputChecks:
+    """Per-input plausibility beyond the E2E check, indexed YAW_RATE, AY, VX, STEER.
+
+    The YAML section ``checks`` (docs/faults.md); `canest.service.Service` applies them.
+    A *spike* is a change between two accepted samples larger than ``jump[i]·max(1, Δt/10 ms)``:
+    the sample is dropped (the last good one is held) and the input's FAULT bit is set; after
+    `spike_accept` such samples in a row the new level is taken as real (a step, not a spike).
+    A *stuck* input keeps exactly the same value for `stuck_s[i]` while its reference input
+    `stuck_ref[i]` moves by more than `stuck_move[i]`: FAULT, the learned stiffness goes back to
+    the last good values and the estimator is held (stepped with non-finite inputs, which its
+    guard holds) until the input moves. Every FAULT bit stays set `fault_hold_s` after its
+    cause ends; v_y and r are valid again only after `recover_s` of healthy inputs.
+    ``math.inf`` (YAML ``null``) in `jump` or `stuck_s`, -1 (``null``) in `stuck_ref`: no check.
+    """
+
+    jump: tuple[float, ...] = (1.0, 15.0, 3.0, 0.1)  # per 10 ms: rad/s, m/s², m/s, rad (wheel)
+    spike_accept: int = 3  # consecutive jumps after which the new level is accepted
+    stuck_s: tuple[float, ...] = (0.5, 0.5, math.inf, 1.0)  # s unchanged (V_x: never checked)
+    stuck_ref: tuple[int, ...] = (AY, YAW_RATE, -1, YAW_RATE)  # the input that must move
+    stuck_move: tuple[float, ...] = (0.5, 0.05, math.inf, 0.05)  # its range: m/s², rad/s
+    stuck_ref_tau: float = 0.1  # s, low-pass of the reference before its range is taken, so
+    #                             that sensor noise (a_y on a real car: 0.15 m/s² RMS) is not
+    #                             mistaken for a manoeuvre while a coarsely quantized yaw rate
+    #                             rightly holds one value on a straight
+    fault_hold_s: float = 0.5  # s a FAULT bit outlives its cause
+    recover_s: float = 0.5  # s of healthy inputs before v_y, r are valid again
+    reset_hold_s: float = 0.3  # s the RESET bit stays up in the status frame after a reset
+
+
+@dataclass(frozen=True)
 class StateConfig:
     path: Path | None = None  # persistence file of the learned stiffness; None = none
     interval: float = DEFAULT_STATE_INTERVAL  # s between saves
@@ -120,6 +163,7 @@ class Config:
     outputs: OutputsConfig = field(default_factory=OutputsConfig)
     timeouts: Timeouts = field(default_factory=Timeouts)
     state: StateConfig = field(default_factory=StateConfig)
+    checks: InputChecks = field(default_factory=InputChecks)
     source: Path | None = None  # the YAML file read, None if built in code
 
 
@@ -156,7 +200,8 @@ def parse_config(data: Any, base_dir: Path | None = None, source: Path | None = 
     params_sections = _params_sections()
     _check_keys(
         top,
-        ("bus", "dbc", "estimator", "inputs", "outputs", "timeouts", "state", *params_sections),
+        ("bus", "dbc", "estimator", "inputs", "outputs", "timeouts", "state", "checks",
+         *params_sections),
         "",
     )
     estimator, scalars = _estimator(top.get("estimator"))
@@ -173,6 +218,7 @@ def parse_config(data: Any, base_dir: Path | None = None, source: Path | None = 
         outputs=_dataclass_section(OutputsConfig, top.get("outputs"), "outputs"),
         timeouts=_timeouts(top.get("timeouts")),
         state=_state(top.get("state"), base),
+        checks=_checks(top.get("checks")),
         source=source,
     )
 
@@ -321,6 +367,84 @@ def _state(data: Any, base: Path) -> StateConfig:
     if not interval > 0.0:
         raise ConfigError("state.interval", f"expected an interval > 0 s, got {interval!r}")
     return StateConfig(path=path, interval=interval)
+
+
+_CHECKS_PER_INPUT = ("jump", "stuck_s", "stuck_ref", "stuck_move")
+"""`InputChecks` fields with one value per input: a mapping yaw_rate, ay, vx, steer -> value."""
+
+
+def _checks(data: Any) -> InputChecks:
+    """The ``checks`` section: `InputChecks` field by field; what is missing keeps its default."""
+    d = _mapping(data, "checks")
+    default = InputChecks()
+    _check_keys(d, [f.name for f in fields(InputChecks)], "checks")
+    values: dict[str, Any] = {}
+    for name in _CHECKS_PER_INPUT:
+        if name not in d:
+            continue
+        key = f"checks.{name}"
+        per = d[name]
+        if per is not None and not isinstance(per, Mapping):
+            raise ConfigError(key, f"expected a mapping of {', '.join(INPUTS)} to a value each "
+                                   f"(e.g. {{{INPUTS[0]}: ...}}), got {_got(per)}")
+        per = _mapping(per, key)
+        _check_keys(per, INPUTS, key)
+        old = getattr(default, name)
+        values[name] = tuple(
+            _check_value(name, per[n], f"{key}.{n}", n) if n in per else old[i]
+            for i, n in enumerate(INPUTS))
+    if "spike_accept" in d:
+        n = _integer(d["spike_accept"], "checks.spike_accept")
+        if n < 1:
+            raise ConfigError("checks.spike_accept", f"expected a count >= 1, got {n}")
+        values["spike_accept"] = n
+    if "stuck_ref_tau" in d:
+        tau = _number(d["stuck_ref_tau"], "checks.stuck_ref_tau")
+        if not tau > 0.0:
+            raise ConfigError("checks.stuck_ref_tau", f"expected a time constant > 0 s, got "
+                                                      f"{tau!r}")
+        values["stuck_ref_tau"] = tau
+    for name in ("fault_hold_s", "recover_s", "reset_hold_s"):
+        if name in d:
+            s = _number(d[name], f"checks.{name}")
+            if s < 0.0:
+                raise ConfigError(f"checks.{name}", f"expected a time >= 0 s, got {s!r}")
+            values[name] = s
+    checks = replace(default, **values)
+    for i, inp in enumerate(INPUTS):  # a stuck check needs its reference and its range
+        if not math.isfinite(checks.stuck_s[i]):
+            continue
+        off = f"or set checks.stuck_s.{inp}: null to turn the check off"
+        if checks.stuck_ref[i] < 0:
+            raise ConfigError(f"checks.stuck_ref.{inp}", f"expected the input that must move "
+                                                         f"while {inp} is unchanged ({off}), "
+                                                         f"got none")
+        if not math.isfinite(checks.stuck_move[i]):
+            raise ConfigError(f"checks.stuck_move.{inp}", f"expected how far "
+                                                          f"{INPUTS[checks.stuck_ref[i]]} must "
+                                                          f"move while {inp} is unchanged ({off}), "
+                                                          f"got none")
+    return checks
+
+
+def _check_value(field_name: str, value: Any, key: str, input_name: str) -> float | int:
+    """One input's value of a per-input check (null: off; see `InputChecks`)."""
+    if field_name == "stuck_ref":
+        if value is None:
+            return -1
+        others = tuple(n for n in INPUTS if n != input_name)
+        return INPUTS.index(_choice(value, key, others))
+    if value is None:
+        return math.inf
+    x = _number(value, key)
+    if field_name == "jump" and not x > 0.0:
+        raise ConfigError(key, f"expected a change per 10 ms > 0 (or null: no spike check), "
+                               f"got {x!r}")
+    if field_name == "stuck_s" and not x > 0.0:
+        raise ConfigError(key, f"expected a time > 0 s (or null: no stuck check), got {x!r}")
+    if field_name == "stuck_move" and x < 0.0:
+        raise ConfigError(key, f"expected a range >= 0 of the reference input, got {x!r}")
+    return x
 
 
 # --- generic validation -----------------------------------------------------------------------

@@ -34,14 +34,14 @@ from typing import Any
 import can
 from can.typechecking import CanFilter
 
-from canest.config import Config
+from canest.config import Config, InputChecks  # (the `checks` section)
 from canest.core import status as st
 from canest.core.estimator import Estimator, Learned, make_estimator
 from canest.core.status import InputHealth, Status
 from canest.errors import DbcError
 from canest.frames.codec import Codec, MessageCodec, load_dbc
 from canest.frames.e2e import AliveCounter, E2EStatus
-from canest.frames.mapping import AY, N_INPUTS, YAW_RATE, InputMapper, load_vehicle_dbc
+from canest.frames.mapping import N_INPUTS, InputMapper, load_vehicle_dbc
 
 log = logging.getLogger(__name__)
 
@@ -80,39 +80,21 @@ _E2E_REASON: dict[E2EStatus | None, str] = {
 }
 
 
-@dataclass(frozen=True)
-class InputChecks:
-    """Per-input plausibility beyond the E2E check, indexed YAW_RATE, AY, VX, STEER.
-
-    A *spike* is a change between two accepted samples larger than ``jump[i]·max(1, Δt/10 ms)``:
-    the sample is dropped (the last good one is held) and the input's FAULT bit is set; after
-    `spike_accept` such samples in a row the new level is taken as real (a step, not a spike).
-    A *stuck* input keeps exactly the same value for `stuck_s[i]` while its reference input
-    `stuck_ref[i]` moves by more than `stuck_move[i]`: FAULT, the learned stiffness goes back to
-    the last good values and the estimator is held (stepped with non-finite inputs, which its
-    guard holds) until the input moves. Every FAULT bit stays set `fault_hold_s` after its
-    cause ends; v_y and r are valid again only after `recover_s` of healthy inputs.
-    """
-
-    jump: tuple[float, ...] = (1.0, 15.0, 3.0, 0.1)  # per 10 ms: rad/s, m/s², m/s, rad (wheel)
-    spike_accept: int = 3  # consecutive jumps after which the new level is accepted
-    stuck_s: tuple[float, ...] = (0.5, 0.5, math.inf, 1.0)  # s unchanged (V_x: never checked)
-    stuck_ref: tuple[int, ...] = (AY, YAW_RATE, -1, YAW_RATE)  # the input that must move
-    stuck_move: tuple[float, ...] = (0.5, 0.05, math.inf, 0.05)  # its range: m/s², rad/s
-    stuck_ref_tau: float = 0.1  # s, low-pass of the reference before its range is taken, so
-    #                             that sensor noise (a_y on a real car: 0.15 m/s² RMS) is not
-    #                             mistaken for a manoeuvre while a coarsely quantized yaw rate
-    #                             rightly holds one value on a straight
-    fault_hold_s: float = 0.5  # s a FAULT bit outlives its cause
-    recover_s: float = 0.5  # s of healthy inputs before v_y, r are valid again
-    reset_hold_s: float = 0.3  # s the RESET bit stays up in the status frame after a reset
-
-
 _NAN = math.nan
 TIME_TOLERANCE_S = 0.001
 """A frame up to this much earlier than the last one is taken at the last one's time (the
 kernel's time stamps mapped onto the monotonic clock jitter by microseconds)."""
 JUMP_DT = 0.01
+CLOCK_JUMP_FRAMES = 10
+"""Input frames in a row, each earlier than the last one taken by more than TIME_TOLERANCE_S,
+after which (with CLOCK_JUMP_S) the frames' clock is taken to have jumped back for good (a
+replayed log restarting, a clock step) and the service re-anchors on the new time line. Fewer,
+or any frame on the old time line in between, are out-of-order frames (a late sender, a merged
+log): rejected as time_backwards, as a single one always is."""
+CLOCK_JUMP_S = 0.1
+"""s of their own (new) time line the backwards frames must span too, so that a burst of late
+frames arriving at once is not taken for a new clock. Two default input timeouts: the data of
+this stretch is lost (rejected), about as long as a short stale episode."""
 """s: the interval `InputChecks.jump` is given for."""
 
 
@@ -146,6 +128,7 @@ class Counters:
     bus_reopens: int = 0  # times the bus was closed and opened again
     state_saves: int = 0  # learned state written
     state_save_errors: int = 0  # learned state writes that failed
+    clock_jumps: int = 0  # times the frames' clock jumped back for good and was re-anchored
 
 
 class _Output:
@@ -200,7 +183,7 @@ class Service:
         self.phase_lock = True
 
         # --- input plausibility (all allocated here; the per-frame path allocates nothing)
-        ch = self.checks = checks or InputChecks()
+        ch = self.checks = checks if checks is not None else config.checks
         g = params.guards
         self._lo = (-g.r_in_max, -g.ay_max, -g.vx_max, -g.delta_max)
         self._hi = (g.r_in_max, g.ay_max, g.vx_max, g.delta_max)
@@ -220,6 +203,8 @@ class Service:
         self._stuck_mask = 0  # InputHealth FAULT bits of inputs stuck now
         self._fault_until = [-math.inf] * N_INPUTS  # FAULT bit i held up to this time
         self._last_rx = -math.inf  # time of the last frame taken
+        self._back_n = 0  # input frames in a row earlier than _last_rx (a clock jump?)
+        self._back_t0 = self._back_last = -math.inf  # first and latest time of that run
         self._last_reason = 0  # REJECT_REASON code since the last status frame
         self._good_since = math.inf  # since when every input is healthy (inf: not now)
         self._reset_until = -math.inf  # RESET shown in the status frame up to this time
@@ -234,8 +219,11 @@ class Service:
         """Take one frame received at time t (s, the same clock as `advance`). Never raises.
 
         Rejected (counted in `Counters.rejected_by`, shown in the status frame): canest's own
-        output IDs sent by someone else (spoofed), a time earlier than the last frame's, the
-        mapper's length and E2E checks, a value outside the guards (out_of_range, non_finite).
+        output IDs sent by someone else (spoofed), a time earlier than the last frame's
+        (time_backwards; once that persists, CLOCK_JUMP_FRAMES over CLOCK_JUMP_S, the clock
+        has jumped back: the service re-anchors on the new time line, `Counters.clock_jumps`),
+        the mapper's length and E2E checks, a value outside the guards (out_of_range,
+        non_finite).
         """
         if frame_id in self.output_ids:
             self._reject("spoofed")  # someone else sends our IDs (ours are not looped back)
@@ -246,9 +234,12 @@ class Service:
         c.frames_rx += 1
         if t < self._last_rx:
             if t < self._last_rx - TIME_TOLERANCE_S:
-                self._reject("time_backwards")
-                return
-            t = self._last_rx  # clock jitter of two time sources, not time going back
+                if not self._clock_jumped(t):
+                    self._reject("time_backwards")
+                    return
+            else:
+                t = self._last_rx  # clock jitter of two time sources, not time going back
+        self._back_n = 0
         self._last_rx = t
         mapper = self.mapper
         before = mapper.rejected
@@ -272,6 +263,56 @@ class Service:
             dt = self.dt
             err = (self._next_step - t - PHASE_LAG * dt + 0.5 * dt) % dt - 0.5 * dt
             self._next_step -= PHASE_GAIN * err
+
+    def _clock_jumped(self, t: float) -> bool:
+        """Count a frame earlier than the last one taken; True once such frames have persisted
+        (CLOCK_JUMP_FRAMES in a row over CLOCK_JUMP_S s of their own time line), after
+        re-anchoring the service on the time line of t (`_reanchor`)."""
+        if self._back_n and t >= self._back_last - TIME_TOLERANCE_S:
+            self._back_n += 1
+            if t > self._back_last:
+                self._back_last = t
+        else:  # the first of a run, or the new time line itself went back: start over
+            self._back_n = 1
+            self._back_t0 = self._back_last = t
+        if self._back_n < CLOCK_JUMP_FRAMES or t - self._back_t0 < CLOCK_JUMP_S - 1e-9:
+            return False
+        self._reanchor(t)
+        return True
+
+    def _reanchor(self, t: float) -> None:
+        """Move the service's time line so that its present is t (s, the new clock).
+
+        Time stands still over the jump: the step schedule, the output due times, the input
+        samples' stamps and every hold (FAULT, RESET, recovery, stuck timers) keep their
+        distance to the present, so the next step comes within dt of t and the held samples
+        are neither stale nor from the future. The next sample of each input is not compared
+        with the one before the jump (no spike check across it: a restarted log is a new drive,
+        not a spike). The estimator keeps its states and learned stiffness.
+        """
+        dt = self.dt
+        old_now = self._last_rx
+        if self._next_step is not None:
+            old_now = max(old_now, self._next_step - dt)  # the last step, if later
+        d = t - old_now  # s, < 0: the jump (as far as the frames show it)
+        c = self.counters
+        c.clock_jumps += 1
+        if c.clock_jumps == 1 or c.clock_jumps % 100 == 0:
+            log.warning("the frames' clock went back by %.3f s (%d frames in a row): "
+                        "re-anchored on the new time line (%d clock jumps so far)",
+                        self._last_rx - self._back_t0, self._back_n, c.clock_jumps)
+        if self._next_step is not None:
+            self._next_step += d
+            for o in self._outputs:
+                o.due += d
+        stamps = self.mapper.stamps
+        for i in range(N_INPUTS):
+            stamps[i] += d  # (-inf stays -inf: no sample yet)
+            self._good_t[i] = -math.inf
+            self._const_since[i] += d
+            self._fault_until[i] += d
+        self._good_since += d
+        self._reset_until += d
 
     def _reject(self, reason: str) -> None:
         c = self.counters

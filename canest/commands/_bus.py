@@ -2,7 +2,9 @@
 
 python-can's conventions: `-i/--interface`, `-c/--channel`, `-b/--bitrate`; where an option is
 not given, the environment (`CAN_INTERFACE`, `CAN_CHANNEL`, `CAN_BITRATE`), then the
-configuration file's `bus:` section.
+configuration file's `bus:` section. The configuration: `--config FILE.yaml`, or (commands with
+`add_vehicle_arguments`) `--vehicle NAME`, a packaged profile, with `--vehicle-dbc PATH` or
+`CANEST_DBC_PATH` for the vehicle DBC it names (`canest.replay.load_vehicle_config`).
 """
 
 from __future__ import annotations
@@ -33,6 +35,20 @@ def add_bus_arguments(p: argparse.ArgumentParser, default_interface: str | None 
                    help="bit rate in bit/s for interfaces that set it (env CAN_BITRATE)")
     p.add_argument("--config", type=Path, metavar="FILE.yaml",
                    help="YAML configuration (default: the packaged canest/data/default.yaml)")
+
+
+def add_vehicle_arguments(p: argparse.ArgumentParser) -> None:
+    """`--vehicle NAME` (a packaged profile instead of --config) and `--vehicle-dbc PATH`."""
+    from canest.replay import DBC_PATH_ENV, vehicle_names
+
+    names = ", ".join(vehicle_names()) or "none"
+    g = p.add_argument_group("vehicle")
+    g.add_argument("--vehicle", default=None, metavar="NAME",
+                   help=f"a packaged vehicle profile instead of --config: {names}")
+    g.add_argument("--vehicle-dbc", type=Path, default=None, metavar="PATH",
+                   help="the vehicle's DBC (replaces the configuration's dbc.vehicle; a "
+                        "relative dbc.vehicle not next to the YAML is looked up in the folders "
+                        f"of {DBC_PATH_ENV})")
 
 
 def add_sim_arguments(p: argparse.ArgumentParser) -> None:
@@ -80,9 +96,26 @@ def open_bus(kw: dict[str, Any]) -> Any:
         raise BusError(f"cannot open the bus {kw}: {err}") from err
 
 
-def load(args: argparse.Namespace) -> Config:
-    """The configuration, with `--estimator` (if the command has it) applied."""
-    config = load_config(getattr(args, "config", None))
+def load(args: argparse.Namespace, vehicle_dbc_needed: bool = True) -> Config:
+    """The configuration, with `--estimator` (if the command has it) applied.
+
+    Commands with `add_vehicle_arguments`: `--config` or `--vehicle` (not both), the vehicle DBC
+    from `--vehicle-dbc`, next to the YAML or in CANEST_DBC_PATH. Without `vehicle_dbc_needed`
+    (a command that reads only canest's own frames) a vehicle DBC that is nowhere to be found
+    is not an error: canest's DBC stands in for it.
+    """
+    if hasattr(args, "vehicle_dbc"):
+        from canest.frames import default_dbc_path
+        from canest.replay import load_vehicle_config
+
+        try:
+            config = load_vehicle_config(args.config, args.vehicle, args.vehicle_dbc)
+        except ConfigError as err:
+            if vehicle_dbc_needed or err.key != "dbc.vehicle" or args.vehicle_dbc is not None:
+                raise
+            config = load_vehicle_config(args.config, args.vehicle, default_dbc_path())
+    else:
+        config = load_config(getattr(args, "config", None))
     name = getattr(args, "estimator", None)
     if name is not None:
         if name not in estimator_names():

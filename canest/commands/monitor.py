@@ -6,18 +6,27 @@ import argparse
 import sys
 from typing import Any
 
-from canest.commands._bus import add_bus_arguments, bus_kwargs, load, open_bus
+from canest.commands._bus import (
+    add_bus_arguments,
+    add_vehicle_arguments,
+    bus_kwargs,
+    load,
+    open_bus,
+)
 
 EPILOG = """\
 Shows the estimate, stiffness and status frames (and the simulator's truth, when the emulator
 sends it) as they arrive: rates, ages, counter/CRC errors, values, validity, status bits and
 input health, redrawn in place on a terminal. When stdout is not a terminal, one line per
 --interval instead; --once prints the full view once and exits (1 if no canest frame came).
+canest's frames are decoded with the DBC of --config (dbc.path) or of --vehicle NAME (a
+packaged profile); the vehicle's own DBC is not needed (a --vehicle-dbc given must exist).
 
 examples:
   canest monitor -i socketcan -c vcan0
   canest monitor -i socketcan -c vcan0 --once --duration 2
   canest monitor -i socketcan -c vcan0 --duration 60 > monitor.txt
+  canest monitor -i socketcan -c can0 --vehicle toyota-rav4-2018
 """
 
 
@@ -27,6 +36,7 @@ def register(subparsers: Any) -> None:
         description="Decode and show canest's frames on a CAN bus, live.",
         epilog=EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
     add_bus_arguments(p)
+    add_vehicle_arguments(p)
     p.add_argument("--duration", type=float, default=None, metavar="S",
                    help="stop after S seconds (default: until Ctrl-C; with --once: 1)")
     p.add_argument("--once", action="store_true",
@@ -47,7 +57,7 @@ def run(args: argparse.Namespace) -> int:
     from canest.monitor import Monitor, run_monitor
     from canest.service import install_stop_signals
 
-    config = load(args)
+    config = load(args, vehicle_dbc_needed=False)  # it reads canest's frames only
     monitor = Monitor(load_dbc(config.dbc.path))
     kw = bus_kwargs(args, config)
     if args.interval is not None and not args.interval > 0.0:

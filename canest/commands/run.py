@@ -1,4 +1,5 @@
-"""`canest run -i socketcan -c vcan0 [--config FILE.yaml]`: the estimator service."""
+"""`canest run -i socketcan -c vcan0 [--config FILE.yaml | --vehicle NAME] [--vehicle-dbc PATH]`:
+the estimator service."""
 
 from __future__ import annotations
 
@@ -8,7 +9,13 @@ import math
 import threading
 from typing import Any
 
-from canest.commands._bus import add_bus_arguments, bus_kwargs, load, open_bus
+from canest.commands._bus import (
+    add_bus_arguments,
+    add_vehicle_arguments,
+    bus_kwargs,
+    load,
+    open_bus,
+)
 
 log = logging.getLogger("canest.run")
 
@@ -19,8 +26,11 @@ def register(subparsers: Any) -> None:
         description="Read yaw rate, a_y, speed and steering frames from a CAN bus, step the "
                     "estimator at its fixed rate and send the estimate and status frames at "
                     "their DBC cycle times. Stops cleanly on SIGINT and SIGTERM.",
-        epilog="example: canest run -i socketcan -c vcan0")
+        epilog="examples: canest run -i socketcan -c vcan0; canest run -i socketcan -c can0 "
+               "--vehicle toyota-rav4-2018 --vehicle-dbc toyota_2017.dbc (a packaged vehicle "
+               "profile; its DBC from --vehicle-dbc or a folder of CANEST_DBC_PATH)")
     add_bus_arguments(p)
+    add_vehicle_arguments(p)
     p.add_argument("--estimator", default=None, metavar="NAME",
                    help="override the configuration's estimator (paper, paper-literal, ekf)")
     p.add_argument("--duration", type=float, default=None, metavar="S",
@@ -79,10 +89,12 @@ def run(args: argparse.Namespace) -> int:
              "%d overruns", c.steps, c.frames_rx, c.frames_rejected, c.frames_tx, c.tx_errors,
              c.overruns)
     rejected = {k: v for k, v in c.rejected_by.items() if v}
-    if rejected or any(c.spikes) or any(c.stuck) or c.estimator_resets or c.rx_errors:
+    if (rejected or any(c.spikes) or any(c.stuck) or c.estimator_resets or c.rx_errors
+            or c.clock_jumps):
         log.info("faults: rejected %s, spikes %s, stuck %s, estimator resets %d, receive errors "
-                 "%d, error frames %d, bus reopens %d", rejected, c.spikes, c.stuck,
-                 c.estimator_resets, c.rx_errors, c.error_frames, c.bus_reopens)
+                 "%d, error frames %d, bus reopens %d, clock jumps %d", rejected, c.spikes,
+                 c.stuck, c.estimator_resets, c.rx_errors, c.error_frames, c.bus_reopens,
+                 c.clock_jumps)
     if store is not None:
         log.info("learned state saved %d times to %s (%d failures)", store.saves, store.path,
                  store.errors)

@@ -76,3 +76,31 @@ timeouts:                 # s without an accepted sample before an input is stal
 state:
   path: null              # file persisting the learned stiffness; null = no persistence
   interval: 60            # s between saves
+
+checks:                   # the service's input plausibility checks (docs/faults.md); a per-input
+  #                       # key maps yaw_rate, ay, vx, steer to a value (a missing one: default)
+  jump:                   # spike: largest change per 10 ms; null = no spike check
+    yaw_rate: 1.0         # rad/s
+    ay: 15.0              # m/s²
+    vx: 3.0               # m/s
+    steer: 0.1            # rad (front-wheel angle)
+  spike_accept: 3         # spikes in a row after which the new level is taken as real (a step)
+  stuck_s:                # s with a bit-identical value before an input is stuck; null = no check
+    yaw_rate: 0.5
+    ay: 0.5
+    vx: null              # a constant speed is normal
+    steer: 1.0
+  stuck_ref:              # the input that must move meanwhile (null: none)
+    yaw_rate: ay
+    ay: yaw_rate
+    vx: null
+    steer: yaw_rate
+  stuck_move:             # by more than this (the reference's unit: m/s², rad/s, ...)
+    yaw_rate: 0.5         # m/s² of a_y
+    ay: 0.05              # rad/s of yaw rate
+    vx: null
+    steer: 0.05           # rad/s of yaw rate
+  stuck_ref_tau: 0.1      # s, low-pass of the reference first (its noise is not a manoeuvre)
+  fault_hold_s: 0.5       # s a FAULT bit outlives its cause
+  recover_s: 0.5          # s of healthy inputs before v_y, r are valid again
+  reset_hold_s: 0.3       # s the RESET bit stays up after an estimator reset

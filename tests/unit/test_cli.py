@@ -196,3 +196,126 @@ def test_plot_run_takes_plain_arrays(tmp_path: Path) -> None:
         ident_scale=0.909, steering_ratio=16.0, segments=[Segment("dry", 0.0, 10.0, 1400, 1745)],
         title="demo")
     assert out.read_bytes()[:4] == b"\x89PNG"
+
+
+# --- run and monitor: --vehicle NAME, --vehicle-dbc PATH, CANEST_DBC_PATH ---------------------
+
+TOYOTA_LIKE_DBC = """VERSION ""
+
+NS_ :
+
+BS_:
+
+BU_: XXX
+
+BO_ 36 KINEMATICS: 8 XXX
+ SG_ YAW_RATE : 0|16@1- (0.01,0) [-300|300] "deg/s" XXX
+ SG_ ACCEL_Y : 16|16@1- (0.001,0) [-30|30] "m/s^2" XXX
+
+BO_ 37 STEER_ANGLE_SENSOR: 8 XXX
+ SG_ STEER_ANGLE : 0|16@1- (0.1,0) [-3000|3000] "deg" XXX
+ SG_ STEER_FRACTION : 16|8@1- (0.1,0) [-12|12] "deg" XXX
+
+BO_ 180 SPEED: 8 XXX
+ SG_ SPEED : 0|16@1+ (0.01,0) [0|655] "km/h" XXX
+"""
+"""The messages and signals the toyota-rav4-2018 profile maps (not opendbc's DBC itself)."""
+
+
+@pytest.fixture
+def no_dbc_path(monkeypatch: pytest.MonkeyPatch, tmp_path: Path) -> Path:
+    from canest.replay import DBC_PATH_ENV
+
+    monkeypatch.delenv(DBC_PATH_ENV, raising=False)
+    monkeypatch.chdir(tmp_path)
+    return tmp_path
+
+
+@pytest.mark.parametrize("command", ["run", "monitor"])
+def test_run_and_monitor_help_list_the_vehicle_options(
+        command: str, capsys: pytest.CaptureFixture[str]) -> None:
+    assert main([command, "--help"]) == 0
+    out = capsys.readouterr().out
+    assert "--vehicle NAME" in out and "--vehicle-dbc PATH" in out
+    assert "toyota-rav4-2018" in out and "CANEST_DBC_PATH" in out
+
+
+@pytest.mark.parametrize("command", ["run", "monitor"])
+@pytest.mark.parametrize(("extra", "needle"), [
+    (["--vehicle", "toyota-rav4"], "expected a vehicle profile, one of toyota-rav4-2018, got "
+                                   "'toyota-rav4' (did you mean 'toyota-rav4-2018'?)"),
+    (["--vehicle", "nope"], "expected a vehicle profile, one of toyota-rav4-2018, got 'nope'"),
+    (["--vehicle", "toyota-rav4-2018", "--config", "x.yaml"],
+     "expected --config FILE.yaml or --vehicle NAME, got both"),
+])
+def test_run_and_monitor_refuse_a_bad_vehicle_choice(
+        command: str, extra: list[str], needle: str, no_dbc_path: Path,
+        capsys: pytest.CaptureFixture[str]) -> None:
+    assert main([command, "-i", "virtual", "-c", "test-cli-vehicle", *extra,
+                 "--duration", "0.1"]) == 2
+    err = capsys.readouterr().err
+    assert needle in err and "Traceback" not in err
+
+
+def test_run_needs_the_vehicle_dbc_and_says_where_to_put_it(
+        no_dbc_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["run", "-i", "virtual", "-c", "test-cli-vehicle", "--vehicle",
+                 "toyota-rav4-2018", "--duration", "0.1"]) == 2
+    err = capsys.readouterr().err
+    assert "config key 'dbc.vehicle'" in err and "toyota_2017.dbc" in err
+    assert "--vehicle-dbc PATH" in err and "CANEST_DBC_PATH" in err
+
+
+def test_run_with_a_vehicle_profile_and_its_dbc_from_the_option_or_the_path(
+        no_dbc_path: Path, monkeypatch: pytest.MonkeyPatch,
+        caplog: pytest.LogCaptureFixture) -> None:
+    import logging
+
+    from canest.replay import DBC_PATH_ENV
+
+    folder = no_dbc_path / "dbcs"
+    folder.mkdir()
+    (folder / "toyota_2017.dbc").write_text(TOYOTA_LIKE_DBC)
+    caplog.set_level(logging.INFO, logger="canest.run")
+    argv = ["run", "-i", "virtual", "-c", "test-cli-vehicle", "--vehicle", "toyota-rav4-2018",
+            "--duration", "0.2"]
+    assert main([*argv, "--vehicle-dbc", str(folder / "toyota_2017.dbc")]) == 0
+    monkeypatch.setenv(DBC_PATH_ENV, f"/nonexistent:{folder}")
+    assert main(argv) == 0
+    running = [r.getMessage() for r in caplog.records if r.getMessage().startswith("running")]
+    assert len(running) == 2
+    for line in running:  # the profile's step and the Toyota IDs, not canest's defaults
+        assert "dt 0.012 s" in line and "inputs 0x24, 0x25, 0xb4" in line
+
+
+def test_run_finds_a_config_files_vehicle_dbc_in_canest_dbc_path(
+        no_dbc_path: Path, monkeypatch: pytest.MonkeyPatch,
+        capsys: pytest.CaptureFixture[str]) -> None:
+    import shutil
+
+    from canest.frames import default_dbc_path
+    from canest.replay import DBC_PATH_ENV
+
+    folder = no_dbc_path / "dbcs"
+    folder.mkdir()
+    shutil.copy(default_dbc_path(), folder / "my-car.dbc")
+    cfg = no_dbc_path / "my-car.yaml"
+    cfg.write_text("dbc: {vehicle: my-car.dbc}\n")
+    argv = ["run", "-i", "virtual", "-c", "test-cli-dbc-path", "--config", str(cfg),
+            "--duration", "0.1"]
+    assert main(argv) == 2
+    assert "CANEST_DBC_PATH" in capsys.readouterr().err
+    monkeypatch.setenv(DBC_PATH_ENV, str(folder))
+    assert main(argv) == 0
+
+
+def test_monitor_takes_a_vehicle_profile_without_its_dbc(
+        no_dbc_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """The monitor reads canest's own frames only: the car's DBC is not needed, unless given
+    (then it must exist)."""
+    argv = ["monitor", "-i", "virtual", "-c", "test-cli-monitor", "--vehicle",
+            "toyota-rav4-2018", "--once", "--duration", "0.1"]
+    assert main(argv) == 1  # it ran: no canest frame on the bus
+    assert "error" not in capsys.readouterr().err
+    assert main([*argv, "--vehicle-dbc", str(no_dbc_path / "none.dbc")]) == 2
+    assert "config key 'dbc.vehicle': expected an existing file" in capsys.readouterr().err

@@ -216,3 +216,86 @@ def test_every_configurable_estimator_exists_in_the_core() -> None:
 
     assert set(ESTIMATOR_NAMES) <= set(estimator_names())
     assert load_config().estimator.name == CORE_DEFAULT
+
+
+# --- checks: the service's input plausibility checks ------------------------------------------
+
+
+def test_the_checks_default_to_the_input_checks_of_the_code(tmp_path: Path) -> None:
+    from canest.config import InputChecks
+
+    today = InputChecks(  # the values InputChecks() had before the section existed
+        jump=(1.0, 15.0, 3.0, 0.1), spike_accept=3, stuck_s=(0.5, 0.5, float("inf"), 1.0),
+        stuck_ref=(1, 0, -1, 0), stuck_move=(0.5, 0.05, float("inf"), 0.05),
+        stuck_ref_tau=0.1, fault_hold_s=0.5, recover_s=0.5, reset_hold_s=0.3)
+    assert InputChecks() == today
+    assert load_config().checks == today  # the packaged default.yaml spells every value out
+    assert load_config(write(tmp_path, "")).checks == today
+    assert load_config(write(tmp_path, "checks: {}\n")).checks == today
+
+
+def test_a_partial_checks_section_keeps_the_other_defaults(tmp_path: Path) -> None:
+    c = load_config(write(
+        tmp_path,
+        "checks:\n"
+        "  jump: {ay: 2.5, steer: null}\n"
+        "  stuck_s: {yaw_rate: 1.5, vx: 2.0}\n"
+        "  stuck_ref: {vx: ay}\n"
+        "  stuck_move: {vx: 0.3}\n"
+        "  spike_accept: 5\n"
+        "  fault_hold_s: 0\n"
+        "  stuck_ref_tau: 1e-1\n",
+    )).checks
+    inf = float("inf")
+    assert c.jump == (1.0, 2.5, 3.0, inf)  # null: no spike check on the steering
+    assert c.stuck_s == (1.5, 0.5, 2.0, 1.0)
+    assert c.stuck_ref == (1, 0, 1, 0) and c.stuck_move == (0.5, 0.05, 0.3, 0.05)
+    assert c.spike_accept == 5 and c.fault_hold_s == 0.0 and c.stuck_ref_tau == 0.1
+    assert c.recover_s == 0.5 and c.reset_hold_s == 0.3
+
+
+@pytest.mark.parametrize(
+    ("text", "key", "expected"),
+    [
+        ("checks: {jmp: {ay: 1}}\n", "checks.jmp", "unknown key (did you mean 'jump'?)"),
+        ("checks: {jump: {delta: 1}}\n", "checks.jump.delta", "expected one of yaw_rate, ay, "
+                                                              "vx, steer"),
+        ("checks: {stuck_s: {yaw: 1}}\n", "checks.stuck_s.yaw", "did you mean 'yaw_rate'"),
+        ("checks: {jump: 1.0}\n", "checks.jump", "expected a mapping of yaw_rate, ay, vx, steer"),
+        ("checks: {jump: {ay: -1}}\n", "checks.jump.ay", "expected a change per 10 ms > 0"),
+        ("checks: {jump: {ay: 0}}\n", "checks.jump.ay", "expected a change per 10 ms > 0"),
+        ("checks: {jump: {ay: big}}\n", "checks.jump.ay", "expected a finite number, got 'big'"),
+        ("checks: {jump: {ay: .inf}}\n", "checks.jump.ay", "expected a finite number"),
+        ("checks: {stuck_s: {ay: -0.5}}\n", "checks.stuck_s.ay", "expected a time > 0 s"),
+        ("checks: {stuck_move: {ay: -0.1}}\n", "checks.stuck_move.ay", "expected a range >= 0"),
+        ("checks: {stuck_move: {ay: true}}\n", "checks.stuck_move.ay",
+         "expected a finite number, got True"),
+        ("checks: {stuck_ref: {ay: ay}}\n", "checks.stuck_ref.ay",
+         "expected one of yaw_rate, vx, steer, got 'ay'"),
+        ("checks: {stuck_ref: {ay: yawrate}}\n", "checks.stuck_ref.ay",
+         "did you mean 'yaw_rate'"),
+        ("checks: {stuck_ref: {ay: null}}\n", "checks.stuck_ref.ay",
+         "expected the input that must move while ay is unchanged (or set checks.stuck_s.ay: "
+         "null to turn the check off), got none"),
+        ("checks: {stuck_s: {vx: 1.0}}\n", "checks.stuck_ref.vx", "expected the input"),
+        ("checks: {stuck_s: {vx: 1.0}, stuck_ref: {vx: ay}}\n", "checks.stuck_move.vx",
+         "expected how far ay must move while vx is unchanged"),
+        ("checks: {spike_accept: 0}\n", "checks.spike_accept", "expected a count >= 1, got 0"),
+        ("checks: {spike_accept: 2.5}\n", "checks.spike_accept", "expected an integer"),
+        ("checks: {stuck_ref_tau: 0}\n", "checks.stuck_ref_tau", "expected a time constant > 0"),
+        ("checks: {fault_hold_s: -1}\n", "checks.fault_hold_s", "expected a time >= 0 s"),
+        ("checks: {recover_s: soon}\n", "checks.recover_s", "expected a finite number"),
+        ("checks: [1, 2]\n", "checks", "expected a section to be a mapping"),
+    ],
+)
+def test_a_wrong_check_names_its_key_and_says_expected_vs_got(
+    tmp_path: Path, text: str, key: str, expected: str
+) -> None:
+    err = error_of(tmp_path, text)
+    assert err.key == key
+    assert expected in str(err), str(err)
+
+
+def test_stuck_checks_can_be_turned_off(tmp_path: Path) -> None:
+    c = load_config(write(tmp_path, "checks: {stuck_s: {ay: null}, stuck_ref: {ay: null}}\n"))
+    assert c.checks.stuck_s[1] == float("inf") and c.checks.stuck_ref[1] == -1
