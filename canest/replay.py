@@ -5,7 +5,11 @@
 
 Any format python-can reads (`can.LogReader`: candump ``.log``, ``.asc``, ``.blf``, ``.trc``,
 each also ``.gz``; candump ``.log``/``.log.gz`` are read by canest's own `CandumpReader`: the
-same frames, several times faster). The recorded timestamps are the service's clock: before
+same frames, several times faster). A candump log is replayed by the vectorised path of
+`canest.fastreplay` as far as it is clean (every mapped frame accepted, no input check raised),
+then frame by frame from its first unclean frame on: the same results as frame by frame
+throughout (`exact=True`, ``--exact`` or $CANEST_REPLAY_EXACT: always frame by frame). The
+recorded timestamps are the service's clock: before
 each frame at time t the steps due up to t run (``advance(t)``), then the frame is taken
 (``receive``), so a step uses the latest sample of each input recorded before it (zero-order
 hold, as live). The schedule is anchored at the first frame: steps at t0, t0 + dt, ...; phase
@@ -30,7 +34,7 @@ import io
 import math
 import os
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
@@ -40,6 +44,7 @@ import can
 import numpy as np
 import yaml
 
+from canest import fastreplay
 from canest.config import Config, default_config_path, parse_config
 from canest.core.status import InputHealth, Status
 from canest.errors import CanestError, ConfigError
@@ -56,6 +61,8 @@ Progress = Callable[[int, int], None]
 SEND_TIMEOUT_S = 0.05  # s a real-time send may wait for room in the bus's queue
 ADVANCE_EPS = 1e-9  # s, Service.advance's tolerance on a step's due time
 PROGRESS_EVERY = 512  # frames between progress reports (a file position read each)
+EXACT_ENV = "CANEST_REPLAY_EXACT"
+"""Set (not "0"): `replay` always takes the per-frame path (as `exact=True`, `--exact`)."""
 
 
 # --- vehicle profiles ---------------------------------------------------------------------------
@@ -189,6 +196,9 @@ class ReplayResult:
     mapped_by_id: dict[int, int] = field(default_factory=dict)
     input_checks: dict[str, list[int]] = field(default_factory=dict)  # spikes, stuck per input
     rejected_by: dict[str, int] = field(default_factory=dict)  # the service's reasons
+    method: str = "exact"  # "vectorised" (canest.fastreplay), "exact" (per frame), or
+    #                        "vectorised+exact" (the clean first part vectorised, then per frame)
+    fallback: str = ""  # why not (all) vectorised ("" if all)
 
     @property
     def speed(self) -> float:
@@ -223,7 +233,7 @@ class ReplayResult:
             "ranges": ranges, "validity": validity, "inputs_healthy": healthy,
             "input_health": health_bits, "input_checks": self.input_checks,
             "rejected_by": {k: v for k, v in self.rejected_by.items() if v},
-            "non_finite": non_finite,
+            "non_finite": non_finite, "method": self.method, "fallback": self.fallback,
         }
 
 
@@ -255,25 +265,21 @@ def is_candump_log(path: Path) -> bool:
     return suffixes[-1:] == [".log"] or suffixes == [".log", ".gz"]
 
 
-class CandumpReader:
-    """Reads a candump ``.log``/``.log.gz`` as `can.LogReader` does, without a `can.Message`.
+class CandumpLines:
+    """The candump line rules, as `can.LogReader` reads them (`frames`; `skipped` counts).
 
     Lines ``(ts) iface ID#DATA`` (optionally `` R``/`` T`` at the end); CAN FD ``ID##FDATA``
     frames are taken; remote frames (``ID#R``) and error frames (CAN_ERR_FLAG with
     CAN_ERR_BUSERROR, LogReader's rule) are skipped and counted in `skipped`. Yields `Frame`
-    tuples (Message None).
+    tuples (Message None); a line of another shape is a ValueError.
     """
 
-    def __init__(self, path: Path) -> None:
-        if "".join(path.suffixes[-2:]).lower() == ".log.gz":
-            self.file: IO[str] = gzip.open(path, "rt", encoding="utf-8")  # noqa: SIM115
-        else:
-            self.file = open(path, encoding="utf-8")  # noqa: SIM115 (closed by stop())
+    def __init__(self) -> None:
         self.skipped = 0
 
-    def __iter__(self) -> Iterator[Frame]:
+    def frames(self, lines: Iterable[str]) -> Iterator[Frame]:
         fromhex = bytes.fromhex
-        for line in self.file:
+        for line in lines:
             parts = line.split()
             n = len(parts)
             if n != 3:
@@ -291,6 +297,21 @@ class CandumpReader:
                 self.skipped += 1
                 continue
             yield float(parts[0][1:-1]), can_id & 0x1FFFFFFF, fromhex(data), None
+
+
+class CandumpReader(CandumpLines):
+    """Reads a candump ``.log``/``.log.gz`` as `can.LogReader` does, without a `can.Message`
+    (the rules of `CandumpLines`, line by line)."""
+
+    def __init__(self, path: Path) -> None:
+        super().__init__()
+        if "".join(path.suffixes[-2:]).lower() == ".log.gz":
+            self.file: IO[str] = gzip.open(path, "rt", encoding="utf-8")  # noqa: SIM115
+        else:
+            self.file = open(path, encoding="utf-8")  # noqa: SIM115 (closed by stop())
+
+    def __iter__(self) -> Iterator[Frame]:
+        yield from self.frames(self.file)
         self.stop()
 
     def stop(self) -> None:
@@ -355,12 +376,18 @@ class _Recorder:
 
 def replay(config: Config, log_path: str | Path, sink: Sink | None = None,
            progress: Progress | None = None, realtime_bus: can.BusABC | None = None,
-           speed: float = 1.0, **service_kwargs: Any) -> ReplayResult:
+           speed: float = 1.0, exact: bool = False, **service_kwargs: Any) -> ReplayResult:
     """Drive a `Service` with the frames of a log, at their recorded times.
 
     `sink` gets every estimate frame (t, id, payload). With `realtime_bus`, the replay is paced
     by the recorded times (`speed` times faster) and every recorded frame and estimate frame is
     sent onto that bus. `service_kwargs` go to `Service` (e.g. its input checks).
+
+    A candump log replayed offline takes the vectorised path (`canest.fastreplay`) as far as it
+    is clean (every mapped frame accepted, no input check raised), then the per-frame path from
+    its first unclean frame on, with the same results as the per-frame path throughout; with
+    `exact`, with $CANEST_REPLAY_EXACT set (not "0") or in real time, the per-frame path.
+    `ReplayResult.method` says which ran, `fallback` why not (all) vectorised.
     """
     path = Path(log_path)
     if not path.is_file():
@@ -388,6 +415,28 @@ def replay(config: Config, log_path: str | Path, sink: Sink | None = None,
         rec = _Recorder(svc, state_id, on_bus)
     else:
         rec = _Recorder(svc, state_id, sink)
+    started = time.perf_counter()
+    method = "exact"
+    skip = 0  # frames the vectorised path took already
+    due = -math.inf  # the service's next step time (the first frame anchors the schedule)
+    mapped_by_id: dict[int, int] = {}
+    if realtime_bus is not None:
+        fallback = "real time"
+    elif exact or os.environ.get(EXACT_ENV, "") not in ("", "0"):
+        fallback = "exact path asked for"
+    elif not is_candump_log(path):
+        fallback = "not a candump .log"
+    else:
+        fast = _replay_vectorised(svc, rec, path, progress, started)
+        if isinstance(fast, ReplayResult):
+            return fast
+        if isinstance(fast, str):
+            fallback = fast
+        else:  # the clean part is done: the per-frame path takes over at its end
+            skip, method = fast.end, "vectorised+exact"
+            fallback = f"{fast.why}: per frame from frame {skip}"
+            mapped_by_id = dict(fast.mapped_by_id)
+            due = svc.next_step if svc.next_step is not None else -math.inf
     try:
         reader = read_log(path, messages=realtime_bus is not None)
     except (ValueError, OSError) as err:
@@ -397,10 +446,10 @@ def replay(config: Config, log_path: str | Path, sink: Sink | None = None,
     receive = svc.receive
     advance = svc.advance
     mapped_ids = svc.input_ids
-    mapped_by_id: dict[int, int] = {}
+    counters = svc.counters
+    jumps = counters.clock_jumps
     read = 0
     t0 = t_last = math.nan
-    due = -math.inf  # the service's next step time (the first frame anchors the schedule)
     wall0 = time.perf_counter()
     try:
         for t, fid, data, msg in reader:
@@ -408,6 +457,8 @@ def replay(config: Config, log_path: str | Path, sink: Sink | None = None,
                 t0 = t
             read += 1
             t_last = t
+            if read <= skip:
+                continue
             if realtime_bus is not None:
                 delay = wall0 + (t - t0) / speed - time.perf_counter()
                 if delay > 0.0:
@@ -420,6 +471,9 @@ def replay(config: Config, log_path: str | Path, sink: Sink | None = None,
             if fid in mapped_ids:
                 mapped_by_id[fid] = mapped_by_id.get(fid, 0) + 1
                 receive(fid, data, t)
+                if counters.clock_jumps != jumps:  # the service re-anchored its schedule
+                    jumps = counters.clock_jumps
+                    due = svc.next_step if svc.next_step is not None else -math.inf
             if progress is not None and read % PROGRESS_EVERY == 0:
                 if tell is not None:
                     progress(tell(), size)
@@ -430,7 +484,7 @@ def replay(config: Config, log_path: str | Path, sink: Sink | None = None,
     finally:
         reader.stop()
     skipped = reader.skipped
-    wall = time.perf_counter() - wall0
+    wall = time.perf_counter() - started
     if progress is not None:
         if tell is not None:
             progress(size, size)
@@ -438,6 +492,13 @@ def replay(config: Config, log_path: str | Path, sink: Sink | None = None,
             progress(read, read)
     if read == 0:
         raise CanestError(f"log {str(path)!r}: expected CAN frames, got none")
+    return _result(svc, rec, path, t0, t_last, wall, read, skipped, mapped_by_id, tx_errors,
+                   method, fallback)
+
+
+def _result(svc: Service, rec: _Recorder, path: Path, t0: float, t_last: float, wall: float,
+            read: int, skipped: int, mapped_by_id: dict[int, int], tx_errors: int, method: str,
+            fallback: str) -> ReplayResult:
     cols = np.array(rec.rows, dtype=float).reshape(-1, len(ReplayTrace.COLUMNS))
     arrays = {name: cols[:, i] for i, name in enumerate(ReplayTrace.COLUMNS)}
     arrays["t"] = arrays["t"] - t0
@@ -452,7 +513,34 @@ def replay(config: Config, log_path: str | Path, sink: Sink | None = None,
         rejected_e2e=m.rejected_e2e, frames_tx=c.frames_tx, tx_errors=tx_errors, steps=c.steps,
         estimator=svc.estimator.name, dt=svc.dt, mapped_by_id=mapped_by_id,
         input_checks={k: list(getattr(c, k)) for k in ("spikes", "stuck") if hasattr(c, k)},
-        rejected_by=dict(getattr(c, "rejected_by", {})))
+        rejected_by=dict(getattr(c, "rejected_by", {})), method=method, fallback=fallback)
+
+
+def _replay_vectorised(svc: Service, rec: _Recorder, path: Path, progress: Progress | None,
+                       started: float) -> ReplayResult | fastreplay.Plan | str:
+    """The vectorised replay of a clean candump log (`canest.fastreplay`); of its clean first
+    part, handing the service over to the per-frame path (the `fastreplay.Plan` returned: the
+    per-frame path goes on at its `end`); or why not at all (the service is then untouched)."""
+    try:
+        log = fastreplay.read_candump_arrays(path)
+    except (OSError, EOFError, ValueError) as err:
+        return f"not read at once: {err}"
+    if log is None:
+        return "a line the vectorised reader leaves to the per-frame one"
+    todo = fastreplay.plan(svc, log)
+    if isinstance(todo, str):
+        return todo
+    svc.counters.frames_rx += todo.frames_rx
+    svc.run_steps(todo.times, todo.health, todo.inputs, rec)
+    if todo.end < len(log):
+        fastreplay.hand_over(svc, todo)
+        return todo
+    wall = time.perf_counter() - started
+    if progress is not None:
+        size = path.stat().st_size
+        progress(size, size)
+    return _result(svc, rec, path, float(log.t[0]), float(log.t[-1]), wall, len(log),
+                   log.skipped, todo.mapped_by_id, 0, "vectorised", "")
 
 
 # --- outputs ------------------------------------------------------------------------------------
@@ -545,7 +633,8 @@ def format_summary(result: ReplayResult) -> str:
         + "".join(f"; {kind} {'/'.join(str(n) for n in counts)} (yaw/ay/vx/steer)"
                   for kind, counts in s["input_checks"].items() if any(counts)),
         f"speed      {result.wall_s:.2f} s wall for {s['span_s']:.1f} s of log: "
-        f"{result.speed:.0f}× real time",
+        f"{result.speed:.0f}× real time, {result.method} path"
+        + (f" ({result.fallback})" if result.fallback else ""),
     ]
     return "\n".join(lines)
 

@@ -27,7 +27,7 @@ import socket
 import struct
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field, replace
 from typing import Any
 
@@ -101,6 +101,12 @@ this stretch is lost (rejected), about as long as a short stale episode."""
 _ALL_INPUTS = (1 << N_INPUTS) - 1
 _SET_BITS = tuple(tuple(i for i in range(N_INPUTS) if m >> i & 1) for m in range(1 << N_INPUTS))
 """The input indices whose bits are set, per bit mask of updated inputs."""
+
+
+_CF_CR_VALID = st.CF_VALID | st.CR_VALID
+_VY_R_VALID = st.VY_VALID | st.R_VALID
+_RESET = st.RESET
+_perf_counter = time.perf_counter  # Counters.step_s
 
 
 def _reject_counts() -> dict[str, int]:
@@ -394,6 +400,38 @@ class Service:
             self._next_step = now + dt
         return n
 
+    def run_steps(self, times: Sequence[float], health: Sequence[int],
+                  inputs: Sequence[Sequence[float]], send: SendFn) -> int:
+        """Run the steps at `times` (s) as `advance` would, each with the given input samples
+        (SI, in input order, NaN before the first) and InputHealth word: the vectorised offline
+        replay (`canest.fastreplay`), which has checked that no frame between the steps would
+        be rejected or raise a check. `times` must be what `advance` makes: the first one
+        anchors the schedule (if not yet anchored), then each is the previous one + dt.
+        Returns the steps run."""
+        if not times:
+            return 0
+        if self._next_step is None:
+            for o in self._outputs:
+                o.due = times[0]
+        values = self.mapper.values
+        step = self._step_health
+        send_due = self._send_due
+        outputs = self._outputs
+        dt = self.dt
+        due = min([o.due for o in outputs])
+        for t, h, v0, v1, v2, v3 in zip(times, health, *inputs, strict=True):
+            values[0] = v0
+            values[1] = v1
+            values[2] = v2
+            values[3] = v3
+            step(t, h)
+            self._next_step = t + dt
+            if t + 1e-9 >= due:  # what _send_due would find: some output is due
+                send_due(t, send)
+                due = min([o.due for o in outputs])
+        self._steps_run += len(times)
+        return len(times)
+
     @property
     def next_step(self) -> float | None:
         return self._next_step
@@ -423,11 +461,14 @@ class Service:
         return faults
 
     def _step(self, t: float) -> None:
-        mapper = self.mapper
-        health = mapper.health(t) | self._input_faults(t)
+        self._step_health(t, self.mapper.health(t) | self._input_faults(t))
+
+    def _step_health(self, t: float, health: int) -> None:
+        """One step at t (s) with its InputHealth word (the mapper's, and the service's own
+        checks') already known."""
         est = self.estimator
         est.frozen = health != 0
-        v = mapper.values
+        v = self.mapper.values
         c = self.counters
         if self._pending_reset:
             # The stiffness learned while the input was stuck (before it could be detected)
@@ -451,34 +492,33 @@ class Service:
             # estimator is not stepped: after a short gap it carries on where it was.
             word = est.status | st.FROZEN
         else:
-            t0 = time.perf_counter()
+            t0 = _perf_counter()
             word = est.step(t, v[0], v[1], v[2], v[3])
-            c.step_s += time.perf_counter() - t0
+            c.step_s += _perf_counter() - t0
             c.steps += 1
             # Guard: any non-finite output is a divergence the estimator did not catch.
-            if not (est.vy - est.vy == 0.0 and est.r - est.r == 0.0 and est.cf - est.cf == 0.0
-                    and est.cr - est.cr == 0.0 and est.var_cf - est.var_cf == 0.0
-                    and est.var_cr - est.var_cr == 0.0):
+            vy, r, cf, cr, var_cf, var_cr = est.vy, est.r, est.cf, est.cr, est.var_cf, est.var_cr
+            if not (vy - vy == 0.0 and r - r == 0.0 and cf - cf == 0.0 and cr - cr == 0.0
+                    and var_cf - var_cf == 0.0 and var_cr - var_cr == 0.0):
                 word = self._reset_estimator("estimator output not finite")
-            elif word & (st.CF_VALID | st.CR_VALID) == st.CF_VALID | st.CR_VALID \
-                    and not word & st.RESET:
-                self._gcf = est.cf
-                self._gcr = est.cr
-                self._gvf = est.var_cf
-                self._gvr = est.var_cr
-        if word & st.RESET:
+            elif word & _CF_CR_VALID == _CF_CR_VALID and not word & _RESET:
+                self._gcf = cf
+                self._gcr = cr
+                self._gvf = var_cf
+                self._gvr = var_cr
+        if word & _RESET:
             self._reset_until = t + self.checks.reset_hold_s
         elif t < self._reset_until:
-            word |= st.RESET
+            word |= _RESET
         # Valid bits with hysteresis: v_y, r valid only after recover_s of healthy inputs.
         if health & STATE_INVALID_ON:
             self._good_since = math.inf
-            word &= ~(st.VY_VALID | st.R_VALID)
+            word &= ~_VY_R_VALID
         else:
             if self._good_since == math.inf:
                 self._good_since = t
             if t - self._good_since < self.checks.recover_s - 1e-9:
-                word &= ~(st.VY_VALID | st.R_VALID)
+                word &= ~_VY_R_VALID
         if health != self.health and log.isEnabledFor(logging.DEBUG):
             log.debug("t %.3f: input health %s -> %s", t, InputHealth(self.health).name,
                       InputHealth(health).name)

@@ -17,6 +17,9 @@ EPILOG = """\
 The recorded timestamps are the clock: before each frame the estimator steps due up to its time
 run, then the frame is taken; as fast as the machine allows (--realtime: at the recorded pace,
 onto a bus). Logs: anything can.LogReader reads (candump .log, .asc, .blf, .trc; also .gz).
+A candump log is replayed vectorised as far as it is clean (every frame accepted, no input
+check raised), then frame by frame, with the same results; the summary says which path ran
+(--exact: always frame by frame).
 --out by suffix: .csv the estimates per step (t, v_y, r, C_f, C_r, status and input-health
 bits, inputs); .log/.asc/.blf the estimate frames (canest's DBC) with the recording's times.
 
@@ -59,6 +62,9 @@ def register(subparsers: Any) -> None:
                         "onto the bus of -i/-c (like canplayer)")
     p.add_argument("--speed", type=float, default=1.0, metavar="X",
                    help="with --realtime, X times faster (default: 1)")
+    p.add_argument("--exact", action="store_true",
+                   help="the per-frame path even for a clean candump log (the vectorised "
+                        "one gives the same results; also: CANEST_REPLAY_EXACT=1)")
     p.set_defaults(func=run)
 
 
@@ -87,7 +93,7 @@ def run(args: argparse.Namespace) -> int:
     try:
         with ProgressBar(f"replay {args.log.name}", unit="B") as bar:
             result = replay(config, args.log, sink=frame_log, progress=bar, realtime_bus=bus,
-                            speed=default_speed(args.speed))
+                            speed=default_speed(args.speed), exact=args.exact)
     finally:
         if frame_log is not None:
             frame_log.close()

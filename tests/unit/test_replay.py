@@ -366,3 +366,21 @@ def test_the_fast_candump_reader_yields_what_logreader_yields(tmp_path: Path) ->
         assert [g[1:] for g in got] == [w[1:] for w in want]
         assert np.allclose([g[0] for g in got], [w[0] for w in want], rtol=0, atol=1e-6)
         assert reader.skipped == n_skipped
+
+
+def test_the_foreign_drive_replays_vectorised_with_the_per_frame_results(
+        foreign: dict[str, Any]) -> None:
+    # Motorola signals, a negative scale, sign-magnitude steering, g and km/h, no E2E, three
+    # messages 0.1 ms apart: the vectorised decode must give the compiled decoder's values.
+    config: Config = foreign["config"]
+    fast = replay(config, foreign["log"])
+    exact = replay(config, foreign["log"], exact=True)
+    assert (fast.method, exact.method) == ("vectorised", "exact")
+    for col in fast.trace.COLUMNS:
+        np.testing.assert_array_equal(getattr(fast.trace, col), getattr(exact.trace, col),
+                                      err_msg=col, strict=True)
+    a, b = fast.summary(), exact.summary()
+    for key in ("wall_s", "speed_x_realtime", "method", "fallback"):
+        a.pop(key)
+        b.pop(key)
+    assert a == b
