@@ -700,8 +700,13 @@ CAN_RTR_FLAG = 0x40000000
 CAN_ERR_FLAG = 0x20000000
 CAN_EFF_MASK = 0x1FFFFFFF
 CAN_SFF_MASK = 0x7FF
-RX_BATCH = 64
-"""Frames drained between two clock reads (and looks at the step deadline) in the fast path."""
+RX_BATCH = 16
+"""Frames drained between two clock reads in the fast path (sooner if a frame's kernel time
+stamp says a step fell due meanwhile)."""
+OFFSET_REFRESH_S = 1.0
+"""s between two measurements of the wall-to-monotonic clock offset that maps the kernel's
+receive time stamps (a wall clock step shifts them for at most this long; they are clamped
+to [previous frame, now] meanwhile)."""
 
 
 def can_socket(bus: can.BusABC | None) -> socket.socket | None:
@@ -724,6 +729,12 @@ DRAIN_LIMIT = 256
 """Frames taken from the socket at most before the loop looks at its step schedule again."""
 CAN_ERR_BUSOFF = 0x40
 """SocketCAN error class bit (in the error frame's ID): the controller went bus-off."""
+CAN_ERR_RESTARTED = 0x100
+"""SocketCAN error class bit: the controller restarted after bus-off (the kernel's restart-ms
+or `ip link set canX type can restart`)."""
+BUSOFF_REOPEN_S = (1.0, 2.0, 5.0, 10.0, 30.0)
+"""A bus-off with no frame received since (and no controller restart reported) for this long
+makes the loop close and reopen the bus; again after each next wait (the last one repeats)."""
 
 
 def _errno(err: BaseException) -> int | None:
@@ -732,6 +743,19 @@ def _errno(err: BaseException) -> int | None:
     if code is None and err.__cause__ is not None:
         code = getattr(err.__cause__, "errno", None)
     return code if isinstance(code, int) else None
+
+
+def _clock_offset(clock: Callable[[], float], wall: Callable[[], float]) -> float:
+    """clock() − wall(), from the tightest of three paired reads (a pair split by a preemption
+    would shift every kernel time stamp mapped with it)."""
+    gap, offset = math.inf, 0.0
+    for _ in range(3):
+        c0 = clock()
+        w = wall()
+        c1 = clock()
+        if c1 - c0 < gap:
+            gap, offset = c1 - c0, 0.5 * (c0 + c1) - w
+    return offset
 
 
 RECEIVE_BUFFER = 8 << 20
@@ -797,6 +821,9 @@ def run_live(service: Service, bus: can.BusABC, stop: threading.Event,
     episode; the steps go on (the inputs go stale, the status frames say so). With `reopen` (a
     function opening the bus again), a bus whose interface vanished, or whose receive fails for
     REOPEN_AFTER_S, is shut down and reopened with the BACKOFF_S waits, then the loop resumes.
+    A bus-off (an error frame with CAN_ERR_BUSOFF) is logged once per episode and ends with the
+    next frame received; if it lasts BUSOFF_REOPEN_S with no restart of the controller
+    reported (CAN_ERR_RESTARTED), the bus is reopened the same way (with `reopen`).
     `on_tick(now)` is called after every step batch (e.g. to save the learned state). With
     `kernel_time`, a frame's time is its receive time stamp (`Message.timestamp`, on `wall`'s
     clock) mapped onto `clock`, if it is within RESYNC_S before now; else the time it is read.
@@ -813,8 +840,36 @@ def run_live(service: Service, bus: can.BusABC, stop: threading.Event,
     failing_since = math.inf  # receive failing since (inf: it works)
     retry_at = 0.0
     attempt = 0
+    busoff_since = math.inf  # bus-off reported, no frame received since (inf: not in bus-off)
+    busoff_rx = 0  # frames_rx when the last bus-off was reported
+    busoff_reopen_at = math.inf  # reopen the bus then if the bus-off lasts
+    busoff_reopens = 0  # reopens in this bus-off episode
+    busoff_episodes = 0
 
     last_rx = -math.inf  # time given to the last frame read
+    offset = 0.0  # clock() − wall(), for the kernel time stamps of the fast path
+    offset_until = -math.inf  # measure it again from then on
+
+    def error_frame(can_id: int) -> None:
+        """Count an error frame; a bus-off starts an episode (logged once), a restart of the
+        controller postpones the reopen (the kernel is recovering it)."""
+        nonlocal busoff_since, busoff_rx, busoff_reopen_at, busoff_reopens, busoff_episodes
+        c.error_frames += 1
+        if can_id & CAN_ERR_BUSOFF:
+            c.bus_off += 1
+            busoff_rx = c.frames_rx
+            if busoff_since == math.inf:
+                busoff_since = clock()
+                busoff_reopen_at = busoff_since + BUSOFF_REOPEN_S[0]
+                busoff_reopens = 0
+                busoff_episodes += 1
+                if busoff_episodes == 1 or busoff_episodes % 100 == 0:
+                    log.warning("the CAN controller reports bus-off (error frame %#x, episode "
+                                "%d); stepping on%s", can_id & CAN_EFF_MASK, busoff_episodes,
+                                f", reopening the bus if it lasts {BUSOFF_REOPEN_S[0]:g} s"
+                                if reopen is not None else "")
+        elif can_id & CAN_ERR_RESTARTED and busoff_since != math.inf:
+            busoff_reopen_at = clock() + BUSOFF_REOPEN_S[0]
 
     def pump(timeout: float, deadline: float) -> None:
         """Wait up to `timeout` for a frame, then take what the socket holds, until `deadline`
@@ -843,12 +898,7 @@ def run_live(service: Service, bus: can.BusABC, stop: threading.Event,
                     t_rx = max(min(t_k, now_rx), last_rx)
             last_rx = t_rx
             if msg.is_error_frame:
-                c.error_frames += 1
-                if msg.arbitration_id & CAN_ERR_BUSOFF:
-                    c.bus_off += 1
-                    if c.bus_off == 1:
-                        log.warning("the CAN controller reports bus-off (error frame %#x)",
-                                    msg.arbitration_id)
+                error_frame(msg.arbitration_id)
             else:
                 # Steps due before the frame arrived run first, with the samples of their
                 # time: after a stall the backlog and the late steps interleave as they
@@ -873,8 +923,11 @@ def run_live(service: Service, bus: can.BusABC, stop: threading.Event,
 
     def pump_raw(sock: socket.socket, timeout: float, deadline: float) -> None:
         """`pump` on the raw SocketCAN socket: one select() for the wait, then non-blocking
-        reads of what it holds (no python-can Message, one clock read per RX_BATCH frames)."""
-        nonlocal failing_since, last_rx
+        reads of what it holds (no python-can Message). The clock is read once per RX_BATCH
+        frames, and again as soon as a frame's kernel time stamp is past the last read and
+        a step is due by it: a due step waits for the frames that came before its time, never
+        for the rest of a batch; the drain stops at `deadline` (checked per frame)."""
+        nonlocal failing_since, last_rx, offset, offset_until
         try:
             if timeout > 0.0 and not select.select((sock,), (), (), timeout)[0]:
                 return
@@ -884,44 +937,51 @@ def run_live(service: Service, bus: can.BusABC, stop: threading.Event,
         recvmsg = sock.recvmsg
         header = _CAN_HEADER.unpack_from
         timespec = _CAN_TIMESPEC.unpack_from
-        n = 0
-        while n < DRAIN_LIMIT:
-            now_rx = clock()
-            offset = now_rx - wall()
-            for _ in range(RX_BATCH):
-                try:
-                    cf, anc, _flags, _addr = recvmsg(_CAN_MTU_FD, _ANC_SIZE, socket.MSG_DONTWAIT)
-                except BlockingIOError:
+        now_rx = clock()
+        if now_rx >= offset_until:
+            offset = _clock_offset(clock, wall)
+            offset_until = now_rx + OFFSET_REFRESH_S
+        batch_end = RX_BATCH
+        for n in range(DRAIN_LIMIT):
+            if n == batch_end:
+                now_rx = clock()
+                batch_end = n + RX_BATCH
+                if now_rx >= deadline:
                     return
-                except (OSError, ValueError) as err:
-                    fail(err, deadline)
-                    return
-                if failing_since != math.inf:
-                    log.info("receiving works again after %d failed receives", c.rx_errors)
-                    failing_since = math.inf
-                n += 1
-                t_rx = now_rx
-                if kernel_time and anc:
-                    # as in pump: the kernel's time stamp (wall clock) on the monotonic clock
-                    sec, nsec = timespec(anc[0][2])
-                    t_k = sec + nsec * 1e-9 + offset
-                    if t_k >= now_rx - RESYNC_S:
-                        t_rx = max(min(t_k, now_rx), last_rx)
-                last_rx = t_rx
-                can_id, dlc = header(cf)
-                if can_id & CAN_ERR_FLAG:
-                    c.error_frames += 1
-                    if can_id & CAN_ERR_BUSOFF:
-                        c.bus_off += 1
-                        if c.bus_off == 1:
-                            log.warning("the CAN controller reports bus-off (error frame %#x)",
-                                        can_id & CAN_EFF_MASK)
-                    continue
-                due = service.next_step
-                if due is not None and t_rx >= due:
-                    service.advance(t_rx, send)
-                receive(can_id & (CAN_EFF_MASK if can_id & CAN_EFF_FLAG else CAN_SFF_MASK),
-                        cf[8:8 + dlc], t_rx)
+            try:
+                cf, anc, _flags, _addr = recvmsg(_CAN_MTU_FD, _ANC_SIZE, socket.MSG_DONTWAIT)
+            except BlockingIOError:
+                return
+            except (OSError, ValueError) as err:
+                fail(err, deadline)
+                return
+            if failing_since != math.inf:
+                log.info("receiving works again after %d failed receives", c.rx_errors)
+                failing_since = math.inf
+            due = service.next_step
+            if due is None:
+                due = math.inf
+            t_rx = now_rx
+            if kernel_time and anc:
+                # as in pump: the kernel's time stamp (wall clock) on the monotonic clock
+                sec, nsec = timespec(anc[0][2])
+                t_k = sec + nsec * 1e-9 + offset
+                if t_k > now_rx and t_k >= due:
+                    # it came after the last clock read, at or after the next step's time:
+                    # read the clock again, so that the step runs now, before this frame
+                    now_rx = clock()
+                    batch_end = n + RX_BATCH
+                if t_k >= now_rx - RESYNC_S:
+                    t_rx = max(min(t_k, now_rx), last_rx)
+            last_rx = t_rx
+            can_id, dlc = header(cf)
+            if can_id & CAN_ERR_FLAG:
+                error_frame(can_id)
+                continue
+            if t_rx >= due:
+                service.advance(t_rx, send)
+            receive(can_id & (CAN_EFF_MASK if can_id & CAN_EFF_FLAG else CAN_SFF_MASK),
+                    cf[8:8 + dlc], t_rx)
             if now_rx >= deadline:
                 return
 
@@ -945,10 +1005,23 @@ def run_live(service: Service, bus: can.BusABC, stop: threading.Event,
             if on_tick is not None:
                 on_tick(now)
             continue
+        if busoff_since != math.inf and c.frames_rx != busoff_rx:
+            # a frame came after the bus-off was reported: the controller is back on the bus
+            if busoff_episodes == 1 or busoff_episodes % 100 == 0:
+                log.info("frames received again %.1f s after the bus-off (%d reopens)",
+                         now - busoff_since, busoff_reopens)
+            busoff_since = busoff_reopen_at = math.inf
+        busoff_due = now >= busoff_reopen_at
         if current is not None and reopen is not None and (
-                send.gone or now - failing_since > REOPEN_AFTER_S):
+                send.gone or now - failing_since > REOPEN_AFTER_S or busoff_due):
             log.warning("closing the bus to reopen it (%s)",
-                        "interface gone" if send.gone else "receive failing")
+                        "interface gone" if send.gone else "receive failing"
+                        if now - failing_since > REOPEN_AFTER_S
+                        else f"bus-off for {now - busoff_since:.1f} s")
+            if busoff_due:
+                busoff_reopens += 1
+                wait = BUSOFF_REOPEN_S[min(busoff_reopens, len(BUSOFF_REOPEN_S) - 1)]
+                busoff_reopen_at = now + wait
             _shutdown(current)
             current = send.bus = None
             retry_at = now

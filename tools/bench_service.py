@@ -2,12 +2,15 @@
 """Helpers of `tools/bench` for the live measurements on a SocketCAN vcan (one process each).
 
     bench_service.py serve -c vcan0 --out FILE.json [--ready FILE] [--config Y] [--dt S]
-        `canest.service.Service` + `run_live` exactly as `canest run` drives them, with three
-        probes that add no system call per frame: the kernel timestamp of the last yaw-rate
-        frame received (a wrapper around the bus), the monotonic lateness of every step
-        (actual start − scheduled time, a wrapper around `Service._step`) and, per
-        CANEST_STATE frame sent, the yaw-rate frame it was computed from. `--loop proposed`
-        runs the prototype receive loop of BENCHMARKS.md's proposed fix instead of run_live.
+        `canest.service.Service` + `run_live` exactly as `canest run` drives them, with
+        probes that wrap Service methods and add no system call nor any work per frame: the
+        monotonic lateness of every step (actual start − scheduled time, around
+        `Service._step`) and, per CANEST_STATE frame sent, the receive time of the yaw-rate
+        sample its step used (the mapper's stamp: the frame's kernel time stamp as run_live
+        mapped it onto the monotonic clock) and the monotonic time the frame was handed to
+        the socket (around `Service._send_due`). `--loop proposed` runs the prototype receive
+        loop of BENCHMARKS.md's proposed fix instead of run_live (its yaw frame is found by
+        alive counter in candump's recording).
         Runs until SIGTERM (or --duration), then writes the counters, the probes and
         VmRSS/VmHWM as JSON.
 
@@ -38,6 +41,7 @@ import contextlib
 import errno
 import gzip
 import json
+import math
 import os
 import signal
 import socket
@@ -63,33 +67,6 @@ def proc_status(pid: int | str = "self") -> dict[str, int]:
             if key in ("VmRSS", "VmHWM"):
                 out[key] = int(rest.split()[0])
     return out
-
-
-class _ProbedBus:
-    """A python-can bus seen through the service: records yaw-rate and state-frame timing."""
-
-    def __init__(self, bus: Any, yaw_id: int, state_id: int) -> None:
-        self._bus = bus
-        self._yaw_id = yaw_id
-        self._state_id = state_id
-        self.last_yaw_ts = 0.0  # kernel timestamp (s, CLOCK_REALTIME) of the last yaw frame
-        self.last_yaw_counter = -1
-        self.used: list[tuple[float, int, int]] = []  # per state frame: yaw ts, yaw ctr, ctr
-
-    def __getattr__(self, name: str) -> Any:  # socket, set_filters, shutdown, ...
-        return getattr(self._bus, name)
-
-    def recv(self, timeout: float | None = None) -> Any:
-        msg = self._bus.recv(timeout)
-        if msg is not None and msg.arbitration_id == self._yaw_id:
-            self.last_yaw_ts = msg.timestamp
-            self.last_yaw_counter = msg.data[1] & 0x0F
-        return msg
-
-    def send(self, msg: Any, timeout: float | None = None) -> None:
-        self._bus.send(msg, timeout)
-        if msg.arbitration_id == self._state_id:
-            self.used.append((self.last_yaw_ts, self.last_yaw_counter, msg.data[1] & 0x0F))
 
 
 CAN_ERR_FLAG = 0x20000000
@@ -175,10 +152,22 @@ class _StateProbe:
         self.used.append((0.0, self.yaw_counter, data[1] & 0x0F))
 
 
+def _wall_offset() -> float:
+    """time.time() − time.monotonic(), from the closest of a few paired reads (s)."""
+    best = (math.inf, 0.0)
+    for _ in range(20):
+        m0 = time.monotonic()
+        w = time.time()
+        m1 = time.monotonic()
+        best = min(best, (m1 - m0, w - 0.5 * (m0 + m1)))
+    return best[1]
+
+
 def serve(args: argparse.Namespace) -> int:
     import can
 
     from canest.config import load_config
+    from canest.frames.mapping import YAW_RATE
     from canest.service import Service, install_stop_signals, run_live
 
     config = load_config(args.config)
@@ -191,17 +180,56 @@ def serve(args: argparse.Namespace) -> int:
     install_stop_signals(stop)
     raw = can.Bus(interface="socketcan", channel=args.channel, receive_own_messages=False)
     state_id = svc.codec[config.outputs.state].frame_id
-    bus = _ProbedBus(raw, svc._phase_id, state_id)
 
     late: list[tuple[float, float]] = []  # (scheduled t, actual start − t) per step
+    # per CANEST_STATE frame sent: (the yaw-rate stamp its step used as wall time, -1, its
+    # alive counter) for tools/bench's matching with candump, and (that stamp, time handed
+    # to the socket) on the monotonic clock
+    used: list[tuple[float, int, int]] = []
+    sent_at: list[tuple[float, float]] = []
     clock = time.monotonic
-    inner = svc._step
+    wall_offset = _wall_offset()
+    inner_step, inner_send_due = svc._step, svc._send_due
+    stamps = svc.mapper.stamps
+    step_stamp = [math.nan]
+
+    cpu: list[float] = []  # --cpu-trace: the process's CPU time at each step's start
+    gc_pauses: list[tuple[float, float]] = []  # --cpu-trace: (start, duration) per collection
 
     def probed_step(t: float) -> None:
         late.append((t, clock() - t))
-        inner(t)
+        if args.cpu_trace:
+            cpu.append(time.process_time())
+        step_stamp[0] = stamps[YAW_RATE]  # the yaw-rate sample this step uses
+        inner_step(t)
+
+    if args.cpu_trace:
+        import gc
+
+        gc_start = [0.0]
+
+        def on_gc(phase: str, info: dict[str, int]) -> None:
+            if phase == "start":
+                gc_start[0] = clock()
+            else:
+                gc_pauses.append((gc_start[0], clock() - gc_start[0]))
+
+        gc.callbacks.append(on_gc)
+
+    def probed_send_due(t: float, send: Any) -> None:
+        def probed_send(frame_id: int, data: bytes) -> None:
+            send(frame_id, data)
+            if frame_id == state_id:
+                stamp = step_stamp[0]
+                sent_at.append((stamp, clock()))
+                used.append((stamp + wall_offset, -1, data[1] & 0x0F))
+
+        inner_send_due(t, probed_send)
 
     svc._step = probed_step  # type: ignore[method-assign]
+    svc._send_due = probed_send_due  # type: ignore[method-assign]
+    if args.fifo:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(args.fifo))
     if args.ready:
         Path(args.ready).write_text(str(os.getpid()))
     t0 = time.perf_counter()
@@ -218,7 +246,7 @@ def serve(args: argparse.Namespace) -> int:
                 threading.Timer(args.duration, stop.set).start()
             proposed_loop(svc, raw, stop, probe)
         else:
-            run_live(svc, bus, stop, duration=args.duration)  # type: ignore[arg-type]
+            run_live(svc, raw, stop, duration=args.duration)
     finally:
         raw.shutdown()
         if prof is not None:
@@ -244,7 +272,10 @@ def serve(args: argparse.Namespace) -> int:
         "estimator_step_s": c.step_s,
         "lateness_s": late,
         "loop": args.loop,
-        "state_frames": probe.used if args.loop == "proposed" else bus.used,
+        "state_frames": probe.used if args.loop == "proposed" else used,
+        "state_sent_s": sent_at if args.loop != "proposed" else [],
+        "step_cpu_s": cpu,
+        "gc_pauses_s": gc_pauses,
         "memory_kb": proc_status(),
     }
     Path(args.out).write_text(json.dumps(result))
@@ -444,6 +475,10 @@ def main(argv: list[str] | None = None) -> int:
     s.add_argument("--loop", choices=("run_live", "proposed"), default="run_live",
                    help="canest.service.run_live (default) or the prototype of the proposed fix")
     s.add_argument("--profile", type=Path, default=None, help="cProfile table (tottime) to FILE")
+    s.add_argument("--fifo", type=int, default=0, metavar="PRIO",
+                   help="run with SCHED_FIFO priority PRIO (root): the scheduling floor")
+    s.add_argument("--cpu-trace", action="store_true",
+                   help="record the CPU time at each step (a clock read per step) and GC pauses")
     s.set_defaults(func=serve)
     f = sub.add_parser("flood")
     f.add_argument("-c", "--channel", default="vcan0")

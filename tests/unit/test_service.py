@@ -8,6 +8,8 @@ DBC's quantization.
 
 from __future__ import annotations
 
+import socket
+import struct
 import threading
 import time
 from dataclasses import replace
@@ -553,3 +555,210 @@ def test_a_yaw_sender_faster_than_the_step_does_not_drag_the_schedule(config):
     state = sum(1 for i in sent if i == 0x300)
     assert 98 <= state <= 102, state
     assert svc.next_step is not None and 1.0 <= svc.next_step <= 1.02
+
+
+# --- the raw SocketCAN fast path and bus-off (issue 5) ------------------------------------------
+
+
+class _VirtualTime:
+    """A clock that advances 10 µs per read, and a wall clock W s ahead of it (no advance)."""
+
+    W = 1_700_000_000.0
+
+    def __init__(self):
+        self.now = 100.0
+
+    def clock(self):
+        self.now += 1e-5
+        return self.now
+
+    def wall(self):
+        return self.now + self.W
+
+
+class _FakeCanSocket(socket.socket):
+    """A raw AF_CAN socket as run_live's fast path sees it, on a Unix datagram socketpair (so
+    that select() works): one datagram per frame makes it readable; `recvmsg` returns the
+    frame with the kernel time stamp it "arrived" at, `cost` s of virtual time after the read
+    before (the time the service spends per frame), and stops the loop after the last one."""
+
+    family = property(lambda self: socket.AF_CAN)  # type: ignore[assignment]
+    type = property(lambda self: socket.SOCK_RAW)  # type: ignore[assignment]
+
+    def setup(self, peer, vt, frames, cost, stop):
+        self.peer, self.vt, self.cost, self.stop = peer, vt, cost, stop
+        self.queue = list(frames)
+        self.stamps = []  # kernel time stamp (virtual clock) of each frame returned
+        for _ in self.queue:
+            peer.send(b"x")
+
+    def recvmsg(self, bufsize, ancbufsize=0, flags=0):
+        self.recv(1, socket.MSG_DONTWAIT)  # BlockingIOError when nothing is queued
+        fid, data = self.queue.pop(0)
+        self.vt.now += self.cost
+        t = self.vt.now
+        self.stamps.append(t)
+        if not self.queue:
+            self.stop.set()
+        sec = int(t + self.vt.W)
+        nsec = round((t + self.vt.W - sec) * 1e9)
+        anc = [(socket.SOL_SOCKET, 35, struct.pack("@ll", sec, nsec))]
+        cf = struct.pack("=IB3x", fid, len(data)) + data + bytes(64 - len(data))
+        return cf, anc, 0, ("vcan0",)
+
+    def send(self, data, flags=0):
+        return len(data)
+
+
+class _RawBus:
+    """A python-can SocketCAN bus as far as run_live looks: its `socket`, filters, shutdown."""
+
+    def __init__(self, sock):
+        self.socket = sock
+
+    def set_filters(self, filters):
+        pass
+
+    def shutdown(self):
+        pass
+
+
+def test_the_fast_path_runs_a_due_step_before_the_first_frame_after_its_time(config):
+    """GIVEN the raw-socket fast path reading a steady stream as it comes (each frame arrives
+    just before it is read, 2 ms apart), WHEN a step falls due in the middle of a batch of
+    reads, THEN it runs after every frame that arrived before its time and before any frame
+    that arrived after it (the kernel time stamps), not at the next batch's clock read."""
+    svc = Service(config)
+    svc.phase_lock = False
+    car = _Car(config)
+    frames = [f for _ in range(40) for f in car.emu.tick()[1]]
+    vt, stop = _VirtualTime(), threading.Event()
+    a, b = socket.socketpair(socket.AF_UNIX, socket.SOCK_DGRAM)
+    sock = _FakeCanSocket(fileno=a.detach())
+    sock.setup(b, vt, frames, 0.002, stop)
+    events: list[tuple[str, float]] = []
+    inner_step, inner_receive = svc._step, svc.receive
+
+    def step(t):
+        events.append(("step", t))
+        inner_step(t)
+
+    def receive(frame_id, data, t):
+        events.append(("rx", sock.stamps[-1]))
+        inner_receive(frame_id, data, t)
+
+    svc._step = step  # type: ignore[method-assign]
+    svc.receive = receive  # type: ignore[method-assign]
+    try:
+        run_live(svc, _RawBus(sock), stop, clock=vt.clock, wall=vt.wall)  # type: ignore[arg-type]
+    finally:
+        sock.close()
+        b.close()
+    assert svc.counters.frames_rx == len(frames) and not sock.queue
+    steps = [t for kind, t in events if kind == "step"]
+    assert len(steps) >= 25
+    for k, (kind, t) in enumerate(events):
+        if kind != "step":
+            continue
+        before = [s for kind_, s in events[:k] if kind_ == "rx"]
+        after = [s for kind_, s in events[k + 1:] if kind_ == "rx"]
+        assert all(s < t + 1e-6 for s in before), (t, max(before))
+        assert all(s >= t - 1e-6 for s in after), (t, min(after))
+    assert svc.counters.rejected_by["time_backwards"] == 0
+
+
+class _TimedBus(_FlakyBus):
+    """Returns each (after_s, message) once `after_s` has passed since its first receive."""
+
+    def __init__(self, timed):
+        super().__init__()
+        self.timed = list(timed)
+        self.t0: float | None = None
+
+    def recv(self, timeout=None):
+        if self.t0 is None:
+            self.t0 = time.monotonic()
+        if self.timed and time.monotonic() - self.t0 >= self.timed[0][0]:
+            return self.timed.pop(0)[1]
+        time.sleep(min(timeout or 0.0, 0.005))
+        return None
+
+
+def _bus_off(klass=0x40):
+    return can.Message(arbitration_id=klass, is_error_frame=True, data=bytes(8))
+
+
+def _input_messages(config, ticks):
+    car = _Car(config)
+    return [can.Message(arbitration_id=i, data=d, is_extended_id=False)
+            for _ in range(ticks) for i, d in car.emu.tick()[1]]
+
+
+def test_a_lasting_bus_off_is_logged_once_and_the_bus_reopened(config, caplog, monkeypatch):
+    """GIVEN a controller that reports bus-off (three error frames) and then nothing, WHEN
+    it lasts BUSOFF_REOPEN_S[0], THEN the loop logs it once, keeps stepping (status frames go
+    on), reopens the bus and, frames coming again on the new bus, ends the episode."""
+    import canest.service as service
+
+    monkeypatch.setattr(service, "BUSOFF_REOPEN_S", (0.3, 10.0))
+    svc = Service(config)
+    off = _FlakyBus(frames=[_bus_off()] * 3)
+    fresh = _FlakyBus(frames=_input_messages(config, 5))
+    with caplog.at_level("INFO", logger="canest.service"):
+        last = run_live(svc, off, threading.Event(), duration=0.8, reopen=lambda: fresh)
+    c = svc.counters
+    assert c.bus_off == 3 and c.error_frames == 3
+    assert c.bus_reopens == 1 and last is fresh and off.shut
+    assert caplog.text.count("reports bus-off") == 1
+    assert "bus-off for 0." in caplog.text  # the reason of the reopen
+    assert "frames received again" in caplog.text
+    assert len(off.sent) >= 20 and len(fresh.sent) >= 20  # stepping went on throughout
+
+
+def test_a_bus_off_ends_with_the_next_frame_and_a_restart_postpones_the_reopen(config, caplog,
+                                                                             monkeypatch):
+    """GIVEN a bus-off, then the controller's restart (CAN_ERR_RESTARTED, e.g. restart-ms)
+    before BUSOFF_REOPEN_S[0] and frames after it, THEN the bus is not reopened (the kernel
+    recovered it) and the episode ends with the first frame."""
+    import canest.service as service
+
+    monkeypatch.setattr(service, "BUSOFF_REOPEN_S", (0.5,))
+    svc = Service(config)
+    inputs = _input_messages(config, 3)
+    bus = _TimedBus([(0.0, _bus_off()), (0.3, _bus_off(0x100))]
+                    + [(0.6, m) for m in inputs])
+    reopened = []
+    with caplog.at_level("INFO", logger="canest.service"):
+        run_live(svc, bus, threading.Event(), duration=1.0,
+                 reopen=lambda: reopened.append(1) or _FlakyBus())
+    c = svc.counters
+    assert c.bus_off == 1 and c.error_frames == 2 and c.frames_rx == len(inputs)
+    assert not reopened and c.bus_reopens == 0
+    assert caplog.text.count("reports bus-off") == 1
+    assert "frames received again" in caplog.text
+
+
+def test_the_fast_path_counts_a_bus_off_and_ends_it_with_the_next_frame(config, caplog):
+    """GIVEN the raw-socket fast path, WHEN a bus-off error frame comes and input frames after
+    it, THEN it is counted and logged once, and the episode ends (no reopen needed)."""
+    svc = Service(config)
+    car = _Car(config)
+    frames = [(0x20000000 | 0x40, bytes(8))]
+    frames += [f for _ in range(10) for f in car.emu.tick()[1]]
+    vt, stop = _VirtualTime(), threading.Event()
+    a, b = socket.socketpair(socket.AF_UNIX, socket.SOCK_DGRAM)
+    sock = _FakeCanSocket(fileno=a.detach())
+    sock.setup(b, vt, frames, 0.002, stop)
+    reopened = []
+    with caplog.at_level("INFO", logger="canest.service"):
+        try:
+            run_live(svc, _RawBus(sock), stop, clock=vt.clock, wall=vt.wall,  # type: ignore[arg-type]
+                     reopen=lambda: reopened.append(1) or _RawBus(sock))
+        finally:
+            sock.close()
+            b.close()
+    c = svc.counters
+    assert c.error_frames == 1 and c.bus_off == 1 and c.frames_rx == 40
+    assert not reopened and c.bus_reopens == 0
+    assert caplog.text.count("reports bus-off") == 1
+    assert "frames received again" in caplog.text
