@@ -138,11 +138,11 @@ class EkfTuning:
     # re-simulated at the current estimate, replaces the recursive estimate (0: off)
     refit_window: float = 20.0  # s, longest window re-fitted
     refit_min: float = 2.0  # s of uninterrupted learning before the first re-fit of a window
-    refit_burn: float = 1.0  # s at the window's start simulated but not fitted (initial state)
+    refit_burn: float = 0.5  # s at the window's start simulated but not fitted (initial state)
     refit_rate: float = 4.0  # s of window re-simulated per s while converging (> 1; cost)
     refit_block: float = 0.02  # s, the job's step: measurements averaged over blocks this long
     refit_fast: float = 10.0  # s, window below which jobs run at refit_rate even if consistent
-    refit_max_step: float = 0.3  # -, largest relative stiffness change of one re-fit
+    refit_max_step: float = 0.5  # -, largest relative stiffness change of one re-fit
     refit_prior_std: float = 0.5  # -, relative std of the weak prior around the start point
     refit_gate: float = 9.0  # -, χ²(2): a re-fit replaces the recursive estimate only if that
     #                          lies this far outside the window's confidence region
