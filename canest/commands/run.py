@@ -1,11 +1,12 @@
-"""`canest run -i socketcan -c vcan0 [--config FILE.yaml | --vehicle NAME] [--vehicle-dbc PATH]`:
-the estimator service."""
+"""`canest run -i socketcan -c vcan0 [--config FILE.yaml | --vehicle NAME] [--vehicle-dbc PATH]
+[--rt-priority N]`: the estimator service."""
 
 from __future__ import annotations
 
 import argparse
 import logging
 import math
+import os
 import threading
 from typing import Any
 
@@ -35,7 +36,45 @@ def register(subparsers: Any) -> None:
                    help="override the configuration's estimator (paper, paper-literal, ekf)")
     p.add_argument("--duration", type=float, default=None, metavar="S",
                    help="stop after S seconds (default: run until stopped)")
+    p.add_argument("--rt-priority", type=_priority, default=None, metavar="N",
+                   help="run at real-time priority N (SCHED_FIFO, 1-99; needs root or "
+                        "CAP_SYS_NICE, as systemd's CPUSchedulingPolicy=fifo): the steps stay "
+                        "on time while other processes load the CPU (BENCHMARKS.md, run G); "
+                        "refused by the system: a warning, and the service runs at normal "
+                        "priority")
     p.set_defaults(func=run)
+
+
+def _priority(text: str) -> int:
+    try:
+        n = int(text)
+    except ValueError:
+        n = 0
+    lo, hi = _priority_range()
+    if not lo <= n <= hi:
+        raise argparse.ArgumentTypeError(f"expected a SCHED_FIFO priority {lo}..{hi}, "
+                                         f"got {text!r}")
+    return n
+
+
+def _priority_range() -> tuple[int, int]:
+    if not hasattr(os, "sched_get_priority_min"):
+        return 1, 99
+    return (os.sched_get_priority_min(os.SCHED_FIFO), os.sched_get_priority_max(os.SCHED_FIFO))
+
+
+def set_realtime_priority(priority: int) -> str | None:
+    """SCHED_FIFO at `priority` for this process; None on success, else why not.
+
+    Safe for the live loop: it never spins, it waits in select() between steps.
+    """
+    if not hasattr(os, "sched_setscheduler"):
+        return "this platform has no sched_setscheduler"
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+    except OSError as err:  # PermissionError without CAP_SYS_NICE / RLIMIT_RTPRIO
+        return f"{err.strerror or err} (grant CAP_SYS_NICE, or LimitRTPRIO= in a systemd unit)"
+    return None
 
 
 def run(args: argparse.Namespace) -> int:
@@ -45,6 +84,13 @@ def run(args: argparse.Namespace) -> int:
     from canest.service import Service, install_stop_signals, run_live
 
     config = load(args)
+    if args.rt_priority is not None:
+        why = set_realtime_priority(args.rt_priority)
+        if why is None:
+            log.info("real-time priority: SCHED_FIFO %d", args.rt_priority)
+        else:
+            log.warning("cannot run at real-time priority %d: %s; running at normal priority",
+                        args.rt_priority, why)
     service = Service(config)
     store = StateStore(config) if config.state.path is not None else None
     if store is not None:

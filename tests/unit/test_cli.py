@@ -319,3 +319,29 @@ def test_monitor_takes_a_vehicle_profile_without_its_dbc(
     assert "error" not in capsys.readouterr().err
     assert main([*argv, "--vehicle-dbc", str(no_dbc_path / "none.dbc")]) == 2
     assert "config key 'dbc.vehicle': expected an existing file" in capsys.readouterr().err
+
+
+def test_run_takes_a_real_time_priority_and_goes_on_without_it(
+        monkeypatch: pytest.MonkeyPatch, caplog: pytest.LogCaptureFixture,
+        capsys: pytest.CaptureFixture[str]) -> None:
+    import logging
+    import os
+
+    calls: list[tuple[int, int, int]] = []
+
+    def refuse(pid: int, policy: int, param: os.sched_param) -> None:
+        calls.append((pid, policy, param.sched_priority))
+        raise PermissionError(1, "Operation not permitted")
+
+    monkeypatch.setattr(os, "sched_setscheduler", refuse)
+    caplog.set_level(logging.INFO, logger="canest.run")
+    argv = ["run", "-i", "virtual", "-c", "test-cli-rt", "--duration", "0.1"]
+    # GIVEN a system that refuses SCHED_FIFO THEN a warning says why, and the service runs
+    assert main([*argv, "--rt-priority", "20"]) == 0
+    assert calls == [(0, os.SCHED_FIFO, 20)]
+    warned = [r.getMessage() for r in caplog.records if r.levelno == logging.WARNING]
+    assert any("real-time priority 20" in m and "CAP_SYS_NICE" in m for m in warned)
+    assert any(r.getMessage().startswith("stopped:") for r in caplog.records)
+    # and a priority out of range is a usage error naming the range
+    assert main([*argv, "--rt-priority", "100"]) == 2
+    assert "expected a SCHED_FIFO priority 1..99, got '100'" in capsys.readouterr().err
