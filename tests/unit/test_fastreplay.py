@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import gzip
 import math
-import random
 from collections.abc import Callable
 from dataclasses import replace
 from pathlib import Path
@@ -18,6 +17,7 @@ from typing import Any
 
 import numpy as np
 import pytest
+from candump_text import random_candump
 
 from canest.cli import main
 from canest.config import Config, load_config
@@ -231,42 +231,10 @@ def test_a_log_with_a_late_start_of_one_input_is_stale_until_it_comes(
     assert np.all(fast.trace.health[fast.trace.t < 0.99] & 0x4)
 
 
-def _random_candump(seed: int) -> str:
-    """Standard, extended, short, empty, CAN FD, remote and error frames, rx/tx flags, blank
-    lines, a double space, a shorter time stamp."""
-    rng = random.Random(seed)
-    lines = []
-    t = 1_700_000_000.0
-    for k in range(3000):
-        t += rng.random() * 0.002
-        fid = rng.choice((0x0A0, 0x0B0, 0x123, 0x7FF, 0x18DAF110))
-        ident = f"{fid:08X}" if fid > 0x7FF else f"{fid:03X}"
-        kind = k % 50
-        if kind == 7:
-            frame = f"{ident}#R"
-        elif kind == 8:
-            frame = f"{ident}#R4"
-        elif kind == 9:
-            frame = "20000080#0000000000000000"
-        elif kind == 10:
-            frame = f"{ident}##1" + bytes(rng.randrange(256) for _ in range(12)).hex().upper()
-        else:
-            n = rng.randrange(9)
-            frame = f"{ident}#" + bytes(rng.randrange(256) for _ in range(n)).hex()
-        tail = " R" if kind == 11 else (" T" if kind == 12 else "")
-        stamp = f"{t:.3f}" if kind == 14 else f"{t:.6f}"
-        lines.append(f"({stamp}) can{k % 3} {frame}{tail}")
-        if kind == 13:
-            lines.append("")
-        if kind == 15:
-            lines.append(f"({t:.6f})  can0 123#00")
-    return "\n".join(lines) + "\n"
-
-
 @pytest.mark.parametrize("variant", ["plain", "gz", "no final newline", "one shape"])
 def test_the_vectorised_reader_reads_what_the_candump_reader_reads(tmp_path: Path,
                                                                    variant: str) -> None:
-    text = _random_candump(7)
+    text = random_candump(7)
     if variant == "no final newline":
         text = text.rstrip("\n")
     if variant == "one shape":

@@ -320,34 +320,12 @@ def test_the_fast_candump_reader_yields_what_logreader_yields(tmp_path: Path) ->
     # GIVEN a candump log (plain and gzipped) with standard, extended, short, empty, CAN FD,
     # remote and error frames, and rx/tx flags
     import gzip
-    import random
+
+    from candump_text import random_candump
 
     from canest.replay import CandumpReader, read_log
 
-    rng = random.Random(5)
-    lines = []
-    t = 1_700_000_000.0
-    for k in range(3000):
-        t += rng.random() * 0.002
-        fid = rng.choice((0x0A0, 0x0B0, 0x123, 0x7FF, 0x18DAF110))
-        ident = f"{fid:08X}" if fid > 0x7FF else f"{fid:03X}"
-        kind = k % 50
-        if kind == 7:
-            frame = f"{ident}#R"
-        elif kind == 8:
-            frame = f"{ident}#R4"
-        elif kind == 9:
-            frame = "20000080#0000000000000000"  # error frame
-        elif kind == 10:
-            frame = f"{ident}##1" + bytes(rng.randrange(256) for _ in range(12)).hex().upper()
-        else:
-            n = rng.randrange(9)
-            frame = f"{ident}#" + bytes(rng.randrange(256) for _ in range(n)).hex()
-        tail = " R" if kind == 11 else (" T" if kind == 12 else "")
-        lines.append(f"({t:.6f}) can0 {frame}{tail}")
-        if kind == 13:
-            lines.append("")
-    text = "\n".join(lines) + "\n"
+    text = random_candump(5, variants=False)
     plain = tmp_path / "x.log"
     plain.write_text(text)
     packed = tmp_path / "x.log.gz"
