@@ -229,7 +229,9 @@ class EkfEstimator(Estimator):
         self.wr_fastn = round(tu.refit_fast / hb)  # blocks: a shorter window is not yet settled
         self.wr_ir = m / self.r_var_r  # 1/R of a block mean
         self.wr_ia = m / self.r_var_ay
-        self.wr_dmax = tu.refit_max_step
+        mx = min(tu.refit_max_step, 0.99)
+        self.wr_up = mx / (1.0 + mx)  # largest Δ_C/C of a re-fit upwards: C_new ≤ (1 + m)·C
+        self.wr_down = mx / (1.0 - mx)  # and downwards: C_new ≥ (1 − m)·C
         self.wr_prior = 1.0 / (tu.refit_prior_std * tu.refit_prior_std)
         self.wr_gate = tu.refit_gate
         self.jb_th = [0.0] * 4  # θ the job simulates with
@@ -785,13 +787,19 @@ class EkfEstimator(Estimator):
         dcr = p[1] * g0 + p[4] * g1 + p[5] * g2 + p[6] * g3
         dbr = p[2] * g0 + p[5] * g1 + p[7] * g2 + p[8] * g3
         dba = p[3] * g0 + p[6] * g1 + p[8] * g2 + p[9] * g3
-        # bound the stiffness step (a far-off start point: the quadratic model is local)
-        lim = self.wr_dmax
+        # Bound the stiffness step (from a far-off start the quadratic model is local): the
+        # change it makes, C_new/C = 1/(1 − x) with x = Δ_C/C (the compliance step below),
+        # stays within [1 − m, 1 + m], m = refit_max_step, i.e. x ≤ m/(1 + m) upwards and
+        # −x ≤ m/(1 − m) downwards; one factor for both axles keeps the step's direction.
         sc = 1.0
-        if (dcf if dcf >= 0.0 else -dcf) > lim * cf:
-            sc = lim * cf / (dcf if dcf >= 0.0 else -dcf)
-        if (dcr if dcr >= 0.0 else -dcr) * sc > lim * cr:
-            sc = lim * cr / (dcr if dcr >= 0.0 else -dcr)
+        x = dcf / cf
+        b = self.wr_up if x > 0.0 else self.wr_down
+        if (x if x >= 0.0 else -x) > b:
+            sc = b / (x if x >= 0.0 else -x)
+        x = dcr / cr
+        b = self.wr_up if x > 0.0 else self.wr_down
+        if (x if x >= 0.0 else -x) * sc > b:
+            sc = b / (x if x >= 0.0 else -x)
         dcf *= sc
         dcr *= sc
         # The step is taken in the compliance κ = 1/C, in which the steady-state response is

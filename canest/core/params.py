@@ -142,7 +142,7 @@ class EkfTuning:
     refit_rate: float = 4.0  # s of window re-simulated per s while converging (> 1; cost)
     refit_block: float = 0.02  # s, the job's step: measurements averaged over blocks this long
     refit_fast: float = 10.0  # s, window below which jobs run at refit_rate even if consistent
-    refit_max_step: float = 0.5  # -, largest relative stiffness change of one re-fit
+    refit_max_step: float = 0.75  # -, largest relative stiffness change of one re-fit (±)
     refit_prior_std: float = 0.5  # -, relative std of the weak prior around the start point
     refit_gate: float = 9.0  # -, χ²(2): a re-fit replaces the recursive estimate only if that
     #                          lies this far outside the window's confidence region
