@@ -476,13 +476,16 @@ class EkfEstimator(Estimator):
         if self.n_free > 0:
             return 1.0
         lim = self.c_step
-        a = (dcf if dcf >= 0.0 else -dcf) - lim * cf
-        b = (dcr if dcr >= 0.0 else -dcr) - lim * cr
-        if a <= 0.0 and b <= 0.0:
-            return 1.0
-        kf = lim * cf / (a + lim * cf) if a > 0.0 else 1.0
-        kr = lim * cr / (b + lim * cr) if b > 0.0 else 1.0
-        return kf if kf < kr else kr
+        af = dcf if dcf >= 0.0 else -dcf
+        ar = dcr if dcr >= 0.0 else -dcr
+        k = 1.0
+        if af > lim * cf:
+            k = lim * cf / af
+        if ar > lim * cr:
+            kr = lim * cr / ar
+            if kr < k:
+                k = kr
+        return k
 
     # ---- Window re-fit (E23) ------------------------------------------------------------
     # The recursive filter linearizes each sample once, at the estimate of its time: far from
