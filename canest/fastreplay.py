@@ -50,12 +50,15 @@ import numpy as np
 
 from canest.frames.e2e import CRC8H2F_TABLE
 from canest.frames.mapping import INPUTS, N_INPUTS
-from canest.service import JUMP_DT, Service
+from canest.service import (
+    ADVANCE_EPS,
+    CAN_EFF_MASK,
+    CAN_ERR_BUSERROR,
+    CAN_ERR_FLAG,
+    JUMP_DT,
+    Service,
+)
 
-CAN_ERR_FLAG = 0x20000000
-CAN_ERR_BUSERROR = 0x00000080
-CAN_EFF_MASK = 0x1FFFFFFF
-ADVANCE_EPS = 1e-9  # s, Service.advance's tolerance on a step's due time
 MAX_TEMPLATES = 4  # line shapes tried per line length before the rest go line by line
 MAX_EXACT_INT = 1 << 53  # a timestamp's digits as an integer below this convert exactly
 MAX_FILE_BYTES = 256 << 20

@@ -50,7 +50,7 @@ from canest.core.status import InputHealth, Status
 from canest.errors import CanestError, ConfigError
 from canest.frames.codec import did_you_mean
 from canest.frames.mapping import INPUTS
-from canest.service import Service
+from canest.service import ADVANCE_EPS, CAN_ERR_BUSERROR, CAN_ERR_FLAG, Service
 
 DBC_PATH_ENV = "CANEST_DBC_PATH"
 """Folders (os.pathsep-separated) searched for a vehicle DBC that is not next to its YAML."""
@@ -59,7 +59,6 @@ Sink = Callable[[float, int, bytes], None]  # (t s, frame id, payload) of each e
 Progress = Callable[[int, int], None]
 
 SEND_TIMEOUT_S = 0.05  # s a real-time send may wait for room in the bus's queue
-ADVANCE_EPS = 1e-9  # s, Service.advance's tolerance on a step's due time
 PROGRESS_EVERY = 512  # frames between progress reports (a file position read each)
 EXACT_ENV = "CANEST_REPLAY_EXACT"
 """Set (not "0"): `replay` always takes the per-frame path (as `exact=True`, `--exact`)."""
@@ -254,9 +253,6 @@ def _position(reader: Any) -> Callable[[], int] | None:
 
 Frame = tuple[float, int, bytes | bytearray, can.Message | None]
 """A data frame of a log: time (s), arbitration ID, data, and python-can's Message if any."""
-
-CAN_ERR_FLAG = 0x20000000
-CAN_ERR_BUSERROR = 0x00000080
 
 
 def is_candump_log(path: Path) -> bool:

@@ -49,6 +49,9 @@ SendFn = Callable[[int, bytes], None]
 
 RESYNC_S = 0.5
 """If the loop falls this far behind its step schedule it skips ahead instead of catching up."""
+ADVANCE_EPS = 1e-9
+"""s, the tolerance on a due time: of a step (`Service.advance`) and of an output frame
+(`_send_due`); the replay and its vectorised path schedule with the same one."""
 
 PHASE_LAG = 0.5
 """Target delay, in steps, from the arrival of the yaw-rate frame to the step that uses it.
@@ -387,7 +390,7 @@ class Service:
                 o.due = now
         n = 0
         dt = self.dt
-        eps = 1e-9
+        eps = ADVANCE_EPS
         while self._next_step <= now + eps:
             t = self._next_step
             self._step(t)
@@ -426,7 +429,7 @@ class Service:
             values[3] = v3
             step(t, h)
             self._next_step = t + dt
-            if t + 1e-9 >= due:  # what _send_due would find: some output is due
+            if t + ADVANCE_EPS >= due:  # what _send_due would find: some output is due
                 send_due(t, send)
                 due = min([o.due for o in outputs])
         self._steps_run += len(times)
@@ -553,7 +556,7 @@ class Service:
     def _send_due(self, t: float, send: SendFn) -> None:
         c = self.counters
         for o in self._outputs:
-            if t + 1e-9 >= o.due:
+            if t + ADVANCE_EPS >= o.due:
                 o.due += o.cycle
                 if o.due <= t:  # fell behind (e.g. after a resync): realign
                     o.due = t + o.cycle
@@ -698,6 +701,8 @@ _CAN_MTU_FD = 72
 CAN_EFF_FLAG = 0x80000000
 CAN_RTR_FLAG = 0x40000000
 CAN_ERR_FLAG = 0x20000000
+CAN_ERR_BUSERROR = 0x00000080
+"""Error class bit: with CAN_ERR_FLAG, a logged frame is an error frame (LogReader's rule)."""
 CAN_EFF_MASK = 0x1FFFFFFF
 CAN_SFF_MASK = 0x7FF
 RX_BATCH = 16
