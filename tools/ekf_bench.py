@@ -6,6 +6,7 @@ and checks under tracemalloc that stepping allocates nothing that stays.
 
     python tools/ekf_bench.py                 # dt = 1 ms and 10 ms
     python tools/ekf_bench.py --steps 20000 --blocks 30
+    python tools/ekf_bench.py --set refit_window=0 --set c_rate_max=1e9   # without E23, E24
 """
 
 from __future__ import annotations
@@ -16,6 +17,7 @@ import statistics
 import sys
 import time
 import tracemalloc
+from dataclasses import replace
 
 from canest.core.ekf import EkfEstimator
 from canest.core.params import Params
@@ -36,8 +38,11 @@ def inputs(dt: float, n: int) -> list[tuple[float, float, float, float, float]]:
     return out
 
 
-def bench(dt: float, steps: int, blocks: int) -> tuple[float, float, float, int]:
+def bench(dt: float, steps: int, blocks: int, tuning: dict[str, float] | None = None
+          ) -> tuple[float, float, float, int]:
     p = Params(dt=dt).with_exact_nominal()
+    if tuning:
+        p = replace(p, ekf=replace(p.ekf, **tuning))
     data = inputs(dt, steps)
     est = EkfEstimator(p)
     step = est.step
@@ -51,16 +56,18 @@ def bench(dt: float, steps: int, blocks: int) -> tuple[float, float, float, int]
             step(t, r, ay, vx, d)
         per_block.append((clock() - t0) / len(data) / 1000.0)
         est.reset()
-    # Allocation: growth of traced memory over 10 000 steps, after 1 000 traced steps (so
-    # that the floats the estimator holds were already replaced once under tracing).
+    # Allocation: growth of traced memory over 10 000 steps, after one traced pass over the
+    # inputs (so that every float the estimator holds, the window re-fit's too, which starts
+    # seconds into the run, was already replaced once under tracing).
     est.reset()
     tracemalloc.start()
     n = len(data)
-    for i in range(1000):
+    warm = max(1000, n)
+    for i in range(warm):
         t, r, ay, vx, d = data[i % n]
         step(t, r, ay, vx, d)
     before = tracemalloc.get_traced_memory()[0]
-    for i in range(1000, 11000):
+    for i in range(warm, warm + 10000):
         t, r, ay, vx, d = data[i % n]
         step(t, r, ay, vx, d)
     after = tracemalloc.get_traced_memory()[0]
@@ -73,11 +80,14 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--steps", type=int, default=20000)
     ap.add_argument("--blocks", type=int, default=15)
     ap.add_argument("--dt", action="append", type=float)
+    ap.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE",
+                    help="override an EkfTuning field")
     a = ap.parse_args(argv)
+    tuning = {k: float(v) for k, v in (x.split("=", 1) for x in a.set)}
     print(f"# {platform.platform()}, {platform.processor() or 'cpu?'}, "
-          f"Python {platform.python_version()}")
+          f"Python {platform.python_version()}, tuning={tuning}")
     for dt in a.dt or [0.001, 0.01]:
-        med, lo, hi, grew = bench(dt, a.steps, a.blocks)
+        med, lo, hi, grew = bench(dt, a.steps, a.blocks, tuning)
         print(f"dt = {dt * 1000:g} ms: median {med:.2f} µs/step (min {lo:.2f}, max {hi:.2f}; "
               f"{a.blocks} blocks of {a.steps} steps); traced memory growth over 10 000 "
               f"steps: {grew} B")
