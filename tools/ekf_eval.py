@@ -7,6 +7,8 @@ for good), v_y and r RMS errors after the first second, and the mean cost of one
     python tools/ekf_eval.py                          # the docs/estimator.md tables (10 seeds)
     python tools/ekf_eval.py -s test1 --dt 0.01 --seeds 3
     python tools/ekf_eval.py --set q_c_common=1e-5 --set cd_threshold=40   # try a tuning
+    python tools/ekf_eval.py -s test2 --sensor r_noise=0 --sensor vx_noise=0  # a_y noise only
+    python tools/ekf_eval.py -s crawl -s lane-change --seeds 3   # any scenario
 """
 
 from __future__ import annotations
@@ -24,25 +26,29 @@ from canest.core.estimator import make_estimator
 from canest.core.params import EkfTuning, Params
 from canest.sim.metrics import report
 from canest.sim.run import simulate
-from canest.sim.scenarios import get_scenario
+from canest.sim.scenarios import get_scenario, scenario_names
 from canest.sim.sensors import BIAS, NOISE_LEVELS
 
-SCENARIOS = ("test1", "test2", "straight")
+SCENARIOS = ("test1", "test2", "straight")  # the default set (the goals' scenarios)
 
 
 def make_params(dt: float, noise: str, bias: bool, nominal: str,
-                tuning: dict[str, float]) -> Params:
+                tuning: dict[str, float], sensor: dict[str, float] | None = None) -> Params:
     sensors = NOISE_LEVELS[noise]
     if bias:
         sensors = replace(sensors, **BIAS)
+    if sensor:
+        sensors = replace(sensors, **sensor)
     p = Params(dt=dt, sensors=sensors, ekf=replace(EkfTuning(), **tuning))
     return p.with_exact_nominal() if nominal == "exact" else p
 
 
-def run_one(job: tuple[str, float, int, str, bool, str, dict[str, float], str]
-            ) -> dict[str, Any]:
-    scenario, dt, seed, noise, bias, nominal, tuning, est_name = job
-    params = make_params(dt, noise, bias, nominal, tuning)
+Job = tuple[str, float, int, str, bool, str, dict[str, float], str, dict[str, float]]
+
+
+def run_one(job: Job) -> dict[str, Any]:
+    scenario, dt, seed, noise, bias, nominal, tuning, est_name, sensor = job
+    params = make_params(dt, noise, bias, nominal, tuning, sensor)
     sc = get_scenario(scenario, params.vehicle)
     est = make_estimator(est_name, params)
     tr = simulate(sc, est, params, seed=seed)
@@ -54,6 +60,7 @@ def run_one(job: tuple[str, float, int, str, bool, str, dict[str, float], str]
         rep["cr_drift_pct"] = float((tr.cr_est[-1] / tr.cr_est[i0] - 1.0) * 100.0)
     rep["changes"] = getattr(est, "changes", None)
     rep["resets"] = getattr(est, "resets", None)
+    rep["refits"] = getattr(est, "refits", None)
     return rep
 
 
@@ -63,7 +70,8 @@ def fmt(v: float | None, spec: str = "+6.2f") -> str:
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("-s", "--scenario", action="append", choices=SCENARIOS)
+    ap.add_argument("-s", "--scenario", action="append", choices=scenario_names(),
+                    help=f"(repeatable; default: {', '.join(SCENARIOS)})")
     ap.add_argument("--dt", action="append", type=float)
     ap.add_argument("--seeds", type=int, default=10)
     ap.add_argument("--seed0", type=int, default=0)
@@ -73,15 +81,19 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("-e", "--estimator", default="ekf")
     ap.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE",
                     help="override an EkfTuning field")
+    ap.add_argument("--sensor", action="append", default=[], metavar="FIELD=VALUE",
+                    help="override a Sensors field of the noise level (e.g. r_noise=0)")
     ap.add_argument("-j", "--jobs", type=int, default=2)
     ap.add_argument("-q", "--quiet", action="store_true", help="only the summary lines")
     a = ap.parse_args(argv)
     tuning = {k: float(v) for k, v in (s.split("=", 1) for s in a.set)}
+    sensor = {k: float(v) for k, v in (s.split("=", 1) for s in a.sensor)}
     scenarios = a.scenario or list(SCENARIOS)
     dts = a.dt or [0.001, 0.01]
     print(f"# {platform.platform()}, Python {platform.python_version()}, "
-          f"noise={a.noise}, bias={a.bias}, nominal={a.nominal}, tuning={tuning}")
-    jobs = [(s, dt, seed, a.noise, a.bias, a.nominal, tuning, a.estimator)
+          f"noise={a.noise}, bias={a.bias}, nominal={a.nominal}, tuning={tuning}, "
+          f"sensor={sensor}")
+    jobs: list[Job] = [(s, dt, seed, a.noise, a.bias, a.nominal, tuning, a.estimator, sensor)
             for s in scenarios for dt in dts for seed in range(a.seed0, a.seed0 + a.seeds)]
     with mp.Pool(a.jobs) as pool:
         reps = pool.map(run_one, jobs)
@@ -110,7 +122,8 @@ def main(argv: list[str] | None = None) -> int:
             ch = [r["changes"] for r in rs]
             print(f"  v_y RMS mm/s mean {np.nanmean(vy):5.2f} max {np.nanmax(vy):5.2f} | "
                   f"r RMS mrad/s mean {np.nanmean(rr):5.3f} max {np.nanmax(rr):5.3f} | "
-                  f"step {np.median(us):5.1f} µs (in-sim mean) | changes {ch}")
+                  f"step {np.median(us):5.1f} µs (in-sim mean) | changes {ch} | "
+                  f"re-fits {[r['refits'] for r in rs]}")
             if s == "straight":
                 df = np.array([r["cf_drift_pct"] for r in rs])
                 dr = np.array([r["cr_drift_pct"] for r in rs])
