@@ -138,7 +138,7 @@ class EkfTuning:
     # re-simulated at the current estimate, replaces the recursive estimate (0: off)
     refit_window: float = 20.0  # s, longest window re-fitted
     refit_min: float = 2.0  # s of uninterrupted learning before the first re-fit of a window
-    refit_burn: float = 0.5  # s at the window's start simulated but not fitted (initial state)
+    refit_burn: float = 1.0  # s at the window's start simulated but not fitted (initial state)
     refit_rate: float = 4.0  # s of window re-simulated per s while converging (> 1; cost)
     refit_block: float = 0.02  # s, the job's step: measurements averaged over blocks this long
     refit_fast: float = 10.0  # s, window below which jobs run at refit_rate even if consistent

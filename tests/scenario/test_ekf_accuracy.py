@@ -23,7 +23,7 @@ from canest.sim.scenarios import get_scenario
 from canest.sim.sensors import BIAS, NOISE_LEVELS
 
 TOL_PCT = 6.0  # goal: 3 % (Test#1: CRB-limited in some seeds, see above)
-TEST2_PCT = 3.0  # the goal itself: seeds 0-9 within 2.8 % (bias), 10-19 within 3.8 %
+TEST2_PCT = 3.0  # the goal itself: seeds 0-9 within 2.9 % (bias), 10-19 within 3.9 %
 T10_S = 6.5  # goal: 3 s
 
 
@@ -71,7 +71,7 @@ def test_test2_10ms() -> None:
     seg = rep["segments"][0]
     assert abs(seg["cf_err_pct"]) < TEST2_PCT, seg
     assert abs(seg["cr_err_pct"]) < TEST2_PCT, seg
-    assert rep["vy_rms"] < 0.010  # the goal; 10 seeds: mean 4.8, worst 7.6 mm/s
+    assert rep["vy_rms"] < 0.010  # the goal; 10 seeds: mean 5.1, worst 7.7 mm/s
 
 
 def test_test2_with_bias_10ms() -> None:
