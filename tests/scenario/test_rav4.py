@@ -1,6 +1,7 @@
 """A real car: 60 s of a Toyota RAV4 2018 on the highway (comma2k19), replayed with the packaged
-`toyota-rav4-2018` profile. Skipped where the data (../shared/data/rav4 or $CANEST_RAV4_DIR) is
-absent; see that folder's README for what the log holds.
+`toyota-rav4-2018` profile. The data is found in ../shared/data/rav4 (beside the clone) or
+$CANEST_RAV4_DIR; see that folder's README for what the log holds. Where it is absent the tests
+skip, except under `CI=true`: CI has the data beside its clone, so there a missing folder fails.
 
 What a real log can check without a ground truth: every frame decodes (none rejected), the
 inputs are never stale, nothing goes non-finite, v_y stays small on a highway, the yaw-rate
@@ -28,8 +29,12 @@ DATA = Path(os.environ.get("CANEST_RAV4_DIR")
 LOG = DATA / "rav4_2018-08-02_seg40.log.gz"
 DBC = DATA / "toyota_2017.dbc"
 
-pytestmark = pytest.mark.skipif(not (LOG.is_file() and DBC.is_file()),
-                                reason=f"RAV4 data not found in {DATA}")
+_HAVE_DATA = LOG.is_file() and DBC.is_file()
+if not _HAVE_DATA and os.environ.get("CI", "").lower() in ("1", "true", "yes"):
+    # CI runs with ../shared beside the clone: a missing data folder is a broken set-up, not a
+    # reason to skip the only real-car tests.
+    pytest.fail(f"CI=true and the RAV4 data is missing from {DATA}", pytrace=False)
+pytestmark = pytest.mark.skipif(not _HAVE_DATA, reason=f"RAV4 data not found in {DATA}")
 
 DEG = math.pi / 180.0
 
