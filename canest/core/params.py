@@ -36,6 +36,7 @@ class Nominal:
 
     m0: float = 1155.0  # kg, nominal mass (paper §4)
     iz0: float = 1550.0  # kg·m², nominal yaw inertia (paper §4)
+    imu_x: float = 0.0  # m, the accelerometer's position ahead of the centre of gravity
 
 
 @dataclass(frozen=True)
@@ -101,84 +102,104 @@ class PaperTuning:
 class EkfTuning:
     """Tuning of canest's own estimator (`ekf`, `canest.core.ekf`; docs/estimator.md).
 
-    A recursive output-error EKF on θ = [C_f, C_r, b_r, b_ay]: the states v_y, r are the model
-    simulated with θ̂. Noise figures are RMS per sample at `ref_dt`, scaled to the step as
-    R = σ²·ref_dt/dt (constant noise density, as `canest.sim.sensors`); random walks are
-    spectral densities, Q = q·dt. "Relative" stiffness figures are fractions of the estimate
-    (q_c_common = 1e-6 /s is a 0.1 %/√s random walk).
+    Grouped by the part that reads it: the speed tracker, the tire, the parameter learner, the
+    change detector, the lateral-state observer and the validity rules. Sensor noise figures
+    are RMS per sample at `ref_dt`, scaled to a step as R = σ²·ref_dt/h (constant density);
+    random walks are spectral densities (Q = q·h). "Relative" stiffness figures are fractions
+    of the estimate.
     """
 
-    # Measurement noise (RMS per sample at ref_dt)
+    # Sensors (learner and observer)
     r_noise: float = 0.005  # rad/s, yaw-rate white noise
     ay_noise: float = 0.05  # m/s², lateral-acceleration white noise
     ref_dt: float = 0.001  # s, the sample interval the two noise figures are given at
     # Inputs
-    input_delay: float = 0.0  # s, δ and V_x act this much after their samples (≤ dt/2);
-    #                           a real car's sensor latency, to calibrate (the simulator has none)
-    vx_filter_hz: float = 2.0  # Hz, bandwidth of the α-β tracker that smooths the measured V_x
-    # Parameter random walks (spectral densities)
+    input_delay: float = 0.0  # s, δ and V_x act this much after their samples (≤ a step/2)
+    vx_filter_hz: float = 2.0  # Hz, bandwidth of the speed tracker
+    # Tire (canest.core.ekf.tire)
+    tire: Literal["tanh", "brush", "linear"] = "tanh"  # saturating (tanh, brush) or linear
+    # The kinematic relation (canest.core.ekf.calibration): a_y gain and bias
+    cal_tau: float = 1.0  # s, low-pass of a_m and V·r_m in the kinematic relation
+    cal_tau_v: float = 0.05  # s, weight of the relation's error while V·r changes (C3)
+    cal_sigma: float = 0.01  # m/s², the relation's error in steady driving
+    cal_steady: float = 0.2  # m/s², the relation is used while V·r stays this near its LP
+    # Parameter learner (canest.core.ekf.learner): θ = [κ_f, κ_r, s_I, b_r, b_ay, k_ay]
+    learn_dt: float = 0.01  # s, the learner's step (a multiple of dt; block means of samples)
+    c0: float = 1000.0  # N/deg per tire, initial C_f and C_r
+    c0_std_common: float = 0.5  # -, relative std of the common part of C_f, C_r at start
+    c0_std_diff: float = 0.25  # -, relative std of each axle on its own at start
+    br0_std: float = 0.005  # rad/s, yaw-rate bias std at start
+    bay0_std: float = 0.1  # m/s², a_y bias std at start
+    k_ay0: float = 1.0  # -, initial a_y gain (the sensor's roll-tilted reading / true a_y)
+    k_ay0_std: float = 0.1  # -, its std at start
+    learn_inertia: bool = False  # -, learn the yaw-inertia scale s_I = I_z/I_z0 too
+    iz0_std: float = 0.2  # -, std of s_I at start
+    q_iz: float = 1e-7  # 1/s, its random walk
+    iz_min: float = 0.5  # -, bounds of s_I
+    iz_max: float = 2.0  # -
     q_c_common: float = 2.5e-5  # 1/s, relative stiffness random walk common to both axles
     q_c_diff: float = 1e-5  # 1/s, relative random walk of each axle on its own
     q_br: float = 1e-10  # (rad/s)²/s, yaw-rate bias random walk
     q_bay: float = 1e-8  # (m/s²)²/s, a_y bias random walk
-    # Initial values and standard deviations
-    c0: float = 1000.0  # N/deg per tire, initial C_f and C_r
-    c0_std_common: float = 0.5  # -, relative std of the common part of C_f, C_r at start
-    c0_std_diff: float = 0.25  # -, relative std of each axle on its own at start
-    br0_std: float = 0.001  # rad/s, yaw-rate bias std at start
-    bay0_std: float = 0.02  # m/s², a_y bias std at start
-    settle_time: float = 0.5  # s, nothing learns this long after the simulation (re)starts
-    # Convergence from far off
-    var_decay_time: float = 0.02  # s, the stiffness variance falls at most e-fold in this time
-    c_rate_max: float = 1.0  # 1/s, largest relative stiffness change per s of the filter (E24)
+    q_k_ay: float = 1e-8  # 1/s, a_y gain random walk
+    c_rate_max: float = 0.3  # 1/s, largest relative stiffness change per s (trust region)
     c_rate_free: float = 3.0  # s after a detected road change without that limit
-    anneal_time: float = 20.0  # s of learning over which the stiffness std floor decays to 0
-    anneal_std: float = 0.05  # -, relative stiffness std floor at the start of the annealing
-    # Window re-fit (E23): a Gauss–Newton step over the last refit_window s of learning data,
-    # re-simulated at the current estimate, replaces the recursive estimate (0: off)
-    refit_window: float = 20.0  # s, longest window re-fitted
-    refit_min: float = 2.0  # s of uninterrupted learning before the first re-fit of a window
-    refit_burn: float = 1.0  # s at the window's start simulated but not fitted (initial state)
-    refit_rate: float = 4.0  # s of window re-simulated per s while converging (> 1; cost)
-    refit_block: float = 0.02  # s, the job's step: measurements averaged over blocks this long
-    refit_fast: float = 10.0  # s, window below which jobs run at refit_rate even if consistent
-    refit_max_step: float = 0.75  # -, largest relative stiffness change of one re-fit (±)
-    refit_prior_std: float = 0.5  # -, relative std of the weak prior around the start point
-    refit_gate: float = 9.0  # -, χ²(2): a re-fit replaces the recursive estimate only if that
-    #                          lies this far outside the window's confidence region
-    # Bounds
+    settle_time: float = 0.5  # s, nothing learns this long after the simulation (re)starts
+    excite_on: float = 0.1  # m/s², the stiffness learns above this low-passed |â_y|
+    excite_off: float = 0.07  # m/s², and stops below this
+    excite_r_on: float = 0.002  # rad/s, and while r of the model is this far off its local
+    excite_r_off: float = 0.0014  # rad/s, linear trend (transients: a steady turn does not
+    #                               show the stiffness's scale)
+    excite_tau: float = 0.5  # s, time constant of those low-passes
+    learn_usage: float = 0.5  # -, the stiffness learns while both axles use at most this share
+    #                           of their grip, |F_y|/(μ·F_z)
+    model_error: float = 0.01  # -, the model's relative output error (r and a_y), coloured:
+    model_floor: float = 0.01  # m/s², its a_y floor
+    model_tau: float = 0.2  # s, its correlation time (per step it counts as σ²·τ/h)
+    gate: float = 5.0  # σ, innovation gate (PX4 test ratio ν²/(gate²·S) > 1 rejects)
+    reject_time: float = 1.0  # s of rejected a_y before the simulation restarts
+    inflate_block: float = 0.2  # s, block of the innovation-consistency test (L5)
+    inflate_tau: float = 10.0  # s, its low-pass
+    inflate_max: float = 100.0  # -, largest noise inflation
     c_lower: float = 50.0  # N/deg, stiffness bounds (CLAMPED when hit)
     c_upper: float = 4000.0  # N/deg
+    c_std_max: float = 0.6  # -, ceiling of the stiffness std relative to the estimate
     br_max: float = 0.05  # rad/s, |b̂_r| bound
     bay_max: float = 1.0  # m/s², |b̂_ay| bound
-    c_std_max: float = 0.6  # -, ceiling of the stiffness std relative to the estimate
-    # Innovation gate (PX4 test ratio y²/(gate²·S) > 1 rejects the sample)
-    gate: float = 5.0  # σ
-    reject_time: float = 1.0  # s of continuous a_y rejection before the simulation restarts
-    # Learning gate (excitation: low-passed |â_y| of the model, with hysteresis)
-    excite_on: float = 0.1  # m/s², learning starts above this
-    excite_off: float = 0.07  # m/s², and stops below this
-    excite_tau: float = 0.5  # s, time constant of the excitation low-pass
-    # Road-change detector: GLR on the innovations in the direction of a common-mode jump
-    cd_tau: float = 0.5  # s, exponential window of the detector
-    cd_threshold: float = 30.0  # -, χ²(1) test statistic that declares a change
+    k_ay_min: float = 0.8  # -, a_y gain bounds
+    k_ay_max: float = 1.3  # -
+    restore_std_min: float = 0.1  # -, a restored stiffness is a prior at least this uncertain
+    restore_check_time: float = 3.0  # s of learning in which a restored prior must hold
+    # Road-change detector (canest.core.ekf.detector)
+    cd_active_std: float = 0.1  # -, the test runs while σ_C/C of both axles is below this
+    cd_tau: float = 0.5  # s, exponential window of the test
+    cd_threshold: float = 30.0  # -, χ²(1) statistic that declares a change
     cd_min_jump: float = 0.05  # -, smallest relative stiffness jump acted upon
-    cd_clip: float = 3.0  # σ, innovations clipped to this in the detector (spike robustness)
+    cd_clip: float = 3.0  # σ, innovations clipped to this in the test (spike robustness)
     cd_inflate: float = 2.0  # -, common-mode stiffness variance added: cd_inflate·(jump·C)²
     cd_inflate_min: float = 0.3  # -, relative common-mode stiffness std added at the least
     cd_inflate_diff: float = 0.1  # -, per-axle variance added, as a fraction of the common one
-    # Output correction (E21): a random-walk disturbance on the simulated v_y, r, estimated by a
-    # 2-state Kalman filter from the measured r and a_y (0 and 0: the outputs are the simulation)
-    out_q_vy: float = 1e-6  # (m/s)²/s, random walk density of the v_y correction
-    out_q_r: float = 1e-7  # (rad/s)²/s, random walk density of the r correction
-    out_tau: float = 0.5  # s, the model error W·P_CC·Wᵀ adds to the random walk over this time
-    out_nis_tau: float = 0.5  # s, low-pass of the correction's NIS that scales its Q (0: off)
-    out_vy0_std: float = 0.1  # m/s, std of the v_y correction at a (re)start
-    out_r0_std: float = 0.02  # rad/s, std of the r correction at a (re)start
+    # Road friction μ (canest.core.ekf.friction)
+    mu_rdot_tau: float = 0.05  # s, low-pass of the yaw acceleration in the axle forces
+    mu_usage: float = 0.5  # -, an axle tells μ above this share of its grip at μ̂ − 2σ_μ
+    mu0: float = 1.0  # -, initial μ (the peak friction coefficient of the tires on the road)
+    mu0_std: float = 0.3  # -, its std at start, and the ceiling of its std
+    mu_q: float = 0.0025  # 1/s, its random walk (unobserved, σ_μ grows back to mu0_std)
+    mu_min: float = 0.1  # -, bounds of μ
+    mu_max: float = 2.0  # -
+    # Lateral-state observer (canest.core.ekf.observer)
+    obs_q_vy: float = 1e-5  # (m/s²)²/s, kinematic error density: road bank, roll dynamics
+    obs_q_r: float = 1e-4  # (rad/s²)²/s, yaw model error density
+    obs_model_error: float = 0.1  # -, relative error of the tire model's a_y, coloured over
+    obs_model_floor: float = 0.05  # m/s², and its floor                     model_tau
+    obs_model_sat: float = 0.5  # -, the relative error grows by this times |a_y|/g
+    obs_vy0_std: float = 0.3  # m/s, v_y std at a (re)start
+    obs_r0_std: float = 0.02  # rad/s, r std at a (re)start
     # Validity
-    vy_std_valid: float = 0.05  # m/s, VY_VALID while the implied √P_vy is below this
-    r_std_valid: float = 0.005  # rad/s, R_VALID while the implied √P_r is below this
-    c_std_valid: float = 0.05  # -, CF_VALID / CR_VALID while √P_C / C is below this
+    vy_std_valid: float = 0.05  # m/s, VY_VALID while σ_vy is below this
+    r_std_valid: float = 0.005  # rad/s, R_VALID while σ_r is below this
+    c_std_valid: float = 0.05  # -, CF_VALID / CR_VALID while σ_C/C is below this
+    mu_std_valid: float = 0.05  # -, MU_VALID while σ_μ is below this
 
 
 @dataclass(frozen=True)
@@ -210,7 +231,7 @@ class Params:
 
     def with_exact_nominal(self) -> Params:
         """`--nominal exact`: the estimator's m0, Iz0 equal the plant's m, Iz."""
-        return replace(self, nominal=Nominal(m0=self.vehicle.m, iz0=self.vehicle.iz))
+        return replace(self, nominal=replace(self.nominal, m0=self.vehicle.m, iz0=self.vehicle.iz))
 
 
 def paper_literal_tuning() -> PaperTuning:

@@ -29,6 +29,7 @@ class Status(IntFlag):
     RESET = 1 << 10  # the state was reset to the last good learned values (divergence)
     FROZEN = 1 << 11  # learning frozen from outside (stale inputs, service decision)
     INNOVATION_HIGH = 1 << 12  # a measurement failed its innovation gate and was not fused
+    MU_VALID = 1 << 13  # the road friction coefficient μ is known (the tires were near the limit)
 
 
 class InputHealth(IntFlag):
@@ -58,6 +59,7 @@ CLAMPED = int(Status.CLAMPED)
 RESET = int(Status.RESET)
 FROZEN = int(Status.FROZEN)
 INNOVATION_HIGH = int(Status.INNOVATION_HIGH)
+MU_VALID = int(Status.MU_VALID)
 
 HOLD_MASK = SPEED_LOW | REVERSING | INPUT_INVALID
 """Bits under which the step held its states instead of integrating."""

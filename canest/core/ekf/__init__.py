@@ -1,0 +1,318 @@
+"""canest's own estimator (`ekf`): named parts with one job each, pure Python floats.
+
+Design and measurements: docs/estimator.md. The parts, and what each hands to the next:
+
+  speed     `SpeedTracker`   V_x → the tracked speed V (lag-free α-β)
+  tire      `brush`          slip → force, its local stiffness and sensitivities
+  model     `BicycleModel`   the bicycle with that tire, discretized exactly (M1)–(M4)
+  calibration `KinematicRelation`  a_y = k_ay·V·r + b_ay in steady driving (no tire model):
+                             the accelerometer's roll-tilted gain and bias, for the learner
+  learner   `Learner`        output-error EKF on θ = [C_f, C_r, s_I, b_r, b_ay, k_ay] (s_I the
+                             yaw-inertia scale), gated to the tires' linear range
+  detector  `ChangeDetector` GLR test for a road change on the learner's innovations; a
+                             detection widens the learner's stiffness covariance
+  observer  `Observer`       v_y, r from the kinematics and the tire (Schmidt–Kalman on θ̂)
+  friction  `Friction`       the road friction μ: the tire curve inverted at each axle's slip
+                             near its limit; hands μ to the observer and the learner
+  health    this module      bounds, validity from calibrated σ, divergence, the status word
+
+One step (dt): guard the inputs → speed → calibration → (every `learn_dt`) learner and
+detector on the block means of the measurements → observer → health. Every buffer is
+allocated at construction and a step allocates nothing.
+
+Units: v_y m/s, r rad/s, C N/deg per tire (the paper's unit), b_r rad/s, b_ay m/s², μ -.
+"""
+
+from __future__ import annotations
+
+import math
+
+from canest.core import status as st
+from canest.core.ekf.calibration import KinematicRelation
+from canest.core.ekf.detector import ChangeDetector
+from canest.core.ekf.friction import Friction
+from canest.core.ekf.learner import P_KAY, Learner
+from canest.core.ekf.model import BicycleModel
+from canest.core.ekf.observer import Observer
+from canest.core.ekf.speed import SpeedTracker
+from canest.core.estimator import Estimator, Learned, register
+from canest.core.params import Params
+
+_VALID_BLOCKERS = st.CLAMPED | st.RESET
+
+
+class EkfEstimator(Estimator):
+    """v_y, r, C_f, C_r and μ from r, a_y, V_x, δ (see the module docstring)."""
+
+    name = "ekf"
+
+    def __init__(self, params: Params) -> None:
+        super().__init__(params)
+        tu = params.ekf
+        v = params.vehicle
+        nom = params.nominal
+        h = params.dt
+        self.tu = tu
+        self.model = BicycleModel(nom.m0, nom.iz0, v.lf, v.lr, tu.tire)
+        self.m_block = max(1, round(tu.learn_dt / h))
+        self.speed = SpeedTracker(tu.vx_filter_hz, h)
+        self.kinematics = KinematicRelation(tu, h, nom.imu_x)
+        self.learner = Learner(tu, self.model, h * self.m_block, nom.imu_x)
+        self.learner.set_block(self.m_block)
+        self.detector = ChangeDetector(tu, h * self.m_block)
+        self.observer = Observer(tu, self.model, h, nom.imu_x)
+        self.friction = Friction(tu, self.model, h * self.m_block, nom.m0, nom.iz0)
+        self.n_reject = max(1, round(tu.reject_time / (h * self.m_block)))
+        self.n_check = max(1, round(tu.restore_check_time / (h * self.m_block)))
+        self.n_free = max(0, round(tu.c_rate_free / (h * self.m_block)))
+        self.vy_valid2 = tu.vy_std_valid * tu.vy_std_valid
+        self.r_valid2 = tu.r_std_valid * tu.r_std_valid
+        self.c_valid2 = tu.c_std_valid * tu.c_std_valid
+        self.mu_valid2 = tu.mu_std_valid * tu.mu_std_valid
+        self.cd_active2 = tu.cd_active_std * tu.cd_active_std
+        self.r_lim = 5.0 * math.sqrt(tu.r_noise * tu.r_noise * tu.ref_dt / h)
+        self.resets = 0
+        self.reset()
+
+    # ---- state ----------------------------------------------------------------------
+    def reset(self) -> None:
+        self.learner.reset()
+        self.kinematics.restart()
+        self.observer.start(0.0, 0.0)
+        self.friction.reset()
+        self.detector.reset()
+        self.detector.changes = 0
+        self.speed.restart()
+        self._restart_block()
+        self.restarting = True
+        self.checking = 0  # learner steps left to confirm a restored prior (0: none)
+        self.check_sum = 0.0
+        self.check_n = 0
+        self.good_cf = self.good_cr = self.good_vf = self.good_vr = 0.0
+        self.have_good = False
+        self.resets = 0
+        self.changes = 0
+        self._publish_learner()
+        self.vy = 0.0
+        self.r = 0.0
+        self.var_vy = self.var_r = 0.0
+        self.std_vy = self.std_r = 0.0
+        self.mu = self.tu.mu0
+        self.std_mu = self.tu.mu0_std
+        self.status = 0
+        self.nis_ay = 0.0
+
+    def _restart_block(self) -> None:
+        self.b_n = 0
+        self.b_r = 0.0
+        self.b_a = 0.0
+        self.b_have = False
+        self.b_dp = 0.0
+        self.b_vp = 0.0
+
+    def restore(self, learned: Learned) -> None:
+        """Start from a persisted stiffness, as a prior: at least `restore_std_min` uncertain,
+        valid only once the data confirm it, dropped if the data contradict it."""
+        cf, cr, vf, vr = learned
+        tu = self.tu
+        if not (tu.c_lower <= cf <= tu.c_upper and tu.c_lower <= cr <= tu.c_upper
+                and 0.0 < vf < 1e12 and 0.0 < vr < 1e12):
+            return
+        lo = tu.restore_std_min * tu.restore_std_min
+        hi = tu.c_std_max * tu.c_std_max
+        vf = min(max(vf, lo * cf * cf), hi * cf * cf)
+        vr = min(max(vr, lo * cr * cr), hi * cr * cr)
+        self.learner.set_prior(cf, cr, vf, vr, 0.0)
+        self.learner.learned_once = False
+        self.checking = self.n_check
+        self.check_sum = 0.0
+        self.check_n = 0
+        self._publish_learner()
+
+    def learned(self) -> Learned:
+        return Learned(self.cf, self.cr, self.var_cf, self.var_cr)
+
+    def _publish_learner(self) -> None:
+        lrn = self.learner
+        self.cf = lrn.cf
+        self.cr = lrn.cr
+        self.var_cf = lrn.var_cf
+        self.var_cr = lrn.var_cr
+
+    # ---- one step -------------------------------------------------------------------
+    def step(self, t: float, yaw_rate: float, ay: float, vx: float, delta: float) -> int:
+        self.t = t
+        hold = self.guard(yaw_rate, ay, vx, delta)
+        if hold:
+            return self._hold(hold)
+        v = self.speed.update(vx)
+        lrn = self.learner
+        obs = self.observer
+        th = lrn.theta
+        if self.restarting:
+            self.restarting = False
+            obs.start(0.0, yaw_rate - th[3])
+            lrn.start(0.0, yaw_rate - th[3])
+            self.kinematics.restart()
+            self.friction.restart()
+            self._restart_block()
+        self.kinematics.step(yaw_rate, ay, v)
+        word = self._learn(yaw_rate, ay, delta, v)
+        fr = self.friction
+        obs.set_parameters(lrn.var_cf, lrn.cov_c, lrn.var_cr, fr.var, lrn.p[P_KAY])
+        self.model.set_inertia(th[2])
+        if obs.step(yaw_rate, ay, v, delta, lrn.cf, lrn.cr, fr.mu, th[3], th[5], th[4]):
+            word |= st.INNOVATION_HIGH
+        var_vy = obs.variance(0)
+        if self.b_n == 0:
+            # at the learner's rate (a block just ended): μ changes slowly
+            iv = 1.0 / v
+            m = self.model
+            fr.step(yaw_rate - th[3], obs.a_now, delta - (obs.vy + m.lf * obs.r) * iv,
+                    (m.lr * obs.r - obs.vy) * iv, var_vy * iv * iv, lrn.cf, lrn.cr,
+                    lrn.var_cf, lrn.var_cr, th[2], self.frozen)
+        return self._health(word, yaw_rate, var_vy)
+
+    def _hold(self, hold: int) -> int:
+        """Inputs unusable: hold every estimate; v_y, r are not valid; restart afterwards."""
+        self.restarting = True
+        self.speed.restart()
+        word = hold | (self.status & (st.CF_VALID | st.CR_VALID))
+        if self.frozen:
+            word |= st.FROZEN
+        self.status = word
+        self.nis_ay = 0.0
+        return word
+
+    def _learn(self, r_m: float, a_m: float, delta: float, v: float) -> int:
+        """Block means of the measurements; a learner and detector step at each block's end."""
+        self.b_r += r_m
+        self.b_a += a_m
+        self.b_n += 1
+        m = self.m_block
+        if self.b_n < m:
+            return self.status & (st.LEARNING | st.EXCITED)
+        lrn = self.learner
+        if not self.b_have:
+            self.b_have = True
+            self.b_dp = delta
+            self.b_vp = v
+        fr = self.friction
+        mu_low = fr.mu - 2.0 * math.sqrt(fr.var)
+        if mu_low < self.tu.mu_min:
+            mu_low = self.tu.mu_min
+        word = lrn.step(self.b_r / m, self.b_a / m, delta, v, self.b_dp, self.b_vp,
+                        self.kinematics, fr.mu, mu_low, self.frozen)
+        self.b_dp = delta
+        self.b_vp = v
+        self.b_n = 0
+        self.b_r = 0.0
+        self.b_a = 0.0
+        self.nis_ay = lrn.nis_a
+        # The change test runs only while the learner is confident (σ_C/C below cd_active_std
+        # on both axles): an uncertain filter follows a change by itself, and a start-up
+        # transient must not be taken for one (the trust region is lifted after a detection)
+        cd2 = self.cd_active2
+        confident = (lrn.var_cf < cd2 * lrn.cf * lrn.cf and lrn.var_cr < cd2 * lrn.cr * lrn.cr)
+        if lrn.learning and confident:
+            eps = self.detector.update(lrn.nu_r, lrn.s_r, lrn.g_r, lrn.nu_a, lrn.s_a, lrn.g_a)
+            if eps != 0.0:
+                tu = self.tu
+                vc = max(tu.cd_inflate * eps * eps, tu.cd_inflate_min * tu.cd_inflate_min)
+                lrn.inflate_stiffness(vc, tu.cd_inflate_diff * vc, self.n_free)
+                self.changes += 1
+            if self.checking > 0:
+                self._check_prior(lrn.nis_r + lrn.nis_a)
+        if lrn.n_rej >= self.n_reject:
+            # The simulation has left the data (a limit excursion the model did not follow):
+            # restart it where the observer says the car is.
+            lrn.start(self.observer.vy, self.observer.r)
+        if lrn.excited:
+            word |= st.EXCITED
+        return word
+
+    def _check_prior(self, nis2: float) -> None:
+        """A restored prior must explain the first `restore_check_time` s of learning: the
+        mean test ratio of both innovations (χ²(2) per step, mean 2) stays below 2·3."""
+        self.check_sum += nis2
+        self.check_n += 1
+        self.checking -= 1
+        if self.checking == 0 and self.check_sum > 6.0 * self.check_n:
+            tu = self.tu
+            c0 = tu.c0
+            vc = tu.c0_std_common * tu.c0_std_common * c0 * c0
+            vd = tu.c0_std_diff * tu.c0_std_diff * c0 * c0
+            self.learner.set_prior(c0, c0, vc + vd, vc + vd, vc)
+            self.learner.start(self.observer.vy, self.observer.r)
+
+    def _health(self, word: int, r_m: float, var_vy: float) -> int:
+        """Divergence, bounds of the published values, σ's and validity; the status word."""
+        lrn = self.learner
+        obs = self.observer
+        tu = self.tu
+        if not obs.finite() or (self.b_n == 0 and not (lrn.healthy()
+                                                       and self.friction.finite())):
+            word |= st.RESET
+            self.resets += 1
+            lrn.reset()
+            self.friction.reset()
+            if self.have_good:
+                lrn.set_prior(self.good_cf, self.good_cr, 4.0 * self.good_vf,
+                              4.0 * self.good_vr, 0.0)
+            self.restarting = True
+        self._publish_learner()
+        var_r = obs.variance(1)
+        var_mu = self.friction.var
+        # Published values inside physical bounds (CLAMPED); r within a few σ of the
+        # measured yaw rate less its bias.
+        vy = obs.vy
+        lim = self.params.guards.vy_max
+        if not -lim <= vy <= lim:
+            vy = lim if vy > 0.0 else -lim
+            word |= st.CLAMPED
+        r = obs.r
+        rc = r_m - lrn.theta[3]
+        dr = self.r_lim + 3.0 * math.sqrt(var_r)
+        if not rc - dr <= r <= rc + dr:
+            r = rc + dr if r > rc else rc - dr
+            word |= st.CLAMPED
+        lim = self.params.guards.r_max
+        if not -lim <= r <= lim:
+            r = lim if r > 0.0 else -lim
+            word |= st.CLAMPED
+        self.vy = vy
+        self.r = r
+        self.var_vy = var_vy
+        self.var_r = var_r
+        self.std_vy = math.sqrt(var_vy)
+        self.std_r = math.sqrt(var_r)
+        self.mu = self.friction.mu
+        self.std_mu = math.sqrt(var_mu)
+        ok = lrn.learned_once and self.checking == 0 and not word & _VALID_BLOCKERS
+        if ok and var_vy < self.vy_valid2:
+            word |= st.VY_VALID
+        if ok and var_r < self.r_valid2:
+            word |= st.R_VALID
+        cf = self.cf
+        cr = self.cr
+        cf_ok = ok and self.var_cf < self.c_valid2 * cf * cf
+        cr_ok = ok and self.var_cr < self.c_valid2 * cr * cr
+        if cf_ok:
+            word |= st.CF_VALID
+        if cr_ok:
+            word |= st.CR_VALID
+        if var_mu < self.mu_valid2 and self.model.saturating:
+            word |= st.MU_VALID
+        if self.frozen:
+            word |= st.FROZEN
+        if cf_ok and cr_ok and not word & st.INNOVATION_HIGH:
+            self.good_cf = cf
+            self.good_cr = cr
+            self.good_vf = self.var_cf
+            self.good_vr = self.var_cr
+            self.have_good = True
+        self.status = word
+        return word
+
+
+register("ekf", EkfEstimator)
