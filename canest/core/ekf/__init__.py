@@ -86,6 +86,7 @@ class EkfEstimator(Estimator):
         self._restart_block()
         self.restarting = True
         self.checking = 0  # learner steps left to confirm a restored prior (0: none)
+        self.prior_cf = self.prior_cr = self.prior_vf = self.prior_vr = 1.0
         self.check_sum = 0.0
         self.check_n = 0
         self.good_cf = self.good_cr = self.good_vf = self.good_vr = 0.0
@@ -125,6 +126,10 @@ class EkfEstimator(Estimator):
         self.learner.set_prior(cf, cr, vf, vr, 0.0)
         self.learner.learned_once = False
         self.checking = self.n_check
+        self.prior_cf = cf
+        self.prior_cr = cr
+        self.prior_vf = vf
+        self.prior_vr = vr
         self.check_sum = 0.0
         self.check_n = 0
         self._publish_learner()
@@ -221,8 +226,8 @@ class EkfEstimator(Estimator):
                 vc = max(tu.cd_inflate * eps * eps, tu.cd_inflate_min * tu.cd_inflate_min)
                 lrn.inflate_stiffness(vc, tu.cd_inflate_diff * vc, self.n_free)
                 self.changes += 1
-            if self.checking > 0:
-                self._check_prior(lrn.nis_r + lrn.nis_a)
+        if self.checking > 0 and lrn.excited and not self.frozen:
+            self._check_prior(lrn.nis_r + lrn.nis_a)
         if lrn.n_rej >= self.n_reject:
             # The simulation has left the data (a limit excursion the model did not follow):
             # restart it where the observer says the car is.
@@ -232,18 +237,26 @@ class EkfEstimator(Estimator):
         return word
 
     def _check_prior(self, nis2: float) -> None:
-        """A restored prior must explain the first `restore_check_time` s of learning: the
-        mean test ratio of both innovations (χ²(2) per step, mean 2) stays below 2·3."""
+        """A restored prior must explain the first `restore_check_time` s of excited driving:
+        the mean test ratio of both innovations (χ²(2) per step, mean 2) stays below 2·3;
+        else, or as soon as the estimate leaves the prior's 99 % region, it is dropped for
+        the initial one."""
         self.check_sum += nis2
         self.check_n += 1
         self.checking -= 1
-        if self.checking == 0 and self.check_sum > 6.0 * self.check_n:
-            tu = self.tu
-            c0 = tu.c0
-            vc = tu.c0_std_common * tu.c0_std_common * c0 * c0
-            vd = tu.c0_std_diff * tu.c0_std_diff * c0 * c0
-            self.learner.set_prior(c0, c0, vc + vd, vc + vd, vc)
-            self.learner.start(self.observer.vy, self.observer.r)
+        lrn = self.learner
+        df = lrn.cf - self.prior_cf
+        dr = lrn.cr - self.prior_cr
+        # the estimate has left the prior's 99 % region (χ²(2) = 9.21): the data contradict it
+        left = df * df / self.prior_vf + dr * dr / self.prior_vr > 9.21
+        if left or (self.checking == 0 and self.check_sum > 6.0 * self.check_n):
+            # dropped: what was learned with it (the biases too) goes with it; the observer's
+            # covariance starts afresh (P0, W = 0), so that σ says so
+            self.checking = 0
+            obs = self.observer
+            lrn.reset()
+            lrn.start(obs.vy, obs.r)
+            obs.start(obs.vy, obs.r)
 
     def _health(self, word: int, r_m: float, var_vy: float) -> int:
         """Divergence, bounds of the published values, σ's and validity; the status word."""
@@ -288,11 +301,15 @@ class EkfEstimator(Estimator):
         self.std_r = math.sqrt(var_r)
         self.mu = self.friction.mu
         self.std_mu = math.sqrt(var_mu)
-        ok = lrn.learned_once and self.checking == 0 and not word & _VALID_BLOCKERS
+        # Validity from σ alone (it carries the stiffness's uncertainty, O7), except while a
+        # restored prior is still being checked against the data; the stiffness needs to have
+        # been learned at least once
+        ok = self.checking == 0 and not word & _VALID_BLOCKERS
         if ok and var_vy < self.vy_valid2:
             word |= st.VY_VALID
         if ok and var_r < self.r_valid2:
             word |= st.R_VALID
+        ok = ok and lrn.learned_once
         cf = self.cf
         cr = self.cr
         cf_ok = ok and self.var_cf < self.c_valid2 * cf * cf

@@ -31,8 +31,8 @@ without it the filter diverges (the state would lag the parameter).
 
 Learning is gated (L5), each group by what can show it:
   * the stiffness (and s_I) while the model is excited, in level and in transients: the
-    low-passed |â_y| above `excite_on` and the low-passed distance of r_s from its local
-    linear trend above `excite_r_on` (with hysteresis). Steady cornering shows the understeer gradient but neither the stiffness's
+    low-passed |a_m − b_ay| above `excite_on` and the low-passed distance of the measured yaw
+    rate from its local linear trend above `excite_r_on` (with hysteresis). Steady cornering shows the understeer gradient but neither the stiffness's
     scale nor its split, so there a sensor offset the model cannot explain would move it
     along that unseen direction; and both axles in their linear range for any friction the
     data allow: |Φ| ≤ learn_usage·Φ_max at μ_low = μ̂ − 2σ_μ (a saturation read as a low
@@ -64,6 +64,7 @@ from canest.core.ekf.model import BicycleModel
 from canest.core.params import EkfTuning
 
 _VAR_FLOOR = 1e-30
+_PRE_TAU = 0.05  # s, the yaw rate's smoothing before the transient test (its noise)
 # indices in P (fusion's upper triangle of 6×6)
 P_KF, P_KFKR, P_KR, P_SI, P_BR, P_BAY, P_KAY = 0, 1, 6, 11, 15, 18, 20
 
@@ -87,6 +88,7 @@ class Learner:
         self.q_k = tu.q_k_ay * h
         self.gate2 = tu.gate * tu.gate
         self.ex_a = 1.0 - math.exp(-h / tu.excite_tau)
+        self.pre_a = 1.0 - math.exp(-h / _PRE_TAU)
         self.n_settle0 = max(0, round(tu.settle_time / h))
         self.n_block = max(1, round(tu.inflate_block / h))
         self.inf_a = 1.0 - math.exp(-self.n_block * h / tu.inflate_tau)
@@ -129,7 +131,7 @@ class Learner:
         self.excite = 0.0
         self.ahat = 0.0
         self.excite_r = 0.0
-        self.r_lp1 = self.r_lp2 = 0.0
+        self.r_lp1 = self.r_lp2 = self.r_pre = 0.0
         self.excited = False
         self.learned_once = False
         self.learning = False
@@ -238,16 +240,18 @@ class Learner:
         settling = self.n_settle > 0
         if settling:
             self.n_settle -= 1
-        # Excitation, from the model's output of the previous step (one step late)
-        ahat = self.ahat
-        ex = self.excite + self.ex_a * ((ahat if ahat >= 0.0 else -ahat) - self.excite)
+        # Excitation, from the measurements (a wrong model must not hide it): the level of
+        # |a_m − b_ay|, and transients, the pre-smoothed r_m off its local linear trend
+        # 2·LP(r) − LP(LP(r)) (zero for a steady turn and for a ramp of it)
+        am = a_m - th[4]
+        ex = self.excite + self.ex_a * ((am if am >= 0.0 else -am) - self.excite)
         self.excite = ex
-        # transients: the simulated r off its local linear trend 2·LP(r) − LP(LP(r)) (zero
-        # for a steady turn and for a ramp of it)
         a = self.ex_a
-        self.r_lp1 += a * (r - self.r_lp1)
+        self.r_pre += self.pre_a * (r_m - self.r_pre)
+        rp = self.r_pre
+        self.r_lp1 += a * (rp - self.r_lp1)
         self.r_lp2 += a * (self.r_lp1 - self.r_lp2)
-        dr = r - 2.0 * self.r_lp1 + self.r_lp2
+        dr = rp - 2.0 * self.r_lp1 + self.r_lp2
         ey = self.excite_r + a * ((dr if dr >= 0.0 else -dr) - self.excite_r)
         self.excite_r = ey
         if self.excited:
