@@ -100,6 +100,8 @@ class EkfEstimator(Estimator):
         self.std_vy = self.std_r = 0.0
         self.mu = self.tu.mu0
         self.std_mu = self.tu.mu0_std
+        self.b_r = self.b_ay = 0.0
+        self.k_ay = self.tu.k_ay0
         self.status = 0
         self.nis_ay = 0.0
 
@@ -301,6 +303,10 @@ class EkfEstimator(Estimator):
         self.std_r = math.sqrt(var_r)
         self.mu = self.friction.mu
         self.std_mu = math.sqrt(var_mu)
+        th = lrn.theta
+        self.b_r = th[3]
+        self.b_ay = th[4]
+        self.k_ay = th[5]
         # Validity from σ alone (it carries the stiffness's uncertainty, O7), except while a
         # restored prior is still being checked against the data; the stiffness needs to have
         # been learned at least once
