@@ -100,15 +100,15 @@ class EkfEstimator(Estimator):
         self.std_vy = self.std_r = 0.0
         self.mu = self.tu.mu0
         self.std_mu = self.tu.mu0_std
-        self.b_r = self.b_ay = 0.0
+        self.bias_r = self.bias_ay = 0.0
         self.k_ay = self.tu.k_ay0
         self.status = 0
         self.nis_ay = 0.0
 
     def _restart_block(self) -> None:
         self.b_n = 0
-        self.b_r = 0.0
-        self.b_a = 0.0
+        self.blk_r = 0.0
+        self.blk_a = 0.0
         self.b_have = False
         self.b_dp = 0.0
         self.b_vp = 0.0
@@ -193,8 +193,8 @@ class EkfEstimator(Estimator):
 
     def _learn(self, r_m: float, a_m: float, delta: float, v: float) -> int:
         """Block means of the measurements; a learner and detector step at each block's end."""
-        self.b_r += r_m
-        self.b_a += a_m
+        self.blk_r += r_m
+        self.blk_a += a_m
         self.b_n += 1
         m = self.m_block
         if self.b_n < m:
@@ -208,13 +208,13 @@ class EkfEstimator(Estimator):
         mu_low = fr.mu - 2.0 * math.sqrt(fr.var)
         if mu_low < self.tu.mu_min:
             mu_low = self.tu.mu_min
-        word = lrn.step(self.b_r / m, self.b_a / m, delta, v, self.b_dp, self.b_vp,
+        word = lrn.step(self.blk_r / m, self.blk_a / m, delta, v, self.b_dp, self.b_vp,
                         self.kinematics, fr.mu, mu_low, self.frozen)
         self.b_dp = delta
         self.b_vp = v
         self.b_n = 0
-        self.b_r = 0.0
-        self.b_a = 0.0
+        self.blk_r = 0.0
+        self.blk_a = 0.0
         self.nis_ay = lrn.nis_a
         # The change test runs only while the learner is confident (σ_C/C below cd_active_std
         # on both axles): an uncertain filter follows a change by itself, and a start-up
@@ -304,8 +304,8 @@ class EkfEstimator(Estimator):
         self.mu = self.friction.mu
         self.std_mu = math.sqrt(var_mu)
         th = lrn.theta
-        self.b_r = th[3]
-        self.b_ay = th[4]
+        self.bias_r = th[3]
+        self.bias_ay = th[4]
         self.k_ay = th[5]
         # Validity from σ alone (it carries the stiffness's uncertainty, O7), except while a
         # restored prior is still being checked against the data; the stiffness needs to have
