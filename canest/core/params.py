@@ -192,7 +192,7 @@ class EkfTuning:
     obs_q_r: float = 1e-4  # (rad/s²)²/s, yaw model error density
     obs_model_error: float = 0.1  # -, relative error of the tire model's a_y, coloured over
     obs_model_floor: float = 0.05  # m/s², and its floor                     model_tau
-    obs_model_sat: float = 0.5  # -, the relative error grows by this times |a_y|/g
+    obs_model_sat: float = 1.0  # -, the relative error grows by this times the grip's use²
     obs_vy0_std: float = 0.3  # m/s, v_y std at a (re)start
     obs_r0_std: float = 0.02  # rad/s, r std at a (re)start
     # Validity

@@ -98,6 +98,7 @@ class Observer:
         failed its gate."""
         model = self.model
         model.set_friction(mu)
+        self.mu = mu
         iv = 1.0 / vx
         if not self.have_prev:
             self._tires(delta, iv, cf, cr)
@@ -280,11 +281,11 @@ class Observer:
         v0 = self.p_vv * hv + self.p_vr * hr
         v1 = self.p_vr * hv + self.p_rr * hr
         tu = self.tu
-        # The tire model's error grows towards the limit, whatever μ̂ says: relative
-        # e_m + e_s·|a|/g (a the body's acceleration)
+        # The tire model's error grows towards the limit: relative e_m + e_s·u², with u the
+        # share of the grip in use at μ̂ (a the body's acceleration)
         a_body = kay * ahat
-        aa = a_body if a_body >= 0.0 else -a_body
-        me = tu.obs_model_error + tu.obs_model_sat * aa * _INV_G
+        u = (a_body if a_body >= 0.0 else -a_body) * _INV_G / self.mu
+        me = tu.obs_model_error + tu.obs_model_sat * u * u
         rt = self.r_var_a + (me * me * a_body * a_body
                              + tu.obs_model_floor * tu.obs_model_floor) * self.m_corr
         s0 = hv * v0 + hr * v1 + rt
