@@ -199,9 +199,9 @@ def test_kinematic_relation_sees_the_gain_in_a_ramp_and_not_in_a_sine() -> None:
     for k in range(2000):
         t = k * h
         r = 0.01 * t  # a slow ramp of the yaw rate: quasi-steady cornering
-        ramp.step(r, 1.12 * v * r + 0.05, v, 0.0)  # a_m = k·V·r + b, k = 1.12
+        ramp.step(r, 1.12 * v * r + 0.05, v)  # a_m = k·V·r + b, k = 1.12
         rs = 0.1 * math.sin(2.0 * math.pi * 0.5 * t)
-        sine.step(rs, 1.12 * v * rs, v, 0.0)
+        sine.step(rs, 1.12 * v * rs, v)
         steady.append(sine.ready)
     assert ramp.ready
     assert (ramp.a_lp - 0.05) / ramp.g_lp == pytest.approx(1.12, rel=0.01)

@@ -6,14 +6,12 @@ and the sensor's offset add a bias b_ay. The body obeys
 
   a_m = k_ay·(v̇_y + V·r) + b_ay + n                                              (C1)
 
-low-passed over τ_c (first order, the same filter on both sides; LP(v̇_y) = d/dt LP(v_y)):
+and v̇_y averages out: low-passed over τ_c (first order, the same filter on both sides),
 
-  ā = k_ay·(ḡ + d/dt LP(v̂_y)) + b_ay + e,   ḡ = LP(V·r_m),  ā = LP(a_m − x_imu·ṙ_m)     (C2)
+  ā = k_ay·ḡ + b_ay + e,   ḡ = LP(V·r_m),  ā = LP(a_m − x_imu·ṙ_m)                (C2)
 
-with v̂_y the observer's estimate: its change is small beside V·r (a few % of a_y), so its own
-error matters little here, while leaving it out would bias the gain whenever v_y moves (in a
-steady ramp to the limit v_y grows with a_y, by −4 % of it on a small car at 100 km/h). e is
-the relation's error, of the order of (dv_y/da_y)·dḡ/dt while ḡ moves, so its noise is
+with e = k_ay·LP(v̇_y) the relation's error. In steady driving e ≈ 0; while ḡ moves it is of
+the order of (dv_y/da_y)·dḡ/dt, so the relation's noise is taken as
 
   R_c = (σ_c² + (τ_v·dḡ/dt)²)·τ_c/h                                                 (C3)
 
@@ -31,8 +29,7 @@ from canest.core.params import EkfTuning
 
 
 class KinematicRelation:
-    """Owns the low-passed ā, ḡ (V·r plus the observer's v̇_y) and the relation's noise R_c,
-    stepped every dt."""
+    """Owns the low-passed ā, ḡ and the relation's noise R_c, stepped every dt."""
 
     def __init__(self, tu: EkfTuning, h: float, imu_x: float) -> None:
         self.tu = tu
@@ -51,8 +48,6 @@ class KinematicRelation:
         self.rate = 0.0
         self.dev = 0.0
         self.g_lp2 = 0.0
-        self.v_lp = 0.0
-        self.v_rate = 0.0
         self.n_settle = max(1, round(2.0 * self.tu.cal_tau / self.h))
 
     @property
@@ -65,16 +60,14 @@ class KinematicRelation:
         σ_steady²."""
         return self.n_settle == 0 and self.dev <= self.steady2
 
-    def step(self, r_m: float, a_m: float, v: float, vy: float) -> None:
-        """(C2) with the measured r_m, a_m, the tracked speed v and the observer's v_y."""
+    def step(self, r_m: float, a_m: float, v: float) -> None:
+        """(C2) with the measured r_m, a_m and the tracked speed v."""
         if not self.started:
             self.started = True
             self.r_prev = r_m
             self.a_lp = a_m
             self.g_lp = v * r_m
             self.g_lp2 = self.g_lp
-            self.v_lp = vy
-            self.v_rate = 0.0
             return
         a = a_m - self.imu_x * (r_m - self.r_prev) / self.h
         self.r_prev = r_m
@@ -84,9 +77,6 @@ class KinematicRelation:
         self.g_lp = g_old + al * (g - g_old)
         self.a_lp += al * (a - self.a_lp)
         self.g_lp2 += al * (self.g_lp - self.g_lp2)
-        dv = al * (vy - self.v_lp)
-        self.v_lp += dv
-        self.v_rate = dv / self.h
         e = g - 2.0 * self.g_lp + self.g_lp2
         self.dev += al * (e * e - self.dev)
         self.rate = (self.g_lp - g_old) / self.h

@@ -314,7 +314,7 @@ class Learner:
             # every kin_every steps: the relation is low-passed over τ_c, so its samples are
             # correlated over many steps anyway (C3 counts them at that spacing)
             self.n_kin = self.kin_every
-            g = kin.g_lp + kin.v_rate
+            g = kin.g_lp
             nu = kin.a_lp - th[5] * g - th[4]
             fuse(p, th, 0.0, 0.0, 0.0, 0.0, 1.0, g, nu, kin.noise(self.h * self.kin_every),
                  self.gate2, 0.0, 0.0, 0.0, 0.0, 1.0, 1.0, step01)
