@@ -119,8 +119,8 @@ class EkfTuning:
     # Tire (canest.core.ekf.tire)
     tire: Literal["tanh", "brush", "linear"] = "tanh"  # saturating (tanh, brush) or linear
     # The kinematic relation (canest.core.ekf.calibration): a_y gain and bias
-    cal_tau: float = 1.0  # s, low-pass of a_m and V·r_m in the kinematic relation
-    cal_tau_v: float = 0.05  # s, weight of the relation's error while V·r changes (C3)
+    cal_tau: float = 0.3  # s, low-pass of a_m and V·r_m in the kinematic relation
+    cal_tau_v: float = 0.2  # s, weight of the relation's error while V·r changes (C3)
     cal_sigma: float = 0.01  # m/s², the relation's error in steady driving
     cal_steady: float = 0.2  # m/s², the relation is used while V·r stays this near its LP
     # Parameter learner (canest.core.ekf.learner): θ = [κ_f, κ_r, s_I, b_r, b_ay, k_ay]

@@ -163,7 +163,7 @@ class EkfEstimator(Estimator):
             self.kinematics.restart()
             self.friction.restart()
             self._restart_block()
-        self.kinematics.step(yaw_rate, ay, v)
+        self.kinematics.step(yaw_rate - th[3], ay, v)
         word = self._learn(yaw_rate, ay, delta, v)
         fr = self.friction
         obs.set_parameters(lrn.var_cf, lrn.cov_c, lrn.var_cr, fr.var, lrn.p[P_KAY])

@@ -8,7 +8,7 @@ and the sensor's offset add a bias b_ay. The body obeys
 
 and v̇_y averages out: low-passed over τ_c (first order, the same filter on both sides),
 
-  ā = k_ay·ḡ + b_ay + e,   ḡ = LP(V·r_m),  ā = LP(a_m − x_imu·ṙ_m)                (C2)
+  ā = k_ay·ḡ + b_ay + e,   ḡ = LP(V·(r_m − b_r)),  ā = LP(a_m − x_imu·ṙ_m)         (C2)
 
 with e = k_ay·LP(v̇_y) the relation's error. In steady driving e ≈ 0; while ḡ moves it is of
 the order of (dv_y/da_y)·dḡ/dt, so the relation's noise is taken as
@@ -61,7 +61,8 @@ class KinematicRelation:
         return self.n_settle == 0 and self.dev <= self.steady2
 
     def step(self, r_m: float, a_m: float, v: float) -> None:
-        """(C2) with the measured r_m, a_m and the tracked speed v."""
+        """(C2) with the yaw rate r_m (its bias removed: on a straight V·b_r would read as a
+        turn), the measured a_m and the tracked speed v."""
         if not self.started:
             self.started = True
             self.r_prev = r_m
