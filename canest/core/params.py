@@ -156,8 +156,6 @@ class EkfTuning:
     model_error: float = 0.01  # -, the model's relative output error (r and a_y), coloured:
     model_floor: float = 0.01  # m/s², its a_y floor
     model_tau: float = 0.2  # s, its correlation time (per step it counts as σ²·τ/h)
-    observed_usage_min: float = 0.3  # -, (L9) the tire at the observer's state teaches the
-    observed_usage_max: float = 0.8  # -,  stiffness while both axles use this share of grip
     gate: float = 5.0  # σ, innovation gate (PX4 test ratio ν²/(gate²·S) > 1 rejects)
     reject_time: float = 1.0  # s of rejected a_y before the simulation restarts
     inflate_block: float = 0.2  # s, block of the innovation-consistency test (L5)

@@ -109,7 +109,6 @@ class EkfEstimator(Estimator):
         self.b_n = 0
         self.blk_r = 0.0
         self.blk_a = 0.0
-        self.blk_a_last = 0.0
         self.b_have = False
         self.b_dp = 0.0
         self.b_vp = 0.0
@@ -214,7 +213,6 @@ class EkfEstimator(Estimator):
         self.b_dp = delta
         self.b_vp = v
         self.b_n = 0
-        self.blk_a_last = self.blk_a / m
         self.blk_r = 0.0
         self.blk_a = 0.0
         self.nis_ay = lrn.nis_a
@@ -232,9 +230,6 @@ class EkfEstimator(Estimator):
                 self.changes += 1
         if self.checking > 0 and lrn.excited and not self.frozen:
             self._check_prior(lrn.nis_r + lrn.nis_a)
-        obs = self.observer
-        if not self.frozen and lrn.excited:
-            lrn.fuse_observed(self.blk_a_last, delta, v, obs.vy, obs.r, obs.p_vv, self.friction.mu)
         if lrn.n_rej >= self.n_reject:
             # The simulation has left the data (a limit excursion the model did not follow):
             # restart it where the observer says the car is.

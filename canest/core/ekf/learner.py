@@ -322,49 +322,6 @@ class Learner:
         word |= self._bound()
         return word
 
-    def fuse_observed(self, a_m: float, delta: float, vx: float, vy: float, r: float,
-                      var_vy: float, mu: float) -> None:
-        """(L9): the tire model at the observer's state, for the stiffness, where the tires
-        are past their linear range but not at their limit: there the observer's v_y is
-        the kinematics' (its model's trust falls with the grip's use), so the force the tires
-        give at that slip tells the steady stiffness (which the transients of (L1), (L2) tell
-        less well on a real car: its roll and compliance slow them). The observer's v_y error
-        enters the noise through the slope ∂â/∂v_y."""
-        tu = self.tu
-        model = self.model
-        th = self.theta
-        model.set_friction(mu)
-        iv = 1.0 / vx
-        lf = model.lf
-        lr = model.lr
-        gm = model.gm
-        gi = model.gi
-        cf = self.cf
-        cr = self.cr
-        phf, kf, sf, _ = model.tire(delta - (vy + lf * r) * iv, cf, model.pmax_f)
-        phr, kr, sr, _ = model.tire((lr * r - vy) * iv, cr, model.pmax_r)
-        uf = phf / model.pmax_f if model.saturating else 0.0
-        ur = phr / model.pmax_r if model.saturating else 0.0
-        lo = tu.observed_usage_min
-        hi = tu.observed_usage_max
-        uf = uf if uf >= 0.0 else -uf
-        ur = ur if ur >= 0.0 else -ur
-        if not (lo <= uf <= hi and lo <= ur <= hi):
-            return
-        xi = self.imu_x
-        kay = th[5]
-        ahat = gm * (phf + phr) + xi * gi * (lf * phf - lr * phr)
-        nu = a_m - kay * ahat - th[4]
-        hv = kay * (-gm * (kf + kr) + xi * gi * (lr * kr - lf * kf)) * iv
-        me = tu.model_error
-        r_eff = (self.r_var_a + (me * me * ahat * ahat + tu.model_floor * tu.model_floor)
-                 * self.m_corr + hv * hv * var_vy * self.m_corr)
-        h0 = -kay * cf * cf * (gm + xi * gi * lf) * sf
-        h1 = -kay * cr * cr * (gm - xi * gi * lr) * sr
-        fuse(self.p, th, h0, h1, 0.0, 0.0, 0.0, 0.0, nu, r_eff, self.gate2,
-             1.0, 1.0, 0.0, 0.0, 0.0, 0.0, self.c_step)
-        self._bound()
-
     def _random_walk(self, learn_c: bool, learn_i: bool, learn_b: bool) -> None:
         """Q of the learning parameters (relative for the stiffness: q·κ²)."""
         p = self.p
