@@ -179,9 +179,8 @@ class EkfTuning:
     cd_inflate: float = 2.0  # -, common-mode stiffness variance added: cd_inflate·(jump·C)²
     cd_inflate_min: float = 0.3  # -, relative common-mode stiffness std added at the least
     cd_inflate_diff: float = 0.1  # -, per-axle variance added, as a fraction of the common one
-    # Road friction μ (canest.core.ekf.friction)
-    mu_rdot_tau: float = 0.05  # s, low-pass of the yaw acceleration in the axle forces
-    mu_usage: float = 0.5  # -, an axle tells μ above this share of its grip at μ̂ − 2σ_μ
+    # Road friction μ (a state of the observer)
+    mu_bound_tau: float = 0.05  # s, low-pass of |ã| in the lower bound μ ≥ |ã|/g
     mu0: float = 1.0  # -, initial μ (the peak friction coefficient of the tires on the road)
     mu0_std: float = 0.3  # -, its std at start, and the ceiling of its std
     mu_q: float = 0.0025  # 1/s, its random walk (unobserved, σ_μ grows back to mu0_std)
@@ -193,6 +192,8 @@ class EkfTuning:
     obs_model_error: float = 0.1  # -, relative error of the tire model's a_y, coloured over
     obs_model_floor: float = 0.05  # m/s², and its floor                     model_tau
     obs_model_sat: float = 1.0  # -, the relative error grows by this times the grip's use²
+    obs_tire_bias: float = 0.15  # -, persistent relative error of the rear slip at a force
+    obs_slip_offset: float = 0.03  # deg, persistent offset of the rear slip (ply steer, toe)
     obs_vy0_std: float = 0.3  # m/s, v_y std at a (re)start
     obs_r0_std: float = 0.02  # rad/s, r std at a (re)start
     # Validity

@@ -11,9 +11,8 @@ Design and measurements: docs/estimator.md. The parts, and what each hands to th
                              yaw-inertia scale), gated to the tires' linear range
   detector  `ChangeDetector` GLR test for a road change on the learner's innovations; a
                              detection widens the learner's stiffness covariance
-  observer  `Observer`       v_y, r from the kinematics and the tire (Schmidt–Kalman on θ̂)
-  friction  `Friction`       the road friction μ: the tire curve inverted at each axle's slip
-                             near its limit; hands μ to the observer and the learner
+  observer  `Observer`       v_y, r and the road friction μ from the kinematics and the tire
+                             (Schmidt–Kalman on θ̂); hands μ to the learner
   health    this module      bounds, validity from calibrated σ, divergence, the status word
 
 One step (dt): guard the inputs → speed → calibration → (every `learn_dt`) learner and
@@ -30,7 +29,6 @@ import math
 from canest.core import status as st
 from canest.core.ekf.calibration import KinematicRelation
 from canest.core.ekf.detector import ChangeDetector
-from canest.core.ekf.friction import Friction
 from canest.core.ekf.learner import P_KAY, Learner
 from canest.core.ekf.model import BicycleModel
 from canest.core.ekf.observer import Observer
@@ -61,7 +59,6 @@ class EkfEstimator(Estimator):
         self.learner.set_block(self.m_block)
         self.detector = ChangeDetector(tu, h * self.m_block)
         self.observer = Observer(tu, self.model, h, nom.imu_x)
-        self.friction = Friction(tu, self.model, h * self.m_block, nom.m0, nom.iz0)
         self.n_reject = max(1, round(tu.reject_time / (h * self.m_block)))
         self.n_check = max(1, round(tu.restore_check_time / (h * self.m_block)))
         self.n_free = max(0, round(tu.c_rate_free / (h * self.m_block)))
@@ -79,7 +76,7 @@ class EkfEstimator(Estimator):
         self.learner.reset()
         self.kinematics.restart()
         self.observer.start(0.0, 0.0)
-        self.friction.reset()
+        self.observer.reset_friction()
         self.detector.reset()
         self.detector.changes = 0
         self.speed.restart()
@@ -161,24 +158,14 @@ class EkfEstimator(Estimator):
             obs.start(0.0, yaw_rate - th[3])
             lrn.start(0.0, yaw_rate - th[3])
             self.kinematics.restart()
-            self.friction.restart()
             self._restart_block()
         self.kinematics.step(yaw_rate - th[3], ay, v)
         word = self._learn(yaw_rate, ay, delta, v)
-        fr = self.friction
-        obs.set_parameters(lrn.var_cf, lrn.cov_c, lrn.var_cr, fr.var, lrn.p[P_KAY])
+        obs.set_parameters(lrn.var_cf, lrn.cov_c, lrn.var_cr, lrn.p[P_KAY])
         self.model.set_inertia(th[2])
-        if obs.step(yaw_rate, ay, v, delta, lrn.cf, lrn.cr, fr.mu, th[3], th[5], th[4]):
+        if obs.step(yaw_rate, ay, v, delta, lrn.cf, lrn.cr, th[3], th[5], th[4]):
             word |= st.INNOVATION_HIGH
-        var_vy = obs.variance(0)
-        if self.b_n == 0:
-            # at the learner's rate (a block just ended): μ changes slowly
-            iv = 1.0 / v
-            m = self.model
-            fr.step(yaw_rate - th[3], obs.a_now, delta - (obs.vy + m.lf * obs.r) * iv,
-                    (m.lr * obs.r - obs.vy) * iv, var_vy * iv * iv, lrn.cf, lrn.cr,
-                    lrn.var_cf, lrn.var_cr, th[2], self.frozen)
-        return self._health(word, yaw_rate, var_vy)
+        return self._health(word, yaw_rate)
 
     def _hold(self, hold: int) -> int:
         """Inputs unusable: hold every estimate; v_y, r are not valid; restart afterwards."""
@@ -204,12 +191,12 @@ class EkfEstimator(Estimator):
             self.b_have = True
             self.b_dp = delta
             self.b_vp = v
-        fr = self.friction
-        mu_low = fr.mu - 2.0 * math.sqrt(fr.var)
+        obs = self.observer
+        mu_low = obs.mu - 2.0 * math.sqrt(obs.p_mm)
         if mu_low < self.tu.mu_min:
             mu_low = self.tu.mu_min
         word = lrn.step(self.blk_r / m, self.blk_a / m, delta, v, self.b_dp, self.b_vp,
-                        self.kinematics, fr.mu, mu_low, self.frozen)
+                        self.kinematics, obs.mu, mu_low, self.frozen)
         self.b_dp = delta
         self.b_vp = v
         self.b_n = 0
@@ -260,24 +247,24 @@ class EkfEstimator(Estimator):
             lrn.start(obs.vy, obs.r)
             obs.start(obs.vy, obs.r)
 
-    def _health(self, word: int, r_m: float, var_vy: float) -> int:
+    def _health(self, word: int, r_m: float) -> int:
         """Divergence, bounds of the published values, σ's and validity; the status word."""
         lrn = self.learner
         obs = self.observer
         tu = self.tu
-        if not obs.finite() or (self.b_n == 0 and not (lrn.healthy()
-                                                       and self.friction.finite())):
+        if not obs.finite() or (self.b_n == 0 and not lrn.healthy()):
             word |= st.RESET
             self.resets += 1
             lrn.reset()
-            self.friction.reset()
+            obs.reset_friction()
             if self.have_good:
                 lrn.set_prior(self.good_cf, self.good_cr, 4.0 * self.good_vf,
                               4.0 * self.good_vr, 0.0)
             self.restarting = True
         self._publish_learner()
+        var_vy = obs.variance(0)
         var_r = obs.variance(1)
-        var_mu = self.friction.var
+        var_mu = obs.variance(2)
         # Published values inside physical bounds (CLAMPED); r within a few σ of the
         # measured yaw rate less its bias.
         vy = obs.vy
@@ -301,7 +288,7 @@ class EkfEstimator(Estimator):
         self.var_r = var_r
         self.std_vy = math.sqrt(var_vy)
         self.std_r = math.sqrt(var_r)
-        self.mu = self.friction.mu
+        self.mu = obs.mu
         self.std_mu = math.sqrt(var_mu)
         th = lrn.theta
         self.bias_r = th[3]
