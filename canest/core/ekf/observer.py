@@ -126,7 +126,7 @@ class Observer:
     def step(self, r_m: float, a_m: float, vx: float, delta: float, cf: float, cr: float,
              br: float, kay: float, bay: float) -> int:
         """One step h with the measurements and the parameters. Returns 1 if a measurement
-        failed its gate."""
+        was beyond its gate."""
         iv = 1.0 / vx
         self.v = vx
         if not self.have_prev:
@@ -254,7 +254,9 @@ class Observer:
     def _update(self, nu: float, h0: float, h1: float, h2: float, rm: float, e0: float,
                 e1: float, e2: float) -> int:
         """(O6) for one scalar measurement: innovation ν, H = [h0, h1, h2], noise variance rm,
-        E = [e0, e1, e2]. Returns 1 (and changes nothing) if ν fails the gate."""
+        E = [e0, e1, e2]. An innovation beyond the gate is clipped to it (a Huber update: a
+        spike moves the state by a bounded step, a lasting mismatch is still followed) and
+        1 is returned."""
         v0 = self.p_vv * h0 + self.p_vr * h1 + self.p_vm * h2
         v1 = self.p_vr * h0 + self.p_rr * h1 + self.p_rm * h2
         v2 = self.p_vm * h0 + self.p_rm * h1 + self.p_mm * h2
@@ -269,10 +271,11 @@ class Observer:
         u2 = v2 + w[6] * g0 + w[7] * g1 + w[8] * g2
         s = s0 + e0 * g0 + e1 * g1 + e2 * g2
         nis = nu * nu / s
-        if nis > self.gate2:
-            self.nis = nis
-            return 1
         self.nis = nis
+        word = 0
+        if nis > self.gate2:
+            nu *= math.sqrt(self.gate2 / nis)
+            word = 1
         k0 = u0 / s
         k1 = u1 / s
         k2 = u2 / s
@@ -294,7 +297,7 @@ class Observer:
         w[6] -= k2 * e0
         w[7] -= k2 * e1
         w[8] -= k2 * e2
-        return 0
+        return word
 
     def _update_r(self, y: float) -> int:
         """The yaw rate (O4): H = [0, 1, 0], ∂h/∂c = 0."""
