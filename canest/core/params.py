@@ -188,6 +188,8 @@ class EkfTuning:
     mu_max: float = 2.0  # -
     # Lateral-state observer (canest.core.ekf.observer)
     obs_q_vy: float = 1e-5  # (m/s²)²/s, kinematic error density: road bank, roll dynamics
+    obs_kin_error: float = 0.01  # -, relative error of ã − V·r (calibration, roll), coloured:
+    obs_kin_tau: float = 2.0  # s, its correlation time
     obs_q_r: float = 1e-4  # (rad/s²)²/s, yaw model error density
     obs_model_error: float = 0.1  # -, relative error of the tire model's a_y, coloured over
     obs_model_floor: float = 0.05  # m/s², and its floor                     model_tau

@@ -4,7 +4,7 @@ An extended Kalman filter on x = [v_y, r, μ], with the learner's and the calibr
 parameters as given:
 
   ã   = (a_m − b_ay)/k_ay − x_imu·ṙ        the body's lateral acceleration at the CG   (O1)
-  v̇_y = ã − V·r                            kinematics: exact, whatever the tire does   (O2)
+  v̇_y = ã − V·r + w_v                      kinematics: exact, whatever the tire does   (O2)
   ṙ   = g_i·(l_f·Φ_f − l_r·Φ_r)            the yaw moment of the tire forces, eq (2)   (O3)
   μ̇   = w_μ                                a random walk (mu_q)
   measurements:  r_m − b_r = r + n_r,   a_m = k_ay·(g_m(Φ_f + Φ_r) + x_imu·ṙ) + b_ay + n_t  (O4)
@@ -15,6 +15,12 @@ large while the tires are linear (the model tells v_y) and vanishes as they satu
 v_y follows the kinematics (O2) and ∂â/∂μ takes over: μ is learned only where the force
 depends on it, near the limit. Being one filter, the observer knows how far v_y and μ can
 trade for each other: μ is never inferred from a slip that was itself inferred with μ.
+
+The kinematics' error w_v is the integrated sensor noise, what ã misses (road bank, roll
+dynamics) and the calibration's error: ã − V·r is the small difference of two large terms in a
+turn, and a relative error e_k of it (the gyro's cos φ on the rolled body, a gain that lags a
+change of the roll gradient), correlated over τ_k, has the density 2·(e_k·ã)²·τ_k. Without it
+a long corner lets v_y drift with the integral of that error.
 
 The tire model's noise n_t is the sensor's plus the model's own error, coloured over
 `model_tau` (the learner's (L5)), so the kinematics carry the fast part of v_y and the model
@@ -68,6 +74,7 @@ class Observer:
         # Process noise per step: the kinematics' own (a_y noise integrated, plus what ã misses:
         # road bank, roll dynamics), the yaw model's and μ's random walk
         self.q_v = (tu.ay_noise * tu.ay_noise * tu.ref_dt + tu.obs_q_vy) * h
+        self.q_va = 2.0 * tu.obs_kin_error * tu.obs_kin_error * tu.obs_kin_tau * h  # × ã²
         self.q_r = tu.obs_q_r * h
         self.q_mu = tu.mu_q * h
         self.mu_var_max = tu.mu0_std * tu.mu0_std
@@ -228,7 +235,7 @@ class Observer:
         b0 = m10 * pvv + m11 * pvr + m12 * pvm
         b1 = m10 * pvr + m11 * prr + m12 * prm
         b2 = m10 * pvm + m11 * prm + m12 * pmm
-        self.p_vv = a0 * m00 + a1 * m01 + a2 * m02 + self.q_v
+        self.p_vv = a0 * m00 + a1 * m01 + a2 * m02 + self.q_v + self.q_va * a_now * a_now
         self.p_vr = a0 * m10 + a1 * m11 + a2 * m12
         self.p_vm = a2
         self.p_rr = b0 * m10 + b1 * m11 + b2 * m12 + self.q_r
