@@ -124,7 +124,7 @@ class EkfTuning:
     cal_sigma: float = 0.01  # m/s², the relation's error in steady driving
     cal_steady: float = 0.2  # m/s², the relation is used while V·r stays this near its LP
     # Parameter learner (canest.core.ekf.learner): θ = [κ_f, κ_r, s_I, b_r, b_ay, k_ay]
-    learn_dt: float = 0.01  # s, the learner's step (a multiple of dt; block means of samples)
+    learn_dt: float = 0.02  # s, the learner's step (a multiple of dt; block means of samples)
     c0: float = 1000.0  # N/deg per tire, initial C_f and C_r
     c0_std_common: float = 0.5  # -, relative std of the common part of C_f, C_r at start
     c0_std_diff: float = 0.25  # -, relative std of each axle on its own at start
@@ -190,10 +190,10 @@ class EkfTuning:
     obs_q_vy: float = 1e-5  # (m/s²)²/s, kinematic error density: road bank, roll dynamics
     obs_kin_error: float = 0.01  # -, relative error of ã − V·r (calibration, roll), coloured:
     obs_kin_tau: float = 2.0  # s, its correlation time
-    obs_q_r: float = 1e-4  # (rad/s²)²/s, yaw model error density
+    obs_q_r: float = 0.03  # (rad/s²)²/s, yaw model error density (combined slip, load
+    #                         transfer: a yaw-rate surprise is the yaw model's, not v_y's)
     obs_model_error: float = 0.1  # -, relative error of the tire model's a_y, coloured over
     obs_model_floor: float = 0.05  # m/s², and its floor                     model_tau
-    obs_model_sat: float = 1.0  # -, the relative error grows by this times the grip's use²
     obs_tire_bias: float = 0.15  # -, persistent relative error of the rear slip at a force
     obs_slip_offset: float = 0.03  # deg, persistent offset of the rear slip (ply steer, toe)
     obs_vy0_std: float = 0.3  # m/s, v_y std at a (re)start

@@ -344,11 +344,9 @@ class Observer:
         e1 = hv * w[1] + hr * w[4] + hm * w[7] + kay * (gm - xi * gi * lr) * self.t_sr
         e2 = hv * w[2] + hr * w[5] + hm * w[8] + ahat
         tu = self.tu
-        # The tire model's error grows towards the limit: relative e_m + e_s·u², with u the
-        # share of the grip in use at μ̂ (a the body's acceleration)
+        # The tire model's error: relative to the body's acceleration, with a floor
         a_body = kay * ahat
-        u = (a_body if a_body >= 0.0 else -a_body) * _INV_G / self.mu
-        me = tu.obs_model_error + tu.obs_model_sat * u * u
+        me = tu.obs_model_error
         rt = self.r_var_a + (me * me * a_body * a_body
                              + tu.obs_model_floor * tu.obs_model_floor) * self.m_corr
         word = self._update(a_m - bay - kay * ahat, hv, hr, hm, rt, e0, e1, e2)
