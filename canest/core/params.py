@@ -163,6 +163,7 @@ class EkfTuning:
     inflate_max: float = 100.0  # -, largest noise inflation
     c_lower: float = 50.0  # N/deg, stiffness bounds (CLAMPED when hit)
     c_upper: float = 4000.0  # N/deg
+    c_model_std: float = 0.08  # -, relative stiffness error of the bicycle on a real car
     c_std_max: float = 0.6  # -, ceiling of the stiffness std relative to the estimate
     br_max: float = 0.05  # rad/s, |b̂_r| bound
     bay_max: float = 1.0  # m/s², |b̂_ay| bound
@@ -201,7 +202,7 @@ class EkfTuning:
     # Validity
     vy_std_valid: float = 0.05  # m/s, VY_VALID while σ_vy is below this
     r_std_valid: float = 0.005  # rad/s, R_VALID while σ_r is below this
-    c_std_valid: float = 0.05  # -, CF_VALID / CR_VALID while σ_C/C is below this
+    c_std_valid: float = 0.1  # -, CF_VALID / CR_VALID while σ_C/C is below this
     mu_std_valid: float = 0.05  # -, MU_VALID while σ_μ is below this
 
 

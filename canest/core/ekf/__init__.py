@@ -65,6 +65,7 @@ class EkfEstimator(Estimator):
         self.vy_valid2 = tu.vy_std_valid * tu.vy_std_valid
         self.r_valid2 = tu.r_std_valid * tu.r_std_valid
         self.c_valid2 = tu.c_std_valid * tu.c_std_valid
+        self.c_model2 = tu.c_model_std * tu.c_model_std
         self.mu_valid2 = tu.mu_std_valid * tu.mu_std_valid
         self.cd_active2 = tu.cd_active_std * tu.cd_active_std
         self.r_lim = 5.0 * math.sqrt(tu.r_noise * tu.r_noise * tu.ref_dt / h)
@@ -137,11 +138,19 @@ class EkfEstimator(Estimator):
         return Learned(self.cf, self.cr, self.var_cf, self.var_cr)
 
     def _publish_learner(self) -> None:
+        """The learner's stiffness with its covariance and the model's own share: a bicycle
+        fitted to a car's transients is off by a relative c_model_std that no amount of data
+        averages out (compliance, roll and relaxation it lacks; docs/estimator.md), partly in
+        common to both axles (correlation 1/2)."""
         lrn = self.learner
-        self.cf = lrn.cf
-        self.cr = lrn.cr
-        self.var_cf = lrn.var_cf
-        self.var_cr = lrn.var_cr
+        cf = lrn.cf
+        cr = lrn.cr
+        s2 = self.c_model2
+        self.cf = cf
+        self.cr = cr
+        self.var_cf = lrn.var_cf + s2 * cf * cf
+        self.var_cr = lrn.var_cr + s2 * cr * cr
+        self.cov_c = lrn.cov_c + 0.5 * s2 * cf * cr
 
     # ---- one step -------------------------------------------------------------------
     def step(self, t: float, yaw_rate: float, ay: float, vx: float, delta: float) -> int:
@@ -161,7 +170,7 @@ class EkfEstimator(Estimator):
             self._restart_block()
         self.kinematics.step(yaw_rate - th[3], ay, v)
         word = self._learn(yaw_rate, ay, delta, v)
-        obs.set_parameters(lrn.var_cf, lrn.cov_c, lrn.var_cr, lrn.p[P_KAY])
+        obs.set_parameters(self.var_cf, self.cov_c, self.var_cr, lrn.p[P_KAY])
         self.model.set_inertia(th[2])
         if obs.step(yaw_rate, ay, v, delta, lrn.cf, lrn.cr, th[3], th[5], th[4]):
             word |= st.INNOVATION_HIGH
