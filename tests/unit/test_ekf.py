@@ -21,9 +21,9 @@ from canest.core import status as st
 from canest.core.ekf import EkfEstimator
 from canest.core.ekf.calibration import KinematicRelation
 from canest.core.ekf.detector import ChangeDetector
-from canest.core.ekf.friction import Friction
 from canest.core.ekf.fusion import N_COV, N_PARAMS, fuse
 from canest.core.ekf.model import BicycleModel
+from canest.core.ekf.observer import Observer
 from canest.core.ekf.tire import NO_LIMIT, brush, tanh_tire
 from canest.core.estimator import DEFAULT_ESTIMATOR, Learned, make_estimator
 from canest.core.params import DEG, EkfTuning, Params
@@ -208,38 +208,70 @@ def test_kinematic_relation_sees_the_gain_in_a_ramp_and_not_in_a_sine() -> None:
     assert not any(steady[500:])  # a 0.5 Hz sine is never steady
 
 
-# ---- friction ----------------------------------------------------------------------------------
+# ---- observer and friction --------------------------------------------------------------------
 
 
-def _friction_run(mu_true: float, usage: float, n: int = 200) -> Friction:
+def _steady_turn(mu_true: float, usage: float, n: int = 400) -> Observer:
+    """The observer on a steady turn of a bicycle with the tanh tire at friction mu_true, the
+    axles at `usage` of their grip; the stiffness known."""
     tu = EkfTuning()
     m0, iz0, lf, lr = 1270.0, 1537.0, 1.015, 1.9
     model = BicycleModel(m0, iz0, lf, lr, "tanh")
-    fr = Friction(tu, model, 0.01, m0, iz0)
+    obs = Observer(tu, model, 0.01, 0.0)
     c = 1000.0
-    # a steady turn: a_y shared by the axles by the static loads; each axle's slip from its
-    # force through the true tire
+    obs.set_parameters(100.0, 0.0, 100.0, 1e-8)
+    v = 20.0
     a = usage * mu_true * 9.80665
-    phf = fr.kf_a * a
-    phr = fr.kr_a * a
+    wheelbase = lf + lr
+    # yaw moment balance: l_f·Φ_f = l_r·Φ_r, and g_m·(Φ_f + Φ_r) = a_y
+    phf = a * lr / (model.gm * wheelbase)
+    phr = a * lf / (model.gm * wheelbase)
     af = (mu_true * model.fz_f / c) * math.atanh(phf / (mu_true * model.fz_f))
     ar = (mu_true * model.fz_r / c) * math.atanh(phr / (mu_true * model.fz_r))
+    r = a / v
+    vy = lr * r - v * ar
+    delta = af + (vy + lf * r) / v
+    obs.start(0.0, r)
     for _ in range(n):
-        fr.step(0.2, a, af, ar, 1e-8, c, c, 100.0, 100.0, 1.0, False)
-    return fr
+        obs.step(r, a, v, delta, c, c, 0.0, 1.0, 0.0)
+    obs.truth_vy = vy  # type: ignore[attr-defined]
+    return obs
 
 
 @pytest.mark.parametrize("mu_true", [0.3, 0.7, 1.0])
 def test_friction_is_read_off_the_tire_near_its_limit(mu_true: float) -> None:
-    fr = _friction_run(mu_true, 0.85)
-    assert fr.mu == pytest.approx(mu_true, abs=0.05)
-    assert math.sqrt(fr.var) < 0.1
+    obs = _steady_turn(mu_true, 0.85)
+    assert obs.mu == pytest.approx(mu_true, abs=0.05)
+    assert math.sqrt(obs.variance(2)) < 0.1
+    assert abs(obs.vy - obs.truth_vy) < 3.0 * math.sqrt(obs.variance(0))  # type: ignore[attr-defined]
 
 
 def test_friction_learns_nothing_in_the_linear_range() -> None:
-    fr = _friction_run(0.5, 0.1)
-    assert fr.mu == pytest.approx(EkfTuning().mu0)
-    assert math.sqrt(fr.var) == pytest.approx(EkfTuning().mu0_std, rel=0.01)
+    obs = _steady_turn(0.5, 0.1)
+    tu = EkfTuning()
+    assert obs.mu == pytest.approx(tu.mu0, abs=0.02)
+    assert math.sqrt(obs.variance(2)) == pytest.approx(tu.mu0_std, rel=0.05)
+    assert obs.vy == pytest.approx(obs.truth_vy, abs=0.01)  # type: ignore[attr-defined]
+
+
+def test_friction_is_at_least_what_the_car_already_pulls() -> None:
+    obs = _steady_turn(1.0, 0.8)  # 0.8 g measured
+    assert obs.mu >= 0.8 - 0.01
+
+
+def test_a_spike_moves_the_observer_by_a_bounded_step() -> None:
+    obs = _steady_turn(1.0, 0.3, n=200)
+    vy, r = obs.vy, obs.r
+    word = obs.step(r + 1.0, 2.94, 20.0, 0.02, 1000.0, 1000.0, 0.0, 1.0, 0.0)
+    assert word == 1  # beyond the gate, and clipped to it: the state moves by ≤ 5 σ of r
+    assert abs(obs.r - r) < 0.1 and abs(obs.vy - vy) < 0.05
+
+
+def test_v_y_sigma_carries_the_tire_model_s_persistent_error() -> None:
+    obs = _steady_turn(1.0, 0.5)
+    tu = EkfTuning()
+    # σ_vy ≥ V·ε·|α_r| (O7): no amount of steady data makes the tire model exact
+    assert math.sqrt(obs.variance(0)) >= 20.0 * tu.obs_tire_bias * abs(obs.alpha_r)
 
 
 # ---- change detector ---------------------------------------------------------------------------
@@ -297,8 +329,11 @@ def test_published_values_stay_inside_their_bounds_on_absurd_but_finite_input() 
 def test_a_restored_prior_is_not_valid_before_the_data_confirm_it() -> None:
     est = EkfEstimator(Params(dt=0.01))
     est.restore(Learned(1200.0, 1300.0, 1.0, 1.0))
-    # restored with a 1 N/deg std: taken as at least restore_std_min (10 %)
-    assert math.sqrt(est.var_cf) / est.cf == pytest.approx(EkfTuning().restore_std_min)
+    # restored with a 1 N/deg std: taken as at least restore_std_min (10 %), and the model's
+    # own share (c_model_std) on top, as for any stiffness published
+    tu = EkfTuning()
+    assert math.sqrt(est.var_cf) / est.cf == pytest.approx(
+        math.hypot(tu.restore_std_min, tu.c_model_std))
     word = est.step(0.0, 0.0, 0.0, 10.0, 0.0)
     assert not word & (st.VY_VALID | st.R_VALID | st.CF_VALID | st.CR_VALID)
     est.restore(Learned(1e9, 1300.0, 1.0, 1.0))  # out of bounds: ignored

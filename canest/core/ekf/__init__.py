@@ -260,7 +260,6 @@ class EkfEstimator(Estimator):
         """Divergence, bounds of the published values, σ's and validity; the status word."""
         lrn = self.learner
         obs = self.observer
-        tu = self.tu
         if not obs.finite() or (self.b_n == 0 and not lrn.healthy()):
             word |= st.RESET
             self.resets += 1

@@ -16,9 +16,9 @@ the order of (dv_y/da_y)·dḡ/dt, so the relation's noise is taken as
   R_c = (σ_c² + (τ_v·dḡ/dt)²)·τ_c/h                                                 (C3)
 
 (τ_c/h: the low-passed samples are correlated over τ_c), and it is used only in steady
-driving (a ramp included): V·r_m within σ_steady of its local linear trend (C4). This part only forms the relation;
-the learner fuses it as a measurement of k_ay and b_ay (no tire model in it: the bias shows on
-straights, ḡ ≈ 0, the gain in steady turns).
+driving (a ramp included): V·r_m within σ_steady of its local linear trend (C4). This part
+only forms the relation; the learner fuses it as a measurement of k_ay and b_ay (no tire
+model in it: the bias shows on straights, ḡ ≈ 0, the gain in steady turns).
 """
 
 from __future__ import annotations

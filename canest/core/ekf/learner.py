@@ -6,7 +6,7 @@ allocated here.
 the yaw-inertia scale s_I = I_z/I_z0, the yaw-rate and a_y biases (rad/s, m/s²) and the
 accelerometer's gain k_ay (its roll-tilted reading over the true a_y, `calibration`); P its
 covariance (`canest.core.ekf.fusion`). The model is *simulated* with θ̂ and the road friction μ
-of `canest.core.ekf.friction` (`BicycleModel`): the states v_y,s, r_s are its output, not
+of the observer (`BicycleModel`): the states v_y,s, r_s are its output, not
 estimates, and W = ∂x_s/∂[C_f, C_r, s_I] its sensitivity. Three measurements are fused with
 their total derivatives:
 
@@ -32,9 +32,10 @@ without it the filter diverges (the state would lag the parameter).
 Learning is gated (L5), each group by what can show it:
   * the stiffness (and s_I) while the model is excited, in level and in transients: the
     low-passed |a_m − b_ay| above `excite_on` and the low-passed distance of the measured yaw
-    rate from its local linear trend above `excite_r_on` (with hysteresis). Steady cornering shows the understeer gradient but neither the stiffness's
-    scale nor its split, so there a sensor offset the model cannot explain would move it
-    along that unseen direction; and both axles in their linear range for any friction the
+    rate from its local linear trend above `excite_r_on` (with hysteresis). Steady
+    cornering shows the understeer gradient but neither the stiffness's scale nor its
+    split, so there a sensor offset the model cannot explain would move it along that
+    unseen direction; and both axles in their linear range for any friction the
     data allow: |Φ| ≤ learn_usage·Φ_max at μ_low = μ̂ − 2σ_μ (a saturation read as a low
     stiffness would collapse it, and μ may be lower than believed);
   * the biases whenever both axles are in their linear range (a straight shows them best);

@@ -53,7 +53,7 @@ from __future__ import annotations
 
 import math
 
-from canest.core.ekf.model import G, BicycleModel
+from canest.core.ekf.model import BicycleModel, G
 from canest.core.params import EkfTuning
 
 _INV_G = 1.0 / G
