@@ -188,6 +188,7 @@ class EkfTuning:
     mu_min: float = 0.1  # -, bounds of μ
     mu_max: float = 2.0  # -
     # Lateral-state observer (canest.core.ekf.observer)
+    obs_dt: float = 0.005  # s, the observer's step (a multiple of dt; block means of samples)
     obs_q_vy: float = 1e-5  # (m/s²)²/s, kinematic error density: road bank, roll dynamics
     obs_kin_error: float = 0.01  # -, relative error of ã − V·r (calibration, roll), coloured:
     obs_kin_tau: float = 2.0  # s, its correlation time

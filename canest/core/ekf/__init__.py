@@ -16,8 +16,9 @@ Design and measurements: docs/estimator.md. The parts, and what each hands to th
   health    this module      bounds, validity from calibrated σ, divergence, the status word
 
 One step (dt): guard the inputs → speed → calibration → (every `learn_dt`) learner and
-detector on the block means of the measurements → observer → health. Every buffer is
-allocated at construction and a step allocates nothing.
+detector on the block means of the measurements → (every `obs_dt`) observer on theirs →
+health; between the observer's steps its last output holds. Every buffer is allocated at
+construction and a step allocates nothing.
 
 Units: v_y m/s, r rad/s, C N/deg per tire (the paper's unit), b_r rad/s, b_ay m/s², μ -.
 """
@@ -52,13 +53,16 @@ class EkfEstimator(Estimator):
         h = params.dt
         self.tu = tu
         self.model = BicycleModel(nom.m0, nom.iz0, v.lf, v.lr, tu.tire)
-        self.m_block = max(1, round(tu.learn_dt / h))
+        # The observer steps on block means of m_obs samples, the learner on m_block (a
+        # multiple of m_obs, so that both blocks end together)
+        self.m_obs = max(1, round(tu.obs_dt / h))
+        self.m_block = self.m_obs * max(1, round(tu.learn_dt / (h * self.m_obs)))
         self.speed = SpeedTracker(tu.vx_filter_hz, h)
         self.kinematics = KinematicRelation(tu, h, nom.imu_x)
         self.learner = Learner(tu, self.model, h * self.m_block, nom.imu_x)
         self.learner.set_block(self.m_block)
         self.detector = ChangeDetector(tu, h * self.m_block)
-        self.observer = Observer(tu, self.model, h, nom.imu_x)
+        self.observer = Observer(tu, self.model, h * self.m_obs, nom.imu_x)
         self.n_reject = max(1, round(tu.reject_time / (h * self.m_block)))
         self.n_check = max(1, round(tu.restore_check_time / (h * self.m_block)))
         self.n_free = max(0, round(tu.c_rate_free / (h * self.m_block)))
@@ -104,6 +108,9 @@ class EkfEstimator(Estimator):
         self.nis_ay = 0.0
 
     def _restart_block(self) -> None:
+        self.o_n = 0
+        self.o_r = 0.0
+        self.o_a = 0.0
         self.b_n = 0
         self.blk_r = 0.0
         self.blk_a = 0.0
@@ -170,11 +177,22 @@ class EkfEstimator(Estimator):
             self._restart_block()
         self.kinematics.step(yaw_rate - th[3], ay, v)
         word = self._learn(yaw_rate, ay, delta, v)
+        self.o_r += yaw_rate
+        self.o_a += ay
+        self.o_n += 1
+        m = self.m_obs
+        if self.o_n < m:
+            return self.status  # between the observer's steps: its last output holds
+        r_b = self.o_r / m
+        a_b = self.o_a / m
+        self.o_n = 0
+        self.o_r = 0.0
+        self.o_a = 0.0
         obs.set_parameters(self.var_cf, self.cov_c, self.var_cr, lrn.p[P_KAY])
         self.model.set_inertia(th[2])
-        if obs.step(yaw_rate, ay, v, delta, lrn.cf, lrn.cr, th[3], th[5], th[4]):
+        if obs.step(r_b, a_b, v, delta, lrn.cf, lrn.cr, th[3], th[5], th[4]):
             word |= st.INNOVATION_HIGH
-        return self._health(word, yaw_rate)
+        return self._health(word, r_b)
 
     def _hold(self, hold: int) -> int:
         """Inputs unusable: hold every estimate; v_y, r are not valid; restart afterwards."""
