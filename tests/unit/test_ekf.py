@@ -242,15 +242,15 @@ def _steady_turn(mu_true: float, usage: float, n: int = 400) -> Observer:
 def test_friction_is_read_off_the_tire_near_its_limit(mu_true: float) -> None:
     obs = _steady_turn(mu_true, 0.85)
     assert obs.mu == pytest.approx(mu_true, abs=0.05)
-    assert math.sqrt(obs.variance(2)) < 0.1
-    assert abs(obs.vy - obs.truth_vy) < 3.0 * math.sqrt(obs.variance(0))  # type: ignore[attr-defined]
+    assert math.sqrt(obs.var_mu) < 0.1
+    assert abs(obs.vy - obs.truth_vy) < 3.0 * math.sqrt(obs.var_vy)  # type: ignore[attr-defined]
 
 
 def test_friction_learns_nothing_in_the_linear_range() -> None:
     obs = _steady_turn(0.5, 0.1)
     tu = EkfTuning()
     assert obs.mu == pytest.approx(tu.mu0, abs=0.02)
-    assert math.sqrt(obs.variance(2)) == pytest.approx(tu.mu0_std, rel=0.05)
+    assert math.sqrt(obs.var_mu) == pytest.approx(tu.mu0_std, rel=0.05)
     assert obs.vy == pytest.approx(obs.truth_vy, abs=0.01)  # type: ignore[attr-defined]
 
 
@@ -271,7 +271,7 @@ def test_v_y_sigma_carries_the_tire_model_s_persistent_error() -> None:
     obs = _steady_turn(1.0, 0.5)
     tu = EkfTuning()
     # σ_vy ≥ V·ε·|α_r| (O7): no amount of steady data makes the tire model exact
-    assert math.sqrt(obs.variance(0)) >= 20.0 * tu.obs_tire_bias * abs(obs.alpha_r)
+    assert math.sqrt(obs.var_vy) >= 20.0 * tu.obs_tire_bias * abs(obs.alpha_r)
 
 
 # ---- change detector ---------------------------------------------------------------------------

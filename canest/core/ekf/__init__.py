@@ -70,6 +70,8 @@ class EkfEstimator(Estimator):
         self.r_valid2 = tu.r_std_valid * tu.r_std_valid
         self.c_valid2 = tu.c_std_valid * tu.c_std_valid
         self.c_model2 = tu.c_model_std * tu.c_model_std
+        self.vy_max = params.guards.vy_max
+        self.r_max = params.guards.r_max
         self.mu_valid2 = tu.mu_std_valid * tu.mu_std_valid
         self.cd_active2 = tu.cd_active_std * tu.cd_active_std
         self.r_lim = 5.0 * math.sqrt(tu.r_noise * tu.r_noise * tu.ref_dt / h)
@@ -287,14 +289,16 @@ class EkfEstimator(Estimator):
                 lrn.set_prior(self.good_cf, self.good_cr, 4.0 * self.good_vf,
                               4.0 * self.good_vr, 0.0)
             self.restarting = True
-        self._publish_learner()
-        var_vy = obs.variance(0)
-        var_r = obs.variance(1)
-        var_mu = obs.variance(2)
+            self._publish_learner()
+        elif self.b_n == 0:
+            self._publish_learner()
+        var_vy = obs.var_vy
+        var_r = obs.var_r
+        var_mu = obs.var_mu
         # Published values inside physical bounds (CLAMPED); r within a few σ of the
         # measured yaw rate less its bias.
         vy = obs.vy
-        lim = self.params.guards.vy_max
+        lim = self.vy_max
         if not -lim <= vy <= lim:
             vy = lim if vy > 0.0 else -lim
             word |= st.CLAMPED
@@ -304,7 +308,7 @@ class EkfEstimator(Estimator):
         if not rc - dr <= r <= rc + dr:
             r = rc + dr if r > rc else rc - dr
             word |= st.CLAMPED
-        lim = self.params.guards.r_max
+        lim = self.r_max
         if not -lim <= r <= lim:
             r = lim if r > 0.0 else -lim
             word |= st.CLAMPED

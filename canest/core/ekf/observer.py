@@ -120,6 +120,9 @@ class Observer:
         self.v = 1.0
         self.nis_a = 0.0
         self.nis_r = 0.0
+        self.var_vy = self.p_vv
+        self.var_r = self.p_rr
+        self.var_mu = self.p_mm
 
     def set_parameters(self, var_cf: float, cov_c: float, var_cr: float, var_k: float) -> None:
         """P_cc from the learner's stiffness covariance [N/deg]² and the accelerometer gain's
@@ -145,6 +148,7 @@ class Observer:
         # the tires at the new state: the next step's prediction starts there (O5), and its
         # a_y update linearizes about it (the step moves the state little)
         self._tires(delta, iv, cf, cr)
+        self._variances()
         return word
 
     def _bound(self) -> None:
@@ -307,10 +311,48 @@ class Observer:
         return word
 
     def _update_r(self, y: float) -> int:
-        """The yaw rate (O4): H = [0, 1, 0], ∂h/∂c = 0."""
+        """The yaw rate (O4): H = [0, 1, 0], ∂h/∂c = 0 (_update with those, written out)."""
         w = self.w
-        word = self._update(y - self.r, 0.0, 1.0, 0.0, self.r_var_r, w[3], w[4], w[5])
-        self.nis_r = self.nis
+        e0 = w[3]
+        e1 = w[4]
+        e2 = w[5]
+        v0 = self.p_vr
+        v1 = self.p_rr
+        v2 = self.p_rm
+        s0 = v1 + self.r_var_r
+        pc = self.pc
+        g0 = pc[0] * e0 + pc[1] * e1 + pc[2] * e2
+        g1 = pc[1] * e0 + pc[3] * e1 + pc[4] * e2
+        g2 = pc[2] * e0 + pc[4] * e1 + pc[5] * e2
+        s = s0 + e0 * g0 + e1 * g1 + e2 * g2
+        nu = y - self.r
+        nis = nu * nu / s
+        self.nis_r = nis
+        word = 0
+        if nis > self.gate2:
+            nu *= math.sqrt(self.gate2 / nis)
+            word = 1
+        k0 = (v0 + w[0] * g0 + w[1] * g1 + w[2] * g2) / s
+        k1 = (v1 + e0 * g0 + e1 * g1 + e2 * g2) / s
+        k2 = (v2 + w[6] * g0 + w[7] * g1 + w[8] * g2) / s
+        self.vy += k0 * nu
+        self.r += k1 * nu
+        self.mu += k2 * nu
+        self.p_vv += -2.0 * k0 * v0 + s0 * k0 * k0
+        self.p_vr += -k0 * v1 - v0 * k1 + s0 * k0 * k1
+        self.p_vm += -k0 * v2 - v0 * k2 + s0 * k0 * k2
+        self.p_rr += -2.0 * k1 * v1 + s0 * k1 * k1
+        self.p_rm += -k1 * v2 - v1 * k2 + s0 * k1 * k2
+        self.p_mm += -2.0 * k2 * v2 + s0 * k2 * k2
+        w[0] -= k0 * e0
+        w[1] -= k0 * e1
+        w[2] -= k0 * e2
+        w[3] = e0 - k1 * e0
+        w[4] = e1 - k1 * e1
+        w[5] = e2 - k1 * e2
+        w[6] -= k2 * e0
+        w[7] -= k2 * e1
+        w[8] -= k2 * e2
         return word
 
     def _update_a(self, a_m: float, vx: float, kay: float, bay: float) -> int:
@@ -353,25 +395,35 @@ class Observer:
         self.nis_a = self.nis
         return word
 
-    def variance(self, row: int) -> float:
-        """σ² of state `row` (0 v_y, 1 r, 2 μ) with the parameters' share, and for v_y the
-        tire model's persistent error (O7)."""
+    def _variances(self) -> None:
+        """σ² of v_y, r and μ with the parameters' share, and for v_y the tire model's
+        persistent error (O7): var_vy, var_r, var_mu."""
         w = self.w
-        j = 3 * row
-        a = w[j]
-        b = w[j + 1]
-        c = w[j + 2]
         pc = self.pc
-        if row == 0:
-            ar = self.alpha_r
-            v = self.v
-            own = self.p_vv + v * v * (self.offset2 + self.bias2 * ar * ar)
-        elif row == 1:
-            own = self.p_rr
-        else:
-            own = self.p_mm
-        return (own + a * a * pc[0] + b * b * pc[3] + c * c * pc[5]
-                + 2.0 * (a * b * pc[1] + a * c * pc[2] + b * c * pc[4]))
+        c00 = pc[0]
+        c01 = pc[1]
+        c02 = pc[2]
+        c11 = pc[3]
+        c12 = pc[4]
+        c22 = pc[5]
+        a = w[0]
+        b = w[1]
+        c = w[2]
+        ar = self.alpha_r
+        v = self.v
+        self.var_vy = (self.p_vv + v * v * (self.offset2 + self.bias2 * ar * ar)
+                       + a * a * c00 + b * b * c11 + c * c * c22
+                       + 2.0 * (a * b * c01 + a * c * c02 + b * c * c12))
+        a = w[3]
+        b = w[4]
+        c = w[5]
+        self.var_r = (self.p_rr + a * a * c00 + b * b * c11 + c * c * c22
+                      + 2.0 * (a * b * c01 + a * c * c02 + b * c * c12))
+        a = w[6]
+        b = w[7]
+        c = w[8]
+        self.var_mu = (self.p_mm + a * a * c00 + b * b * c11 + c * c * c22
+                       + 2.0 * (a * b * c01 + a * c * c02 + b * c * c12))
 
     def finite(self) -> bool:
         return (self.vy - self.vy == 0.0 and self.r - self.r == 0.0 and self.mu - self.mu == 0.0
