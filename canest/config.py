@@ -44,6 +44,7 @@ accepted where a number is expected.
 from __future__ import annotations
 
 import math
+import re
 import types
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field, fields, is_dataclass, replace
@@ -53,7 +54,7 @@ from typing import Any, Literal, TypeVar, Union, get_args, get_origin, get_type_
 
 import yaml
 
-from canest.core.params import Params
+from canest.core.params import LIMITS, Params
 from canest.errors import ConfigError
 from canest.frames import default_dbc_path
 from canest.frames.codec import did_you_mean
@@ -175,19 +176,81 @@ def default_config_path() -> Path:
 def load_config(path: str | Path | None = None) -> Config:
     """Read and validate a YAML configuration (the packaged default when `path` is None)."""
     p = default_config_path() if path is None else Path(path)
-    source = str(p)
-    try:
-        text = p.read_text(encoding="utf-8")
-    except OSError as err:
-        raise ConfigError("", f"expected a readable YAML file, got: {err}", source) from err
-    try:
-        data = yaml.safe_load(text)
-    except yaml.YAMLError as err:
-        raise ConfigError("", f"expected valid YAML, got: {err}", source) from err
+    data = read_yaml(p)
     try:
         return parse_config(data, base_dir=p.resolve().parent, source=p)
     except ConfigError as err:
-        raise ConfigError(err.key, err.detail, source) from None
+        raise ConfigError(err.key, err.detail, str(p)) from None
+
+
+MAX_CONFIG_BYTES = 1 << 20
+"""A configuration is a few kB; a larger file is not one (and is not read whole)."""
+
+
+@dataclass(frozen=True)
+class HugeInt:
+    """An integer in the YAML too long for Python's ``int()`` (over 4300 digits): kept as its
+    length, so that the validation names its key instead of ``int()`` naming nothing."""
+
+    digits: int
+
+    def __repr__(self) -> str:
+        return f"an integer of {self.digits} digits"
+
+
+class _Loader(yaml.SafeLoader):
+    """`yaml.safe_load`'s loader, with `HugeInt` for integers ``int()`` refuses."""
+
+
+def _construct_int(loader: yaml.SafeLoader, node: yaml.ScalarNode) -> Any:
+    try:
+        return yaml.SafeLoader.construct_yaml_int(loader, node)
+    except ValueError:
+        return HugeInt(len(str(node.value)))
+
+
+_Loader.add_constructor("tag:yaml.org,2002:int", _construct_int)
+
+
+def read_yaml(path: Path) -> Any:
+    """The YAML document of a file (safe loading), or a one-line ConfigError naming the file.
+
+    The error never quotes the file (a mistaken path may name a password file): it says what
+    was expected and where (line, column), e.g. ``expected valid YAML, got mapping values are
+    not allowed here at line 3, column 9``."""
+    source = str(path)
+    try:
+        if not path.is_file():
+            raise ConfigError("", "expected a readable YAML file, got "
+                              + ("a folder" if path.is_dir() else "no such file"
+                                 if not path.exists() else "something that is no regular file"),
+                              source)
+        with path.open("rb") as f:
+            raw = f.read(MAX_CONFIG_BYTES + 1)
+    except OSError as err:
+        raise ConfigError("", f"expected a readable YAML file, got: {err.strerror or err}",
+                          source) from err
+    if len(raw) > MAX_CONFIG_BYTES:
+        raise ConfigError("", f"expected a configuration of at most {MAX_CONFIG_BYTES} bytes, "
+                              f"got more", source)
+    try:
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError as err:
+        raise ConfigError("", f"expected UTF-8 text, got the byte {raw[err.start]:#04x} at "
+                              f"offset {err.start}", source) from None
+    try:
+        return yaml.load(text, Loader=_Loader)
+    except yaml.MarkedYAMLError as err:
+        mark = err.problem_mark or err.context_mark
+        where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark else ""
+        raise ConfigError("", f"expected valid YAML, got {err.problem or err.context}{where}",
+                          source) from None
+    except yaml.YAMLError as err:
+        raise ConfigError("", f"expected valid YAML, got a {type(err).__name__}",
+                          source) from None
+    except RecursionError:
+        raise ConfigError("", "expected YAML nested a few hundred levels deep at most, got "
+                              "deeper", source) from None
 
 
 def parse_config(data: Any, base_dir: Path | None = None, source: Path | None = None) -> Config:
@@ -208,6 +271,10 @@ def parse_config(data: Any, base_dir: Path | None = None, source: Path | None = 
     sections: dict[str, Any] = {
         name: _dataclass_section(cls, top.get(name), name) for name, cls in params_sections.items()
     }
+    for key in LIMITS:  # the physical ranges of canest.core.params
+        section, _, name = key.partition(".")
+        if section in sections:
+            _in_range(key, getattr(sections[section], name), "a value")
     params = Params(dt=estimator.dt, **scalars, **sections)
     return Config(
         bus=_bus(top.get("bus")),
@@ -240,8 +307,7 @@ def _estimator(data: Any) -> tuple[EstimatorConfig, dict[str, Any]]:
     name = _choice(d.get("name", DEFAULT_ESTIMATOR), "estimator.name", ESTIMATOR_NAMES)
     values = {n: _coerce(hints[n], d[n], f"estimator.{n}") for n in scalar if n in d}
     dt = float(values.pop("dt", DEFAULT_DT))
-    if not dt > 0.0:
-        raise ConfigError("estimator.dt", f"expected a step > 0 s, got {dt!r}")
+    _in_range("estimator.dt", dt, "a step")
     return EstimatorConfig(name=name, dt=dt), values
 
 
@@ -288,9 +354,16 @@ def _input_spec(name: str, data: Any, key: str, default_ratio: float) -> InputSp
     if name == "steer":
         allowed.append("steering_ratio")
     _check_keys(d, allowed, key)
+    default: InputSpec = getattr(InputSpecs(), name)
+    if d.get("message", default.message) == default.message:
+        # the default input's message: a field not given is the default input's (e.g.
+        # `yaw_rate: {unit: rad/s}` changes the unit only)
+        d = {**_spec_fields(default), **d}
     for required in ("message", "signal", "unit"):
         if required not in d:
-            raise ConfigError(f"{key}.{required}", "missing; expected a value")
+            raise ConfigError(f"{key}.{required}", "missing; expected a value (a message other "
+                                                   f"than the default {default.message} needs "
+                                                   f"its signal and unit)")
     message = _string(d["message"], f"{key}.message")
     signals = _names(d["signal"], f"{key}.signal")
     unit = _choice(d["unit"], f"{key}.unit", tuple(UNITS[name]))
@@ -298,8 +371,8 @@ def _input_spec(name: str, data: Any, key: str, default_ratio: float) -> InputSp
     if sign not in (1.0, -1.0):
         raise ConfigError(f"{key}.sign", f"expected 1 or -1, got {_got(d['sign'])}")
     ratio = _number(d.get("steering_ratio", default_ratio), f"{key}.steering_ratio")
-    if not ratio > 0.0:
-        raise ConfigError(f"{key}.steering_ratio", f"expected a ratio > 0, got {ratio!r}")
+    if "steering_ratio" in d:
+        _in_range(f"{key}.steering_ratio", ratio, "a ratio", "vehicle.steering_ratio")
     invalid = () if d.get("invalid_signal") is None else _names(
         d["invalid_signal"], f"{key}.invalid_signal")
     raw_values = d.get("invalid_values")
@@ -323,7 +396,7 @@ def _input_spec(name: str, data: Any, key: str, default_ratio: float) -> InputSp
     if sign_signal is not None and sign_signal in signals:
         raise ConfigError(f"{key}.sign_signal",
                           f"expected a signal other than the value's {', '.join(signals)}, "
-                          f"got {sign_signal!r}")
+                          f"got {_quote(sign_signal)}")
     combine = _choice(d.get("combine", "sum"), f"{key}.combine", COMBINE)
     return InputSpec(
         message=message,
@@ -336,6 +409,16 @@ def _input_spec(name: str, data: Any, key: str, default_ratio: float) -> InputSp
         sign_signal=sign_signal,
         invalid_values=invalid_values,
     )
+
+
+def _spec_fields(spec: InputSpec) -> dict[str, Any]:
+    """An `InputSpec` as the YAML keys of an input (what `_input_spec` reads back)."""
+    return {
+        "message": spec.message, "signal": list(spec.signals), "unit": spec.unit,
+        "sign": spec.sign, "combine": spec.combine, "sign_signal": spec.sign_signal,
+        "invalid_signal": list(spec.invalid_signals) or None,
+        "invalid_values": list(spec.invalid_values) or None,
+    }
 
 
 def _names(value: Any, key: str) -> tuple[str, ...]:
@@ -485,8 +568,10 @@ def _mapping(value: Any, key: str) -> dict[str, Any]:
     if value is None:
         return {}
     if not isinstance(value, Mapping):
-        where = "the configuration" if not key else "a section"
-        raise ConfigError(key, f"expected {where} to be a mapping of keys, got {_got(value)}")
+        if not key:  # the whole file: not quoted (a mistaken path may name a password file)
+            raise ConfigError(key, f"expected the configuration to be a mapping of keys, got "
+                                   f"a {type(value).__name__}")
+        raise ConfigError(key, f"expected a section to be a mapping of keys, got {_got(value)}")
     bad = [k for k in value if not isinstance(k, str)]
     if bad:
         raise ConfigError(key, f"expected string keys, got {_got(bad[0])}")
@@ -496,6 +581,10 @@ def _mapping(value: Any, key: str) -> dict[str, Any]:
 def _check_keys(d: Mapping[str, Any], allowed: tuple[str, ...] | list[str], key: str) -> None:
     for k in d:
         if k not in allowed:
+            if not _KEY_LIKE.fullmatch(k):  # no key a person wrote: not quoted (a mistaken
+                where = f"in {key}" if key else "at the top"  # path may name a password file)
+                raise ConfigError(key, f"expected the keys {', '.join(allowed)}, got one of "
+                                       f"{len(k)} characters that is none {where}")
             path = f"{key}.{k}" if key else k
             raise ConfigError(
                 path,
@@ -503,8 +592,32 @@ def _check_keys(d: Mapping[str, Any], allowed: tuple[str, ...] | list[str], key:
             )
 
 
+_KEY_LIKE = re.compile(r"[A-Za-z0-9_./-]{1,40}")
+"""What a configuration key that was meant as one looks like (`_check_keys` quotes it)."""
+
+
+GOT_CHARS = 60
+"""A value is quoted in an error up to this many characters."""
+
+
+def _quote(value: Any) -> str:
+    """repr(value), cut to GOT_CHARS characters."""
+    text = repr(value)
+    return text if len(text) <= GOT_CHARS else f"{text[:GOT_CHARS]}... ({len(text)} characters)"
+
+
 def _got(value: Any) -> str:
-    return f"{value!r} ({type(value).__name__})"
+    if isinstance(value, HugeInt):
+        return repr(value)
+    return f"{_quote(value)} ({type(value).__name__})"
+
+
+def _in_range(key: str, value: float, what: str, limit: str | None = None) -> None:
+    """ConfigError unless `value` lies in the physical range `LIMITS[limit or key]`."""
+    lo, hi, unit = LIMITS[limit or key]
+    if not lo <= value <= hi:
+        unit_text = "" if unit == "-" else f" {unit}"
+        raise ConfigError(key, f"expected {what} from {lo:g} to {hi:g}{unit_text}, got {value!r}")
 
 
 def _number(value: Any, key: str) -> float:
@@ -512,10 +625,10 @@ def _number(value: Any, key: str) -> float:
         raise ConfigError(key, f"expected a finite number, got {_got(value)}")
     try:
         x = float(value)
-    except ValueError:
+    except (ValueError, OverflowError):  # OverflowError: an int beyond the floats
         raise ConfigError(key, f"expected a finite number, got {_got(value)}") from None
     if not math.isfinite(x):
-        raise ConfigError(key, f"expected a finite number, got {value!r}")
+        raise ConfigError(key, f"expected a finite number, got {_quote(value)}")
     return x
 
 
@@ -545,7 +658,7 @@ def _choice(value: Any, key: str, choices: tuple[Any, ...]) -> Any:
     # type-exact membership: `True in (1, 2)` must not pass
     if not any(type(value) is type(c) and value == c for c in choices):
         raise ConfigError(
-            key, f"expected one of {', '.join(str(c) for c in choices)}, got {value!r}"
+            key, f"expected one of {', '.join(str(c) for c in choices)}, got {_quote(value)}"
             + (did_you_mean(value, [str(c) for c in choices]) if isinstance(value, str) else "")
         )
     return value
@@ -559,7 +672,8 @@ def _existing_file(value: Any, key: str, base: Path) -> Path:
     p = _path(value, key)
     full = p if p.is_absolute() else base / p
     if not full.is_file():
-        raise ConfigError(key, f"expected an existing file, got {str(value)!r} ({full})")
+        raise ConfigError(key, f"expected an existing file, got {_quote(str(value))} "
+                               f"({_quote(str(full))[1:-1]})")
     return full
 
 

@@ -226,3 +226,21 @@ def paper_literal_tuning() -> PaperTuning:
         fix_units=False,
         fix_bounds=False,
     )
+
+
+# --- physical ranges ----------------------------------------------------------------------------
+
+LIMITS: dict[str, tuple[float, float, str]] = {
+    # key (the configuration's): (lowest, highest, unit), what a real vehicle and ECU can be
+    "estimator.dt": (0.0005, 0.1, "s"),  # the input frames' cycle: 2 kHz down to 10 Hz
+    "vehicle.m": (100.0, 60000.0, "kg"),  # a quadricycle up to a loaded 60 t combination
+    "vehicle.iz": (10.0, 5e6, "kg·m²"),  # ≈ m·lf·lr over that range of masses and wheelbases
+    "vehicle.lf": (0.05, 10.0, "m"),  # centre of gravity to an axle; both > 0
+    "vehicle.lr": (0.05, 10.0, "m"),
+    "vehicle.steering_ratio": (1.0, 40.0, "-"),  # 1: the angle is the front wheel's already
+    "nominal.m0": (100.0, 60000.0, "kg"),
+    "nominal.iz0": (10.0, 5e6, "kg·m²"),
+}
+"""Where each physical parameter of a configuration must lie (`canest.config` checks them; a
+value outside is a ConfigError naming the key, the range and the value). Outside these, the
+bicycle model divides by zero, integrates backwards or steps a million times per frame."""

@@ -43,6 +43,19 @@ E2E_DATA_IDS_ATTRIBUTE = "E2E_DataIDList"
 CRC_NAMES = ("CRC",)  # also accepted: "<MESSAGE>_CRC"
 COUNTER_NAMES = ("COUNTER",)  # also accepted: "<MESSAGE>_COUNTER"
 
+CAN_EFF_FLAG = 0x80000000
+"""SocketCAN's flag of an extended (29-bit) ID. canest's frame paths carry an extended frame's
+ID with it set (`bus_id`): an extended frame is never taken for the standard frame of the
+same low bits."""
+CAN_EFF_MASK = 0x1FFFFFFF
+
+
+def bus_id(frame_id: int, extended: bool) -> int:
+    """The ID a frame has in canest's frame paths: a standard ID as it is, an extended one
+    with CAN_EFF_FLAG set."""
+    return (frame_id & CAN_EFF_MASK) | CAN_EFF_FLAG if extended else frame_id
+
+
 DecodeFn = Callable[[bytes | bytearray, list[float]], bool]
 EncodeFn = Callable[[Sequence[float]], tuple[bytes, int]]
 
@@ -55,7 +68,22 @@ def load_dbc(path: str | Path, strict: bool = True) -> Any:
     try:
         return cantools.database.load_file(str(p), database_format="dbc", strict=strict)
     except Exception as err:  # cantools raises many types (ParseError, UnsupportedDatabaseFormat)
-        raise DbcError(f"DBC file {str(p)!r}: cannot be loaded: {err}") from err
+        raise DbcError(f"DBC file {str(p)!r}: cannot be loaded: {_load_problem(err)}") from err
+
+
+def _load_problem(err: Exception) -> str:
+    """What went wrong loading a DBC, without quoting the file: a parse error says where
+    (cantools' message quotes the line, and a mistaken path may name a password file)."""
+    parse = getattr(err, "e_dbc", None) or err  # UnsupportedDatabaseFormatError wraps it
+    line, column = getattr(parse, "line", None), getattr(parse, "column", None)
+    if isinstance(line, int) and isinstance(column, int):
+        return f"expected DBC syntax, got something else at line {line}, column {column}"
+    if isinstance(err, UnicodeDecodeError):
+        return f"expected text, got the byte {err.object[err.start]:#04x} at offset {err.start}"
+    if isinstance(err, RecursionError | MemoryError | OverflowError):
+        return f"expected a DBC file, got one cantools cannot load ({type(err).__name__})"
+    text = str(err)
+    return text if len(text) <= 200 else f"{text[:200]}..."
 
 
 def did_you_mean(name: str, choices: Iterable[str]) -> str:
@@ -130,6 +158,8 @@ class SignalLayout:
         p1, p2 = raw_min * scale + offset, raw_max * scale + offset
         lo = float(sig.minimum) if sig.minimum is not None else min(p1, p2)
         hi = float(sig.maximum) if sig.maximum is not None else max(p1, p2)
+        if not (math.isfinite(lo) and math.isfinite(hi)):
+            raise DbcError(f"{where}: expected a finite [minimum|maximum], got [{lo}|{hi}]")
         if not lo <= hi:
             raise DbcError(f"{where}: expected minimum <= maximum, got [{lo}|{hi}]")
         return cls(
@@ -309,6 +339,7 @@ class MessageCodec:
         self.name: str = message.name
         self.frame_id: int = int(message.frame_id)
         self.is_extended_id: bool = bool(message.is_extended_frame)
+        self.bus_id: int = bus_id(self.frame_id, self.is_extended_id)  # as frames carry it
         self.length: int = int(message.length)
         cycle = message.cycle_time
         self.cycle_time_s: float | None = cycle / 1000.0 if cycle else None

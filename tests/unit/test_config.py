@@ -93,7 +93,7 @@ def test_an_unknown_key_is_named_with_a_suggestion(
         ("paper: {fix_units: 1}\n", "paper.fix_units", "expected true or false, got 1"),
         ("paper: {sigma_per: minute}\n", "paper.sigma_per", "expected one of second, step"),
         ("estimator: {name: kalman}\n", "estimator.name", "expected one of paper, paper-li"),
-        ("estimator: {dt: 0}\n", "estimator.dt", "expected a step > 0 s, got 0.0"),
+        ("estimator: {dt: 0}\n", "estimator.dt", "expected a step from 0.0005 to 0.1 s, got 0.0"),
         ("bus: {bitrate: fast}\n", "bus.bitrate", "expected an integer, got 'fast'"),
         ("dbc: {path: nowhere.dbc}\n", "dbc.path", "expected an existing file"),
         ("dbc: {vehicle: nowhere.dbc}\n", "dbc.vehicle", "expected an existing file"),
@@ -105,7 +105,7 @@ def test_an_unknown_key_is_named_with_a_suggestion(
         ("inputs: {vx: {message: M, signal: S, unit: m/s, steering_ratio: 2}}\n",
          "inputs.vx.steering_ratio", "unknown key"),
         ("inputs: {steer: {message: M, signal: S, unit: deg, steering_ratio: -3}}\n",
-         "inputs.steer.steering_ratio", "expected a ratio > 0"),
+         "inputs.steer.steering_ratio", "expected a ratio from 1 to 40, got -3.0"),
         ("inputs: {ay: {message: M, signal: S, unit: m/s2, combine: max}}\n",
          "inputs.ay.combine", "expected one of sum, mean"),
         ("timeouts: {vx: -1}\n", "timeouts.vx", "expected a timeout > 0 s"),
@@ -299,3 +299,111 @@ def test_a_wrong_check_names_its_key_and_says_expected_vs_got(
 def test_stuck_checks_can_be_turned_off(tmp_path: Path) -> None:
     c = load_config(write(tmp_path, "checks: {stuck_s: {ay: null}, stuck_ref: {ay: null}}\n"))
     assert c.checks.stuck_s[1] == float("inf") and c.checks.stuck_ref[1] == -1
+
+
+# --- hostile and mistaken input (issue 12) -------------------------------------------------------
+
+
+@pytest.mark.parametrize(
+    ("text", "key", "expected"),
+    [
+        # item 4: a step an ECU can have (2 kHz to 10 Hz), not one that runs forever
+        ("estimator: {dt: 1.0e-9}\n", "estimator.dt", "from 0.0005 to 0.1 s, got 1e-09"),
+        ("estimator: {dt: 1.0e-7}\n", "estimator.dt", "from 0.0005 to 0.1 s, got 1e-07"),
+        ("estimator: {dt: 5}\n", "estimator.dt", "from 0.0005 to 0.1 s, got 5.0"),
+        # item 8: vehicle parameters a vehicle can have (no division by zero downstream)
+        ("vehicle: {m: 0}\n", "vehicle.m", "from 100 to 60000 kg, got 0.0"),
+        ("vehicle: {m: -1270}\n", "vehicle.m", "from 100 to 60000 kg, got -1270.0"),
+        ("vehicle: {m: 1.0e+308}\n", "vehicle.m", "from 100 to 60000 kg, got 1e+308"),
+        ("nominal: {iz0: 0}\n", "nominal.iz0", "kg·m², got 0.0"),
+        ("nominal: {m0: 0}\n", "nominal.m0", "from 100 to 60000 kg"),
+        ("vehicle: {iz: -1}\n", "vehicle.iz", "kg·m², got -1.0"),
+        ("vehicle: {lf: -1.0}\n", "vehicle.lf", "from 0.05 to 10 m, got -1.0"),
+        ("vehicle: {lf: 0, lr: 0}\n", "vehicle.lf", "from 0.05 to 10 m, got 0.0"),
+        ("vehicle: {lr: 0}\n", "vehicle.lr", "from 0.05 to 10 m, got 0.0"),
+        ("vehicle: {steering_ratio: 0}\n", "vehicle.steering_ratio", "from 1 to 40, got 0.0"),
+        ("inputs: {steer: {steering_ratio: 0}}\n", "inputs.steer.steering_ratio",
+         "from 1 to 40, got 0.0"),
+    ],
+)
+def test_physical_parameters_outside_their_range_are_refused(
+    tmp_path: Path, text: str, key: str, expected: str
+) -> None:
+    """Items 4 and 8: GIVEN a step or a vehicle parameter no real vehicle or ECU has, THEN a
+    ConfigError naming the key and the range (canest.core.params.LIMITS), not a hang, a
+    ZeroDivisionError or a silently absurd model."""
+    err = error_of(tmp_path, text)
+    assert err.key == key and expected in str(err), str(err)
+
+
+def test_the_range_edges_are_accepted(tmp_path: Path) -> None:
+    from canest.core.params import LIMITS
+
+    lo = {k: v[0] for k, v in LIMITS.items()}
+    hi = {k: v[1] for k, v in LIMITS.items()}
+    for edge in (lo, hi):
+        sections: dict[str, dict[str, float]] = {}
+        for key, v in edge.items():
+            section, _, name = key.partition(".")
+            sections.setdefault(section, {})[name] = v
+        text = "".join(f"{s}: {{{', '.join(f'{n}: {v!r}' for n, v in d.items())}}}\n"
+                       for s, d in sections.items())
+        c = load_config(write(tmp_path, text))
+        assert c.estimator.dt == edge["estimator.dt"] and c.params.vehicle.m == edge["vehicle.m"]
+
+
+@pytest.mark.parametrize(
+    ("content", "expected"),
+    [
+        # item 10: nested 2,000 deep: no RecursionError traceback
+        (b"a: " + b"[" * 2000 + b"]" * 2000 + b"\n", "expected YAML nested"),
+        # a 5,000-digit integer: named by its key, not "Exceeds the limit (4300 digits)"
+        (b"vehicle: {m: " + b"9" * 5000 + b"}\n",
+         "config key 'vehicle.m': expected a finite number, got an integer of 5000 digits"),
+        (b"vehicle: {m: " + b"9" * 400 + b"}\n", "config key 'vehicle.m': expected a finite"),
+        # not UTF-8: the file is named
+        (b"vehicle: {m: 1200}\n# \xff\xfe\n", "expected UTF-8 text, got the byte 0xff"),
+    ],
+)
+def test_hostile_yaml_is_a_one_line_error_naming_the_file(
+    tmp_path: Path, content: bytes, expected: str
+) -> None:
+    p = tmp_path / "hostile.yaml"
+    p.write_bytes(content)
+    with pytest.raises(ConfigError) as info:
+        load_config(p)
+    text = str(info.value)
+    assert text.startswith(str(p)) and expected in text and "\n" not in text, text
+    assert len(text) < 300
+
+
+@pytest.mark.parametrize("content", [
+    "root:$6$Gq.secret.hash:19000:0:99999:7:::\ndaemon:*:19000:0:99999:7:::\n",
+    "root:x:0:0:root:/root:/bin/bash\n  nobody: [\n",
+    "secret-token-1234\n",
+])
+def test_a_mistaken_config_path_is_never_quoted(tmp_path: Path, content: str) -> None:
+    """Item 10: GIVEN --config naming a file that is no configuration (a password file), THEN
+    the error says what was expected and where, without quoting the file."""
+    p = write(tmp_path, content, "shadow")
+    with pytest.raises(ConfigError) as info:
+        load_config(p)
+    text = str(info.value)
+    said = text.removeprefix(str(p))  # (the path itself has root in it: /tmp/pytest-of-root)
+    assert "secret" not in said and "root" not in said and "nobody" not in said, text
+    assert "expected" in said and "\n" not in text
+
+
+def test_one_field_of_an_input_is_merged_onto_the_default_input(tmp_path: Path) -> None:
+    """Item 20: GIVEN `inputs: {yaw_rate: {unit: rad/s}}` (default.yaml: every key optional),
+    THEN the yaw rate is the default input with that unit (message, signal, quality flag
+    kept), not "message: missing"; a message of its own still needs its signal."""
+    c = load_config(write(tmp_path, "inputs: {yaw_rate: {unit: rad/s}, steer: {sign: -1}}\n"))
+    default = InputSpecs()
+    assert c.inputs.yaw_rate == replace(default.yaw_rate, unit="rad/s")
+    assert c.inputs.steer == replace(default.steer, sign=-1.0)
+    assert (c.inputs.ay, c.inputs.vx) == (default.ay, default.vx)
+    c = load_config(write(tmp_path, "inputs: {vx: {invalid_signal: null}}\n"))
+    assert c.inputs.vx == replace(default.vx, invalid_signal=None)
+    err = error_of(tmp_path, "inputs: {yaw_rate: {message: MY_IMU, unit: rad/s}}\n")
+    assert err.key == "inputs.yaw_rate.signal" and "missing" in str(err)

@@ -168,3 +168,34 @@ def test_cantools_decode_command_prints_named_signals(db: Database) -> None:
     ).stdout
     assert "IMU_YAW_RATE(" in out
     assert "YAW_RATE: 12.5 deg/s" in out and "COUNTER: 3" in out and "valid" in out
+
+
+# --- hostile DBC files (issue 12) ----------------------------------------------------------------
+
+
+def test_an_infinite_signal_range_is_a_dbc_error_naming_the_signal(tmp_path: Path) -> None:
+    """Item 9: GIVEN a DBC whose signal has [-1e999|1e999] (infinite), THEN a DbcError naming
+    the signal, not an OverflowError traceback from the generated encoder."""
+    from canest.errors import DbcError
+    from canest.frames.codec import load_dbc
+
+    text = DBC.read_text().replace("[-16.384|16.3835]", "[-1e999|1e999]", 1)
+    assert text != DBC.read_text()
+    p = tmp_path / "inf.dbc"
+    p.write_text(text)
+    with pytest.raises(DbcError, match=r"CANEST_STATE\.VY: expected a finite \[minimum\|maximum\]"):
+        Codec(load_dbc(p))
+
+
+def test_a_dbc_parse_error_says_where_without_quoting_the_file(tmp_path: Path) -> None:
+    """Item 10: GIVEN dbc.path naming a file that is no DBC (a password file), THEN the error
+    gives its line and column, never its content."""
+    from canest.errors import DbcError
+    from canest.frames.codec import load_dbc
+
+    p = tmp_path / "shadow"
+    p.write_text("root:$6$very.secret.hash:19000:0:99999:7:::\ndaemon:*:19000:0:99999:7:::\n")
+    with pytest.raises(DbcError) as info:
+        load_dbc(p)
+    text = str(info.value)
+    assert "line 1, column" in text and "secret" not in text and "daemon" not in text, text
