@@ -22,11 +22,14 @@ its defaults.
 from __future__ import annotations
 
 import contextlib
+import errno
 import hashlib
 import json
 import logging
 import math
 import os
+import re
+import stat
 import time
 from dataclasses import asdict
 from pathlib import Path
@@ -42,6 +45,8 @@ FORMAT = "canest-state"
 VERSION = 1
 MAX_BYTES = 64 * 1024
 """A state file is ~300 bytes; anything much larger is not ours (and is not read whole)."""
+HEADER = b'{\n "format": "canest-state"'
+"""How `encode_state` starts every file (`is_ours`)."""
 MAX_VARIANCE = 1e12
 """(N/deg)², a variance above this is not a learned value."""
 
@@ -81,7 +86,7 @@ def write_atomic(path: Path, data: bytes) -> None:
     """
     path = Path(path)
     folder = path.parent
-    tmp = folder / f".{path.name}.{os.getpid()}.tmp"
+    tmp = _temporary(path, os.getpid())
     fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_TRUNC | os.O_CLOEXEC, 0o600)
     try:
         try:
@@ -104,6 +109,45 @@ def write_atomic(path: Path, data: bytes) -> None:
         os.close(dfd)
 
 
+def _temporary(path: Path, pid: int) -> Path:
+    return path.parent / f".{path.name}.{pid}.tmp"
+
+
+def remove_stale_temporaries(path: Path) -> int:
+    """Remove the temporary files `write_atomic` left beside `path` when a writer was killed
+    mid-save (``.NAME.PID.tmp`` of a process that no longer runs); returns how many."""
+    pattern = re.compile(rf"\.{re.escape(path.name)}\.(\d+)\.tmp")
+    removed = 0
+    try:
+        names = os.listdir(path.parent)
+    except OSError:
+        return 0
+    for name in names:
+        m = pattern.fullmatch(name)
+        if m is None or int(m.group(1)) == os.getpid() or _running(int(m.group(1))):
+            continue
+        tmp = path.parent / name
+        try:
+            if stat.S_ISREG(os.lstat(tmp).st_mode):
+                os.unlink(tmp)
+                removed += 1
+        except OSError:
+            continue
+    return removed
+
+
+def _running(pid: int) -> bool:
+    if pid <= 0:
+        return False
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except (PermissionError, OverflowError, OSError) as err:
+        return isinstance(err, PermissionError)  # it exists, as another user
+    return True
+
+
 def save_state(path: Path, learned: Learned, fp: str) -> None:
     """Write the learned values (raises OSError, ValueError for non-finite values)."""
     write_atomic(path, encode_state(learned, fp))
@@ -114,21 +158,59 @@ class Loaded(NamedTuple):
     reason: str  # why not (or "restored")
 
 
+def read_head(path: Path) -> bytes | None:
+    """The first MAX_BYTES + 1 bytes of a regular file; None if there is none. Never blocks:
+    a FIFO or a device is an OSError (it is opened non-blocking and checked before reading)."""
+    try:
+        fd = os.open(path, os.O_RDONLY | os.O_NONBLOCK | os.O_CLOEXEC | os.O_NOCTTY)
+    except FileNotFoundError:
+        return None
+    try:
+        mode = os.fstat(fd).st_mode
+        if not stat.S_ISREG(mode):
+            raise OSError(errno.EINVAL, f"expected a regular file, got {_kind(mode)}")
+        with os.fdopen(fd, "rb", closefd=False) as f:
+            return f.read(MAX_BYTES + 1)
+    finally:
+        os.close(fd)
+
+
+def _kind(mode: int) -> str:
+    for test, name in ((stat.S_ISDIR, "a folder"), (stat.S_ISFIFO, "a FIFO"),
+                       (stat.S_ISSOCK, "a socket"), (stat.S_ISCHR, "a character device"),
+                       (stat.S_ISBLK, "a block device")):
+        if test(mode):
+            return name
+    return "no regular file"
+
+
+def is_ours(raw: bytes) -> bool:
+    """True if these bytes (a file's head) may be overwritten by a save: empty, or a canest
+    state document (also one cut short: it starts as `encode_state` writes it)."""
+    if not raw or raw.startswith(HEADER):
+        return True
+    try:
+        doc = json.loads(raw.decode("utf-8"), parse_constant=_no_constant)
+    except (UnicodeDecodeError, ValueError, RecursionError):
+        return False
+    return isinstance(doc, dict) and doc.get("format") == FORMAT
+
+
 def load_state(path: Path, fp: str, bounds: tuple[float, float]) -> Loaded:
     """Read and check a state file. Never raises; `learned` None if unusable, with the reason."""
     try:
-        with open(path, "rb") as f:
-            raw = f.read(MAX_BYTES + 1)
-    except FileNotFoundError:
-        return Loaded(None, "no state file yet")
+        raw = read_head(path)
     except OSError as err:
-        return Loaded(None, f"cannot read it: {err}")
+        return Loaded(None, f"cannot read it: {err.strerror or err}")
+    if raw is None:
+        return Loaded(None, "no state file yet")
     if len(raw) > MAX_BYTES:
         return Loaded(None, f"expected at most {MAX_BYTES} bytes, got more")
     try:
         doc = json.loads(raw.decode("utf-8"), parse_constant=_no_constant)
-    except (UnicodeDecodeError, ValueError) as err:
-        return Loaded(None, f"expected JSON, got a corrupt or truncated file ({err})")
+    except (UnicodeDecodeError, ValueError, RecursionError) as err:
+        why = "nested too deep" if isinstance(err, RecursionError) else str(err)[:100]
+        return Loaded(None, f"expected JSON, got a corrupt or truncated file ({why})")
     return check_state(doc, fp, bounds)
 
 
@@ -175,8 +257,20 @@ class StateStore:
         if not self.path.parent.is_dir():
             raise ConfigError("state.path", f"expected a file in an existing folder, got "
                               f"{str(self.path)!r} ({self.path.parent} is no folder)")
-        if self.path.is_dir():
-            raise ConfigError("state.path", f"expected a file, got the folder {str(self.path)!r}")
+        try:
+            head = read_head(self.path)
+        except OSError as err:  # a folder, a FIFO (whose open() would block), a device
+            raise ConfigError("state.path", f"expected a canest state file, got "
+                              f"{str(self.path)!r}: {err.strerror or err}") from None
+        if head is not None and not is_ours(head):
+            # a mistaken path must not replace someone else's file (as root: a system file)
+            raise ConfigError("state.path", f"expected a canest state file or none, got "
+                              f"{str(self.path)!r}, a file that is not one (refusing to "
+                              f"overwrite it: remove it or choose another state.path)")
+        self.stale_removed = remove_stale_temporaries(self.path)
+        if self.stale_removed:
+            log.info("removed %d temporary file(s) of interrupted saves next to %s",
+                     self.stale_removed, self.path)
         self.interval = config.state.interval
         self.fp = fingerprint(config)
         self.bounds = stiffness_bounds(config)

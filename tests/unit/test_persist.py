@@ -199,3 +199,75 @@ def test_sigkill_during_writes_never_leaves_a_broken_file(tmp_path, config):
     # temp files of killed writers may remain; they are never read and never the state file
     leftovers = [p.name for p in tmp_path.iterdir() if p.name != "state.json"]
     assert all(n.startswith(".state.json.") and n.endswith(".tmp") for n in leftovers)
+
+
+# --- hostile paths (issue 12: items 5, 13, 14) ---------------------------------------------------
+
+
+def _store_at(config, path):
+    return StateStore(replace(config, state=replace(config.state, path=path)))
+
+
+def _alarm(signum, frame):  # pragma: no cover - only when the code under test blocks
+    raise TimeoutError("blocked")
+
+
+def test_a_fifo_at_the_state_path_is_refused_at_once(tmp_path, config):
+    """Item 5: GIVEN a FIFO at state.path (nobody writing), WHEN the store starts and loads,
+    THEN it is a one-line ConfigError at once, not an open() blocked forever."""
+    fifo = tmp_path / "state.json"
+    os.mkfifo(fifo)
+    old = signal.signal(signal.SIGALRM, _alarm)
+    signal.alarm(5)
+    try:
+        with pytest.raises(ConfigError, match=r"state\.path.*FIFO") as info:
+            _store_at(config, fifo).load()
+        assert "\n" not in str(info.value)
+        res = _load(fifo, config)  # the reader itself never blocks either
+        assert res.learned is None and "regular file" in res.reason
+    finally:
+        signal.alarm(0)
+        signal.signal(signal.SIGALRM, old)
+
+
+def test_the_temporary_files_of_killed_saves_are_removed_at_start(tmp_path, config):
+    """Item 13: GIVEN .state.json.<pid>.tmp files of writers SIGKILLed mid-save, WHEN the
+    store starts, THEN those of processes that no longer run are removed (and only those)."""
+    path = tmp_path / "state.json"
+    save_state(path, GOOD, fingerprint(config))
+    dead = tmp_path / ".state.json.999999999.tmp"  # no such process (beyond pid_max)
+    dead.write_bytes(b"{\n half a save")
+    alive = tmp_path / f".state.json.{os.getppid()}.tmp"  # a running process's: in progress
+    alive.write_bytes(b"x")
+    other = tmp_path / ".other.json.999999999.tmp"  # another file's: not ours to judge
+    other.write_bytes(b"x")
+    store = _store_at(config, path)
+    assert store.stale_removed == 1
+    assert sorted(p.name for p in tmp_path.iterdir()) == sorted(
+        [path.name, alive.name, other.name])
+    assert store.load() == GOOD
+
+
+@pytest.mark.parametrize("content", [b"root:x:0:0:root:/root:/bin/bash\n", b"\x7fELF\x02\x01",
+                                     b'{"format": "something-else"}', b"[1, 2]"])
+def test_a_foreign_file_at_the_state_path_is_never_overwritten(tmp_path, config, content):
+    """Item 14: GIVEN a file that is not a canest state file at state.path (a mistaken path:
+    as root a system file), WHEN the service would start, THEN it is refused, the file is
+    left as it was and the error does not quote it."""
+    path = tmp_path / "passwd"
+    path.write_bytes(content)
+    with pytest.raises(ConfigError, match=r"state\.path.*refusing to overwrite") as info:
+        _store_at(config, path)
+    assert path.read_bytes() == content
+    assert "root:x" not in str(info.value) and "\n" not in str(info.value)
+
+
+@pytest.mark.parametrize("content", [b"", b'{\n "format": "canest-state", "vers',
+                                     b'{"format": "canest-state", "version": 99}'])
+def test_an_empty_or_own_file_at_the_state_path_may_be_replaced(tmp_path, config, content):
+    # (an empty file, one of ours cut short, one of another version: ours to overwrite)
+    path = tmp_path / "state.json"
+    path.write_bytes(content)
+    store = _store_at(config, path)
+    assert store.load() is None
+    assert store.save(GOOD) and _load(path, config).learned == GOOD
