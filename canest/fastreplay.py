@@ -19,7 +19,8 @@ reason and the per-frame path replays the whole log.
 
 What `plan` requires of each frame it takes (else it ends there, saying why):
 
-    frames           a finite time, none earlier than the one before
+    frames           a finite time within ±MAX_TIME_S, none earlier than the one before (a
+                     gap of over GAP_S restarts the steps, as `Service.advance` does)
     IDs              no mapped input ID is one of the service's output IDs (spoofed: none)
     per mapped frame the DBC's length (≤ 8 bytes), a good E2E CRC, an alive-counter step of
                      1..max_delta after the first frame, no quality flag saying invalid
@@ -48,17 +49,22 @@ from typing import Any
 
 import numpy as np
 
+from canest.frames.codec import CAN_EFF_FLAG, CAN_EFF_MASK
 from canest.frames.e2e import CRC8H2F_TABLE
 from canest.frames.mapping import INPUTS, N_INPUTS
 from canest.service import (
     ADVANCE_EPS,
-    CAN_EFF_MASK,
     CAN_ERR_BUSERROR,
     CAN_ERR_FLAG,
+    GAP_S,
     JUMP_DT,
+    MAX_TIME_S,
     Service,
 )
 
+MAX_LINE_CHARS = 512
+"""Longest candump line (a CAN FD frame of 64 bytes is under 200 characters); a longer one is
+not a frame (`canest.replay.CandumpLines`)."""
 MAX_TEMPLATES = 4  # line shapes tried per line length before the rest go line by line
 MAX_EXACT_INT = 1 << 53  # a timestamp's digits as an integer below this convert exactly
 MAX_FILE_BYTES = 256 << 20
@@ -86,7 +92,7 @@ class LogArrays:
     """The data frames of a log as arrays, in log order (error and remote frames left out)."""
 
     t: np.ndarray  # float64, s (the recording's time stamps)
-    ids: np.ndarray  # int64, arbitration ID (flags masked off, as CandumpReader)
+    ids: np.ndarray  # int64, arbitration ID (`bus_id`: extended with CAN_EFF_FLAG)
     lengths: np.ndarray  # int64, payload bytes
     data: np.ndarray  # uint8 (frames, widest payload), zero-padded
     skipped: int = 0  # error and remote frames
@@ -123,6 +129,8 @@ def parse_candump(raw: bytes) -> LogArrays | None:
         raw += b"\n"  # the last line without its newline reads the same
     buf = np.frombuffer(raw, dtype=np.uint8)
     size = raw.find(b"\n") + 1
+    if size > MAX_LINE_CHARS + 1:
+        return None  # not a candump line: the per-frame reader says so, with its number
     if len(raw) % size == 0:
         # Every line of the first one's size (a log of one frame shape): a view, no copy. A
         # row matching the first line's shape column by column is printable ASCII with its
@@ -131,11 +139,11 @@ def parse_candump(raw: bytes) -> LogArrays | None:
         if np.all(lines[:, -1] == 10):
             done = _parse_shape(lines, raw[:size])
             if done is not None and done[0] is None:
-                _, t, ident, payload = done
+                _, t, ident, payload, extended = done
                 err = ((ident & CAN_ERR_FLAG) != 0) & ((ident & CAN_ERR_BUSERROR) != 0)
                 if not np.any(err):
-                    return LogArrays(t=t, ids=ident, lengths=np.full(len(t), payload.shape[1]),
-                                     data=payload)
+                    return LogArrays(t=t, ids=_bus_ids(ident, extended),
+                                     lengths=np.full(len(t), payload.shape[1]), data=payload)
     return _parse_lines(raw, buf)
 
 
@@ -152,6 +160,8 @@ def _parse_lines(raw: bytes, buf: np.ndarray) -> LogArrays | None:
     starts[0] = 0
     starts[1:] = nl[:-1] + 1
     sizes = nl + 1 - starts  # bytes per line, newline included
+    if sizes.max() > MAX_LINE_CHARS + 1:  # (a payload matrix as wide would not fit in memory)
+        return None  # not a candump line: the per-frame reader says so, with its number
     kind = np.zeros(n_lines, dtype=np.int8)  # 0 nothing (blank), 1 frame, 2 skipped
     t_all = np.zeros(n_lines, dtype=np.float64)
     id_all = np.zeros(n_lines, dtype=np.int64)
@@ -165,12 +175,12 @@ def _parse_lines(raw: bytes, buf: np.ndarray) -> LogArrays | None:
             done = _parse_shape(lines, bytes(lines[0]))
             if done is None:
                 break
-            ok, t, ident, payload = done
+            ok, t, ident, payload, extended = done
             idx = rows if ok is None else rows[ok]
             err = ((ident & CAN_ERR_FLAG) != 0) & ((ident & CAN_ERR_BUSERROR) != 0)
             kind[idx] = np.where(err, 2, 1)
             t_all[idx] = t
-            id_all[idx] = ident & CAN_EFF_MASK
+            id_all[idx] = _bus_ids(ident, extended)
             len_all[idx] = payload.shape[1]
             parts.append((idx, payload))
             if ok is None:
@@ -210,14 +220,20 @@ def _parse_lines(raw: bytes, buf: np.ndarray) -> LogArrays | None:
                      skipped=int(np.count_nonzero(kind == 2)))
 
 
+def _bus_ids(ident: np.ndarray, extended: bool) -> np.ndarray:
+    """`canest.frames.codec.bus_id` of the IDs as written (an extended one: CAN_EFF_FLAG)."""
+    return (ident & CAN_EFF_MASK) | CAN_EFF_FLAG if extended else ident
+
+
 def _parse_shape(lines: np.ndarray, first: bytes
-                 ) -> tuple[np.ndarray | None, np.ndarray, np.ndarray, np.ndarray] | None:
+                 ) -> tuple[np.ndarray | None, np.ndarray, np.ndarray, np.ndarray, bool] | None:
     """Parse the lines (rows of equal size) shaped like `first`, ``(TS) IFACE ID#DATA[ F]``.
 
-    Returns (the rows that match, None if all do; their times, IDs, payload bytes), or None if
-    `first` is not of that shape. A row matches when every column has the class `first` has
-    there (digit, dot, hex digit, the separators, a printable non-space), so that its tokens
-    sit where `first`'s do.
+    Returns (the rows that match, None if all do; their times, IDs as written, payload bytes;
+    whether the IDs are extended: more than 3 digits, candump's and `can.LogReader`'s rule),
+    or None if `first` is not of that shape. A row matches when every column has the class
+    `first` has there (digit, dot, hex digit, the separators, a printable non-space), so that
+    its tokens sit where `first`'s do.
     """
     tokens = first[:-1].split(b" ")
     if len(tokens) not in (3, 4) or not all(tokens) or first[-1:] != b"\n":
@@ -274,9 +290,10 @@ def _parse_shape(lines: np.ndarray, first: bytes
     ident_v = (nib.astype(np.float64) @ (16.0 ** np.arange(nib.shape[1] - 1, -1, -1))
                ).astype(np.int64)
     payload_b = pairs.astype(np.uint8)
+    extended = len(ident) > 3
     if ok is None:
-        return None, t, ident_v, payload_b
-    return ok, t[ok], ident_v[ok], payload_b[ok]
+        return None, t, ident_v, payload_b, extended
+    return ok, t[ok], ident_v[ok], payload_b[ok], extended
 
 
 # --- the plan -----------------------------------------------------------------------------------
@@ -342,7 +359,8 @@ def plan(svc: Service, log: LogArrays) -> Plan | str:
     t = log.t
     cut = _Cut(n)
     every = np.arange(n)
-    cut.first(~np.isfinite(t), every, "a non-finite time stamp")
+    cut.first(~(np.abs(t) <= MAX_TIME_S), every, "a time stamp that is no finite number "
+                                                 "within ±MAX_TIME_S")
     if n > 1:
         cut.first(t[1:] < t[:-1], every[1:], "a frame earlier than the one before it")
     src: list[_Input | None] = [None] * N_INPUTS
@@ -407,7 +425,7 @@ def plan(svc: Service, log: LogArrays) -> Plan | str:
     j = cut.at
     if j == 0:
         return cut.why
-    times = step_times(float(t[0]), float(t[j - 1]), svc.dt)
+    times = step_times(t[:j], svc.dt)
     steps = np.array(times)
     # frames taken before step k: those before the first frame with t + eps >= its time
     taken = np.searchsorted(t[:j] + ADVANCE_EPS, steps, side="left")
@@ -501,15 +519,23 @@ def hand_over(svc: Service, p: Plan) -> None:
     svc._last_rx = last_rx  # every mapped frame carries an input: its last sample's time
 
 
-def step_times(t0: float, t_last: float, dt: float) -> list[float]:
-    """The steps `Service.advance` runs from the first frame (t0) to the last: t0, t0 + dt, ...
-    by repeated addition (the same rounding), while at most t_last + ADVANCE_EPS."""
-    end = t_last + ADVANCE_EPS
-    out = []
-    s = t0
-    while s <= end:
-        out.append(s)
-        s = s + dt
+def step_times(t: np.ndarray, dt: float) -> list[float]:
+    """The steps `Service.advance` runs over frames at times `t` (non-decreasing, valid):
+    t[0], t[0] + dt, ... by repeated addition (the same rounding), up to the last frame's
+    time + ADVANCE_EPS; where a frame comes more than GAP_S after the next step, the steps
+    restart at its time (`Service._skip_gap`). Only a frame more than GAP_S after the one
+    before can be such a gap: the next step is within dt after every frame's time."""
+    eps = ADVANCE_EPS
+    out: list[float] = []
+    s = float(t[0])
+    gaps = (np.flatnonzero(np.diff(t) > GAP_S) + 1).tolist()
+    for k in [*gaps, len(t)]:
+        end = float(t[k - 1]) + eps  # the segment's last frame
+        while s <= end:
+            out.append(s)
+            s = s + dt
+        if k < len(t) and float(t[k]) - s > GAP_S:
+            s = float(t[k])
     return out
 
 
@@ -573,8 +599,9 @@ def _sample_problems(svc: Service, i: int, si: _Input, cut: _Cut) -> None:
     cut.first(~((svc._lo[i] <= v) & (v <= svc._hi[i])), si.frames,
               f"{name}: a sample outside the guards' range")
     if len(v) > 1:
-        age = t[1:] - t[:-1]
-        jump = np.abs(v[1:] - v[:-1]) > svc._jump[i] * np.maximum(age, JUMP_DT)
+        with np.errstate(over="ignore", invalid="ignore"):  # (times past a cut: no numbers)
+            age = t[1:] - t[:-1]
+            jump = np.abs(v[1:] - v[:-1]) > svc._jump[i] * np.maximum(age, JUMP_DT)
         cut.first((age <= svc.mapper.timeouts[i]) & jump, si.frames[1:],
                   f"{name}: a spike (the service's jump rule)")
 

@@ -34,6 +34,7 @@ import io
 import math
 import os
 import time
+import zlib
 from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass, field
 from importlib import resources
@@ -42,15 +43,22 @@ from typing import IO, Any
 
 import can
 import numpy as np
-import yaml
 
 from canest import fastreplay
-from canest.config import Config, default_config_path, parse_config
+from canest.config import Config, default_config_path, parse_config, read_yaml
 from canest.core.status import InputHealth, Status
 from canest.errors import CanestError, ConfigError
-from canest.frames.codec import did_you_mean
+from canest.fastreplay import MAX_LINE_CHARS
+from canest.frames.codec import bus_id, did_you_mean
 from canest.frames.mapping import INPUTS
-from canest.service import ADVANCE_EPS, CAN_ERR_BUSERROR, CAN_ERR_FLAG, Service
+from canest.service import (
+    ADVANCE_EPS,
+    CAN_ERR_BUSERROR,
+    CAN_ERR_FLAG,
+    GAP_S,
+    MAX_TIME_S,
+    Service,
+)
 
 DBC_PATH_ENV = "CANEST_DBC_PATH"
 """Folders (os.pathsep-separated) searched for a vehicle DBC that is not next to its YAML."""
@@ -58,6 +66,8 @@ DBC_PATH_ENV = "CANEST_DBC_PATH"
 Sink = Callable[[float, int, bytes], None]  # (t s, frame id, payload) of each estimate frame
 Progress = Callable[[int, int], None]
 
+MAX_PAYLOAD = 64
+"""Bytes: a CAN FD frame's most; a longer payload in a log is not a frame."""
 SEND_TIMEOUT_S = 0.05  # s a real-time send may wait for room in the bus's queue
 PROGRESS_EVERY = 512  # frames between progress reports (a file position read each)
 EXACT_ENV = "CANEST_REPLAY_EXACT"
@@ -104,12 +114,7 @@ def load_vehicle_config(config: str | Path | None = None, vehicle: str | None = 
     if path is None:
         path = default_config_path()
     source = str(path)
-    try:
-        data = yaml.safe_load(path.read_text(encoding="utf-8"))
-    except OSError as err:
-        raise ConfigError("", f"expected a readable YAML file, got: {err}", source) from err
-    except yaml.YAMLError as err:
-        raise ConfigError("", f"expected valid YAML, got: {err}", source) from err
+    data = read_yaml(path)
     base = path.resolve().parent
     if isinstance(data, dict) and isinstance(data.get("dbc"), dict | None):
         dbc = dict(data.get("dbc") or {})
@@ -195,6 +200,10 @@ class ReplayResult:
     mapped_by_id: dict[int, int] = field(default_factory=dict)
     input_checks: dict[str, list[int]] = field(default_factory=dict)  # spikes, stuck per input
     rejected_by: dict[str, int] = field(default_factory=dict)  # the service's reasons
+    bad_time: int = 0  # frames whose time stamp is no finite number within ±MAX_TIME_S
+    own_dropped: int = 0  # real time: recorded frames of canest's output IDs not sent again
+    gaps: int = 0  # pauses of over GAP_S in the log: their steps skipped (Service._skip_gap)
+    gap_s: float = 0.0  # s of steps skipped over them
     method: str = "exact"  # "vectorised" (canest.fastreplay), "exact" (per frame), or
     #                        "vectorised+exact" (the clean first part vectorised, then per frame)
     fallback: str = ""  # why not (all) vectorised ("" if all)
@@ -232,7 +241,9 @@ class ReplayResult:
             "ranges": ranges, "validity": validity, "inputs_healthy": healthy,
             "input_health": health_bits, "input_checks": self.input_checks,
             "rejected_by": {k: v for k, v in self.rejected_by.items() if v},
-            "non_finite": non_finite, "method": self.method, "fallback": self.fallback,
+            "non_finite": non_finite, "bad_time": self.bad_time, "gaps": self.gaps,
+            "gap_s": self.gap_s, "own_dropped": self.own_dropped, "method": self.method,
+            "fallback": self.fallback,
         }
 
 
@@ -264,40 +275,72 @@ def is_candump_log(path: Path) -> bool:
 class CandumpLines:
     """The candump line rules, as `can.LogReader` reads them (`frames`; `skipped` counts).
 
-    Lines ``(ts) iface ID#DATA`` (optionally `` R``/`` T`` at the end); CAN FD ``ID##FDATA``
-    frames are taken; remote frames (``ID#R``) and error frames (CAN_ERR_FLAG with
+    Lines ``(ts) iface ID#DATA`` (optionally `` R``/`` T`` at the end); an ID of more than 3
+    digits is an extended one (candump's and LogReader's rule), carried with CAN_EFF_FLAG set
+    (`canest.frames.codec.bus_id`: never the standard frame of the same low bits); CAN FD
+    ``ID##FDATA`` frames are taken; remote frames (``ID#R``) and error frames (CAN_ERR_FLAG with
     CAN_ERR_BUSERROR, LogReader's rule) are skipped and counted in `skipped`. Yields `Frame`
-    tuples (Message None); a line of another shape is a ValueError.
+    tuples (Message None). A line of another shape, or longer than MAX_LINE_CHARS, is a
+    ValueError naming its line number (`line`) and what was expected, never quoting it.
     """
 
     def __init__(self) -> None:
         self.skipped = 0
+        self.line = 0  # lines read
 
     def frames(self, lines: Iterable[str]) -> Iterator[Frame]:
         fromhex = bytes.fromhex
         for line in lines:
+            self.line += 1
+            if len(line.rstrip("\r\n")) > MAX_LINE_CHARS:
+                raise ValueError(f"line {self.line}: expected a candump line of at most "
+                                 f"{MAX_LINE_CHARS} characters, got a longer one")
             parts = line.split()
             n = len(parts)
             if n != 3:
                 if n == 0:
                     continue
                 if n != 4 or parts[3].lower() not in ("r", "t"):
-                    raise ValueError(f"not a candump line: {line.strip()!r}")
+                    raise ValueError(f"line {self.line}: expected a candump line "
+                                     f"'(TIME) IFACE ID#DATA', got {n} fields")
             ident, sep, data = parts[2].partition("#")
             if not sep:
-                raise ValueError(f"not a candump frame: {parts[2]!r}")
-            can_id = int(ident, 16)
+                raise ValueError(f"line {self.line}: expected a frame ID#DATA, got no '#'")
+            can_id = _number(ident, 16) if 1 <= len(ident) <= 8 else None
+            if can_id is None:
+                raise ValueError(f"line {self.line}: expected a frame ID of 1 to 8 hex digits")
+            stamp = parts[0]
+            t = _number(stamp[1:-1]) if stamp[:1] == "(" and stamp[-1:] == ")" else None
+            if t is None:
+                raise ValueError(f"line {self.line}: expected a time stamp '(SECONDS)'")
             if data[:1] == "#":  # CAN FD: ##<flags><data>
                 data = data[2:]
             if data[:1] in ("R", "r") or (can_id & CAN_ERR_FLAG and can_id & CAN_ERR_BUSERROR):
                 self.skipped += 1
                 continue
-            yield float(parts[0][1:-1]), can_id & 0x1FFFFFFF, fromhex(data), None
+            if len(data) > 2 * MAX_PAYLOAD:
+                raise ValueError(f"line {self.line}: expected at most {MAX_PAYLOAD} data "
+                                 f"bytes, got {len(data) // 2}")
+            try:
+                payload = fromhex(data)
+            except ValueError:
+                raise ValueError(f"line {self.line}: expected the data as pairs of hex digits"
+                                 ) from None
+            yield t, bus_id(can_id, len(ident) > 3), payload, None
+
+
+def _number(text: str, base: int = 0) -> Any:
+    """int(text, base) (base > 0) or float(text); None if it is not one."""
+    try:
+        return int(text, base) if base else float(text)
+    except ValueError:
+        return None
 
 
 class CandumpReader(CandumpLines):
     """Reads a candump ``.log``/``.log.gz`` as `can.LogReader` does, without a `can.Message`
-    (the rules of `CandumpLines`, line by line)."""
+    (the rules of `CandumpLines`, line by line; a line is read up to MAX_LINE_CHARS + 1
+    characters at most, so that one without an end takes no more memory than that)."""
 
     def __init__(self, path: Path) -> None:
         super().__init__()
@@ -307,27 +350,44 @@ class CandumpReader(CandumpLines):
             self.file = open(path, encoding="utf-8")  # noqa: SIM115 (closed by stop())
 
     def __iter__(self) -> Iterator[Frame]:
-        yield from self.frames(self.file)
+        yield from self.frames(self._lines())
         self.stop()
+
+    def _lines(self) -> Iterator[str]:
+        readline = self.file.readline
+        limit = MAX_LINE_CHARS + 2  # the newline, and one more: too long
+        while line := readline(limit):
+            yield line
 
     def stop(self) -> None:
         self.file.close()
 
 
 class _MessageFrames:
-    """`can.LogReader` as `Frame` tuples (error and remote frames skipped, counted)."""
+    """`can.LogReader` as `Frame` tuples (error and remote frames skipped, counted). Whatever
+    python-can's reader raises (BLFParseError, struct.error, ...) is a ValueError naming the
+    format and the error's type, not its text (which may quote the file)."""
 
-    def __init__(self, reader: Any) -> None:
+    def __init__(self, reader: Any, kind: str) -> None:
         self.reader = reader
+        self.kind = kind
         self.file = getattr(reader, "file", None)
         self.skipped = 0
 
     def __iter__(self) -> Iterator[Frame]:
-        for msg in self.reader:
+        messages = iter(self.reader)
+        while True:
+            try:
+                msg = next(messages)
+            except StopIteration:
+                return
+            except Exception as err:  # python-can's readers raise many types
+                raise ValueError(f"expected a {self.kind} log, got one python-can's reader "
+                                 f"cannot read ({type(err).__name__})") from err
             if msg.is_error_frame or msg.is_remote_frame:
                 self.skipped += 1
                 continue
-            yield msg.timestamp, msg.arbitration_id, msg.data, msg
+            yield msg.timestamp, bus_id(msg.arbitration_id, msg.is_extended_id), msg.data, msg
 
     def stop(self) -> None:
         stop = getattr(self.reader, "stop", None)
@@ -342,7 +402,15 @@ def read_log(path: str | Path, messages: bool = False) -> CandumpReader | _Messa
     path = Path(path)
     if not messages and is_candump_log(path):
         return CandumpReader(path)
-    return _MessageFrames(can.LogReader(path))
+    kind = "".join(path.suffixes[-2:]) or "log"
+    try:
+        reader = can.LogReader(path)
+    except (ValueError, OSError):
+        raise
+    except Exception as err:  # e.g. BLFParseError: not the format its suffix says
+        raise ValueError(f"expected a {kind} log, got one python-can's reader cannot read "
+                         f"({type(err).__name__})") from err
+    return _MessageFrames(reader, kind)
 
 
 class _Recorder:
@@ -372,12 +440,18 @@ class _Recorder:
 
 def replay(config: Config, log_path: str | Path, sink: Sink | None = None,
            progress: Progress | None = None, realtime_bus: can.BusABC | None = None,
-           speed: float = 1.0, exact: bool = False, **service_kwargs: Any) -> ReplayResult:
+           speed: float = 1.0, exact: bool = False, keep_own: bool = False,
+           **service_kwargs: Any) -> ReplayResult:
     """Drive a `Service` with the frames of a log, at their recorded times.
 
     `sink` gets every estimate frame (t, id, payload). With `realtime_bus`, the replay is paced
-    by the recorded times (`speed` times faster) and every recorded frame and estimate frame is
-    sent onto that bus. `service_kwargs` go to `Service` (e.g. its input checks).
+    by the recorded times (`speed` times faster; a pause of more than GAP_S between two frames
+    is cut to GAP_S) and the recorded frames and the estimate frames are sent onto that bus:
+    the recorded frames of canest's own output IDs are dropped (`ReplayResult.own_dropped`: a
+    log recorded beside a running canest holds its estimates; sent again beside the new ones,
+    a monitor would see both), unless `keep_own`. `service_kwargs` go to `Service` (e.g. its
+    input checks). A frame whose time stamp is not a finite number within ±MAX_TIME_S is
+    counted (`bad_time`; if mapped, the service rejects it) and moves no clock.
 
     A candump log replayed offline takes the vectorised path (`canest.fastreplay`) as far as it
     is clean (every mapped frame accepted, no input check raised), then the per-frame path from
@@ -387,7 +461,9 @@ def replay(config: Config, log_path: str | Path, sink: Sink | None = None,
     """
     path = Path(log_path)
     if not path.is_file():
-        raise CanestError(f"log {str(path)!r}: expected an existing file, got none")
+        got = ("a folder" if path.is_dir() else "no such file" if not path.exists()
+               else "something that is no regular file")
+        raise CanestError(f"log {str(path)!r}: expected an existing file, got {got}")
     svc = Service(config, **service_kwargs)
     svc.phase_lock = False  # the recorded clock: no live phase to lock to
     state_id = svc.codec[config.outputs.state].frame_id
@@ -436,31 +512,43 @@ def replay(config: Config, log_path: str | Path, sink: Sink | None = None,
     try:
         reader = read_log(path, messages=realtime_bus is not None)
     except (ValueError, OSError) as err:
-        raise CanestError(f"log {str(path)!r}: cannot be read: {err}") from err
+        raise CanestError(f"log {str(path)!r}: cannot be read: "
+                          f"{err.strerror if isinstance(err, OSError) else err}") from err
     size = path.stat().st_size
     tell = _position(reader) if progress is not None else None
     receive = svc.receive
     advance = svc.advance
     mapped_ids = svc.input_ids
+    own_ids = frozenset() if keep_own else svc.output_ids
     counters = svc.counters
     jumps = counters.clock_jumps
-    read = 0
+    read = bad_time = own_dropped = 0
     t0 = t_last = math.nan
+    paused = 0.0  # s of recorded pauses cut short (real time)
     wall0 = time.perf_counter()
     try:
         for t, fid, data, msg in reader:
-            if read == 0:
-                t0 = t
             read += 1
-            t_last = t
+            good_time = -MAX_TIME_S <= t <= MAX_TIME_S  # (NaN: False)
+            if good_time:
+                if t0 != t0:  # NaN: the first frame with a time
+                    t0 = t_last = t
+                if realtime_bus is not None and t - t_last > GAP_S:
+                    paused += t - t_last - GAP_S
+                t_last = t
+            else:
+                bad_time += 1
             if read <= skip:
                 continue
-            if realtime_bus is not None:
-                delay = wall0 + (t - t0) / speed - time.perf_counter()
+            if realtime_bus is not None and good_time:
+                delay = wall0 + (t - t0 - paused) / speed - time.perf_counter()
                 if delay > 0.0:
                     time.sleep(delay)
                 assert msg is not None
-                put(msg)
+                if fid in own_ids:
+                    own_dropped += 1
+                else:
+                    put(msg)
             if t + ADVANCE_EPS >= due:  # a step is due (advance would do nothing otherwise)
                 advance(t, rec)
                 due = svc.next_step if svc.next_step is not None else -math.inf
@@ -475,7 +563,7 @@ def replay(config: Config, log_path: str | Path, sink: Sink | None = None,
                     progress(tell(), size)
                 else:
                     progress(read, 0)
-    except (ValueError, OSError, EOFError) as err:
+    except (ValueError, OSError, EOFError, zlib.error) as err:
         raise CanestError(f"log {str(path)!r}: unreadable after {read} frames: {err}") from err
     finally:
         reader.stop()
@@ -488,8 +576,13 @@ def replay(config: Config, log_path: str | Path, sink: Sink | None = None,
             progress(read, read)
     if read == 0:
         raise CanestError(f"log {str(path)!r}: expected CAN frames, got none")
-    return _result(svc, rec, path, t0, t_last, wall, read, skipped, mapped_by_id, tx_errors,
-                   method, fallback)
+    if t0 != t0:
+        raise CanestError(f"log {str(path)!r}: expected frames with a time stamp (a finite "
+                          f"number within ±{MAX_TIME_S:g} s), got {read} without")
+    res = _result(svc, rec, path, t0, t_last, wall, read, skipped, mapped_by_id, tx_errors,
+                  method, fallback)
+    res.bad_time, res.own_dropped = bad_time, own_dropped
+    return res
 
 
 def _result(svc: Service, rec: _Recorder, path: Path, t0: float, t_last: float, wall: float,
@@ -509,7 +602,8 @@ def _result(svc: Service, rec: _Recorder, path: Path, t0: float, t_last: float, 
         rejected_e2e=m.rejected_e2e, frames_tx=c.frames_tx, tx_errors=tx_errors, steps=c.steps,
         estimator=svc.estimator.name, dt=svc.dt, mapped_by_id=mapped_by_id,
         input_checks={k: list(getattr(c, k)) for k in ("spikes", "stuck") if hasattr(c, k)},
-        rejected_by=dict(getattr(c, "rejected_by", {})), method=method, fallback=fallback)
+        rejected_by=dict(getattr(c, "rejected_by", {})), gaps=c.gaps, gap_s=c.gap_s,
+        method=method, fallback=fallback)
 
 
 def _replay_vectorised(svc: Service, rec: _Recorder, path: Path, progress: Progress | None,
@@ -615,7 +709,14 @@ def format_summary(result: ReplayResult) -> str:
         + (f" ({s['frames_skipped']} error/remote frames skipped)" if s["frames_skipped"]
            else ""),
         f"mapped     {s['frames_mapped']} frames ({ids or 'none'}); {s['frames_rejected']} "
-        f"rejected ({s['rejected_length']} wrong length, {s['rejected_e2e']} E2E)",
+        f"rejected ({s['rejected_length']} wrong length, {s['rejected_e2e']} E2E"
+        + "".join(f", {n} {k.replace('_', ' ')}" for k, n in s["rejected_by"].items()
+                  if k in ("bad_time", "time_backwards", "spoofed"))
+        + ")"
+        + (f"; {s['bad_time']} frames with a time stamp that is no finite number within "
+           f"±{MAX_TIME_S:g} s skipped" if s["bad_time"] else "")
+        + (f"; {s['gaps']} pauses of over {GAP_S:g} s in the log ({s['gap_s']:.1f} s): the "
+           f"estimator held over them, not stepped through" if s["gaps"] else ""),
         f"steps      {s['steps']} {s['estimator']} steps of {s['dt'] * 1e3:g} ms, "
         f"{s['rows']} estimate rows, {s['frames_tx']} estimate frames"
         + (f", {s['tx_errors']} frames the bus did not take" if s["tx_errors"] else "")
@@ -624,7 +725,7 @@ def format_summary(result: ReplayResult) -> str:
         f"{rng('cf', 1.0, 'N/deg', '.0f')};  {rng('cr', 1.0, 'N/deg', '.0f')}",
         "validity   " + "  ".join(f"{k.lower()} {100 * x:.1f} %" for k, x in v.items()),
         f"inputs     healthy {100 * s['inputs_healthy']:.1f} % of the steps"
-        + "".join(f"; {k.lower()} {100 * x:.2g} %" for k, x in s["input_health"].items()
+        + "".join(f"; {k.lower()} {_percent(x)} %" for k, x in s["input_health"].items()
                   if x > 0.0)
         + "".join(f"; {kind} {'/'.join(str(n) for n in counts)} (yaw/ay/vx/steer)"
                   for kind, counts in s["input_checks"].items() if any(counts)),
@@ -632,7 +733,16 @@ def format_summary(result: ReplayResult) -> str:
         f"{result.speed:.0f}× real time, {result.method} path"
         + (f" ({result.fallback})" if result.fallback else ""),
     ]
+    if result.own_dropped:
+        lines.append(f"own frames {result.own_dropped} frames of canest's own IDs in the log "
+                     f"not sent again (--keep-own-frames sends them)")
     return "\n".join(lines)
+
+
+def _percent(x: float) -> str:
+    """A fraction as a percentage for the summary: 100, 12.5, 0.25, 0.0031."""
+    p = 100.0 * x
+    return f"{p:.1f}" if p >= 0.1 else f"{p:.2g}"
 
 
 # --- the figure ---------------------------------------------------------------------------------

@@ -29,6 +29,7 @@ import threading
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field, replace
+from pathlib import Path
 from typing import Any
 
 import can
@@ -38,10 +39,18 @@ from canest.config import Config, InputChecks  # (the `checks` section)
 from canest.core import status as st
 from canest.core.estimator import Estimator, Learned, make_estimator
 from canest.core.status import InputHealth, Status
-from canest.errors import DbcError
-from canest.frames.codec import Codec, MessageCodec, load_dbc
+from canest.errors import ConfigError, DbcError
+from canest.frames.codec import (
+    CAN_EFF_FLAG,
+    CAN_EFF_MASK,
+    Codec,
+    MessageCodec,
+    bus_id,
+    did_you_mean,
+    load_dbc,
+)
 from canest.frames.e2e import AliveCounter, E2EStatus
-from canest.frames.mapping import N_INPUTS, InputMapper, load_vehicle_dbc
+from canest.frames.mapping import INPUTS, N_INPUTS, InputMapper, load_vehicle_dbc
 
 log = logging.getLogger(__name__)
 
@@ -68,14 +77,25 @@ STALE_BITS = 0x0F
 
 REJECT_REASONS: tuple[str, ...] = (
     "dlc", "crc", "repeated", "wrong_sequence", "out_of_range", "non_finite", "time_backwards",
-    "spoofed", "other",
+    "spoofed", "remote", "bad_time", "other",
 )
-"""Why a frame was rejected: the keys of `Counters.rejected_by`."""
+"""Why a frame was rejected: the keys of `Counters.rejected_by` (remote: a remote frame
+(RTR) of an input's ID, which carries no data; bad_time: a time stamp that is not a finite
+number within ±MAX_TIME_S)."""
 REJECT_CODES: dict[str, int] = {
     # reason -> the status frame's REJECT_REASON value (the DBC's value table)
     "dlc": 1, "crc": 2, "repeated": 3, "wrong_sequence": 4, "out_of_range": 5,
-    "non_finite": 5, "time_backwards": 6, "spoofed": 7, "other": 1,
+    "non_finite": 5, "time_backwards": 6, "spoofed": 7, "remote": 1, "bad_time": 6, "other": 1,
 }
+MAX_TIME_S = 1e10
+"""s, the largest time stamp magnitude taken (317 years: any epoch or monotonic time). Beyond
+it t + dt rounds to t (1e308) or is no number (inf, NaN): such a frame is rejected (bad_time)
+and never moves the step schedule."""
+GAP_S = 1.0
+"""s: when the clock is this far past the step schedule (a silent bus or a stalled loop live,
+a gap in a log's time stamps), the steps of the gap are not run one by one (the inputs are
+stale meanwhile: the estimator would be held through all of them): the schedule restarts at
+the new time (`Counters.gaps`), with the estimator's states and learned stiffness as they were."""
 _E2E_REASON: dict[E2EStatus | None, str] = {
     E2EStatus.CRC_ERROR: "crc",
     E2EStatus.REPEATED: "repeated",
@@ -126,6 +146,8 @@ class Counters:
     tx_errors: int = 0  # sends that failed (bus down, queue full)
     steps: int = 0  # estimator steps
     overruns: int = 0  # times the loop fell behind by more than RESYNC_S and skipped ahead
+    gaps: int = 0  # times the clock was more than GAP_S past the schedule: steps skipped
+    gap_s: float = 0.0  # s of steps skipped over those gaps
     step_s: float = 0.0  # wall time spent in Estimator.step, s
     rejected_by: dict[str, int] = field(default_factory=_reject_counts)
     spikes: list[int] = field(default_factory=lambda: [0] * N_INPUTS)  # samples dropped
@@ -155,6 +177,67 @@ class _Output:
         self.clamped = 0  # frames sent with at least one value clamped to its DBC range
 
 
+OUTPUT_SENDER = "CANEST"
+"""The DBC node of canest: an output message must be sent by it."""
+OUTPUT_SIGNALS: dict[str, tuple[str, ...]] = {
+    "state": ("VY", "YAW_RATE"),
+    "stiffness": ("CF", "CR", "CF_STD", "CR_STD"),
+}
+"""The data signals of the state and stiffness messages, exactly (any order; the E2E CRC and
+COUNTER besides). The status message's signals are the `Status` and `InputHealth` bits and
+ESTIMATOR, FRAMES_REJECTED, NIS_AY, REJECT_REASON (`Service._status_filler`), VY_VALID and
+ESTIMATOR among them."""
+_STATUS_OTHER = ("ESTIMATOR", "FRAMES_REJECTED", "NIS_AY", "REJECT_REASON")
+
+
+def check_outputs(config: Config, own_db: Any, input_ids: dict[int, str]) -> None:
+    """ConfigError unless each of `outputs` (state, stiffness, status) names a message of
+    canest's DBC that canest sends (sender CANEST) of its kind (`OUTPUT_SIGNALS`), standard,
+    at most 8 bytes, with a cycle time, the three distinct, and none on an input's ID
+    (`input_ids`: bus ID -> input name; an input mapped onto an output message is dead: every
+    frame of it would be taken for a spoofed one)."""
+    by_name = {m.name: m for m in own_db.messages}
+    seen: dict[int, str] = {}
+    for kind in ("state", "stiffness", "status"):
+        key = f"outputs.{kind}"
+        name = getattr(config.outputs, kind)
+        msg = by_name.get(name)
+        where = Path(config.dbc.path).name
+        if msg is None:
+            raise ConfigError(key, f"expected a message of {where}, got {name!r}"
+                                   f"{did_you_mean(name, by_name)}")
+        senders = list(msg.senders or [])
+        if OUTPUT_SENDER not in senders:
+            raise ConfigError(key, f"expected a message canest sends (sender {OUTPUT_SENDER} "
+                                   f"in {where}), got {name} (sent by "
+                                   f"{', '.join(senders) or 'nobody'})")
+        signals = {sg.name for sg in msg.signals} - {"CRC", "COUNTER"}
+        if kind in OUTPUT_SIGNALS:
+            want = set(OUTPUT_SIGNALS[kind])
+            ok = signals == want
+            expected = f"the signals {', '.join(OUTPUT_SIGNALS[kind])}"
+        else:
+            known = {*Status.__members__, *InputHealth.__members__, *_STATUS_OTHER}
+            ok = signals <= known and {"VY_VALID", "ESTIMATOR"} <= signals
+            expected = "status bits, input health bits and ESTIMATOR (as CANEST_STATUS)"
+        if not ok:
+            raise ConfigError(key, f"expected a {kind} message with {expected}, got {name} "
+                                   f"with {', '.join(sorted(signals)) or 'none'}")
+        if msg.is_extended_frame or msg.frame_id > CAN_SFF_MASK or msg.length > 8:
+            raise ConfigError(key, f"expected a classic standard frame of at most 8 bytes, got "
+                                   f"{name} ({msg.frame_id:#x}, {msg.length} bytes)")
+        if msg.frame_id in seen:
+            raise ConfigError(key, f"expected a message of its own, got {name}, already "
+                                   f"outputs.{seen[msg.frame_id]}")
+        seen[msg.frame_id] = kind
+        if msg.frame_id in input_ids:
+            inp = input_ids[msg.frame_id]
+            raise ConfigError(f"inputs.{inp}.message",
+                              f"expected a message canest does not send, got "
+                              f"{getattr(config.inputs, inp).message} ({msg.frame_id:#x}), "
+                              f"the ID of outputs.{kind} {name}")
+
+
 class Service:
     """The estimator service, independent of where frames come from and go to."""
 
@@ -168,6 +251,15 @@ class Service:
         self.dt = params.dt
         self.estimator = estimator or make_estimator(config.estimator.name, params)
         self.mapper = InputMapper(vehicle_db, config.inputs, config.timeouts.as_tuple())
+        by_input: dict[int, str] = {}
+        for inp in INPUTS:
+            m = vehicle_db.get_message_by_name(getattr(config.inputs, inp).message)
+            by_input.setdefault(bus_id(m.frame_id, m.is_extended_frame), inp)
+        try:
+            check_outputs(config, own_db, by_input)
+        except ConfigError as err:
+            src = str(config.source) if config.source is not None else None
+            raise ConfigError(err.key, err.detail, src) from None
         out = config.outputs
         self.codec = Codec(own_db, [out.state, out.stiffness, out.status])
         self.estimator_id = _enum_value(self.codec[out.status], "ESTIMATOR",
@@ -178,6 +270,10 @@ class Service:
         self._next_step: float | None = None
         self._steps_run = 0  # steps since start (the phase lock corrects once per step)
         self._phase_mark = -1  # the step count at the last phase correction
+        # where each value goes in its message (by signal name: the DBC is the truth)
+        self._state_at = tuple(self.codec[out.state].index(n) for n in OUTPUT_SIGNALS["state"])
+        self._stiffness_at = tuple(self.codec[out.stiffness].index(n)
+                                   for n in OUTPUT_SIGNALS["stiffness"])
         self._outputs = [
             _Output(self.codec[out.state], self._fill_state),
             _Output(self.codec[out.stiffness], self._fill_stiffness),
@@ -185,10 +281,11 @@ class Service:
         ]
         self.output_ids = frozenset(o.codec.frame_id for o in self._outputs)
         self.input_ids = self.mapper.frame_ids
-        self._lengths = {m.frame_id: int(m.length) for m in vehicle_db.messages
-                         if m.frame_id in self.input_ids}
+        self._lengths = {i: int(m.length) for m in vehicle_db.messages
+                         if (i := bus_id(m.frame_id, m.is_extended_frame)) in self.input_ids}
         # The yaw-rate message paces the step phase (see `receive`).
-        self._phase_id = vehicle_db.get_message_by_name(config.inputs.yaw_rate.message).frame_id
+        yaw = vehicle_db.get_message_by_name(config.inputs.yaw_rate.message)
+        self._phase_id = bus_id(yaw.frame_id, yaw.is_extended_frame)
         self.phase_lock = True
 
         # --- input plausibility (all allocated here; the per-frame path allocates nothing)
@@ -241,6 +338,9 @@ class Service:
             return
         c = self.counters
         c.frames_rx += 1
+        if not -MAX_TIME_S <= t <= MAX_TIME_S:  # NaN fails too
+            self._reject("bad_time")
+            return
         if t < self._last_rx:
             if t < self._last_rx - TIME_TOLERANCE_S:
                 if not self._clock_jumped(t):
@@ -272,6 +372,12 @@ class Service:
             dt = self.dt
             err = (self._next_step - t - PHASE_LAG * dt + 0.5 * dt) % dt - 0.5 * dt
             self._next_step -= PHASE_GAIN * err
+
+    def remote(self, frame_id: int) -> None:
+        """A remote frame (RTR) was received with this ID: one of an input's is rejected and
+        counted (remote), whatever bytes it carries; canest answers no requests."""
+        if frame_id in self.output_ids or frame_id in self.input_ids:
+            self._reject("remote")
 
     def _clock_jumped(self, t: float) -> bool:
         """Count a frame earlier than the last one taken; True once such frames have persisted
@@ -384,10 +490,14 @@ class Service:
 
         The first call anchors the schedule: steps at t0, t0 + dt, ... Returns steps run.
         """
+        if not -MAX_TIME_S <= now <= MAX_TIME_S:  # (NaN too) no time to step to
+            return 0
         if self._next_step is None:
             self._next_step = now
             for o in self._outputs:
                 o.due = now
+        elif now - self._next_step > GAP_S:
+            self._skip_gap(now)
         n = 0
         dt = self.dt
         eps = ADVANCE_EPS
@@ -402,6 +512,22 @@ class Service:
             self.counters.overruns += 1
             self._next_step = now + dt
         return n
+
+    def _skip_gap(self, now: float) -> None:
+        """The clock is more than GAP_S past the next step: restart the schedule at `now`
+        instead of running every step of the gap. The estimator is held over it (as through
+        any stale stretch: its states and learned stiffness stay), each output is sent at the
+        first step after it, and v_y, r are valid again only `recover_s` after fresh inputs."""
+        assert self._next_step is not None
+        c = self.counters
+        c.gaps += 1
+        c.gap_s += now - self._next_step
+        if c.gaps == 1 or c.gaps % 100 == 0:
+            log.warning("the clock went %.3f s past the step schedule: those steps skipped, "
+                        "the estimator held over the gap (%d gaps so far)",
+                        now - self._next_step, c.gaps)
+        self._next_step = now
+        self._good_since = math.inf  # v_y, r: valid again recover_s after the gap
 
     def run_steps(self, times: Sequence[float], health: Sequence[int],
                   inputs: Sequence[Sequence[float]], send: SendFn) -> int:
@@ -422,7 +548,11 @@ class Service:
         outputs = self._outputs
         dt = self.dt
         due = min([o.due for o in outputs])
+        nxt = self._next_step
         for t, h, v0, v1, v2, v3 in zip(times, health, *inputs, strict=True):
+            if nxt is not None and t - nxt > GAP_S:  # as advance: a gap skipped
+                self._skip_gap(t)
+            nxt = t + dt
             values[0] = v0
             values[1] = v1
             values[2] = v2
@@ -569,15 +699,17 @@ class Service:
 
     def _fill_state(self, out: list[float]) -> None:
         est = self.estimator
-        out[0] = est.vy
-        out[1] = est.r
+        i_vy, i_r = self._state_at
+        out[i_vy] = est.vy
+        out[i_r] = est.r
 
     def _fill_stiffness(self, out: list[float]) -> None:
         est = self.estimator
-        out[0] = est.cf
-        out[1] = est.cr
-        out[2] = math.sqrt(est.var_cf) if est.var_cf > 0.0 else 0.0
-        out[3] = math.sqrt(est.var_cr) if est.var_cr > 0.0 else 0.0
+        i_cf, i_cr, i_sf, i_sr = self._stiffness_at
+        out[i_cf] = est.cf
+        out[i_cr] = est.cr
+        out[i_sf] = math.sqrt(est.var_cf) if est.var_cf > 0.0 else 0.0
+        out[i_sr] = math.sqrt(est.var_cr) if est.var_cr > 0.0 else 0.0
 
     def _status_filler(self, codec: MessageCodec) -> Callable[[list[float]], None]:
         """Build, once, the filler of the status frame from its DBC signal names."""
@@ -698,12 +830,10 @@ _CAN_TIMESPEC = struct.Struct("@ll")
 _ANC_SIZE = socket.CMSG_SPACE(_CAN_TIMESPEC.size) if hasattr(socket, "CMSG_SPACE") else 0
 _CAN_MTU_FD = 72
 """Bytes read per frame: a CAN FD frame if the bus has FD on, else the kernel gives 16."""
-CAN_EFF_FLAG = 0x80000000
 CAN_RTR_FLAG = 0x40000000
 CAN_ERR_FLAG = 0x20000000
 CAN_ERR_BUSERROR = 0x00000080
 """Error class bit: with CAN_ERR_FLAG, a logged frame is an error frame (LogReader's rule)."""
-CAN_EFF_MASK = 0x1FFFFFFF
 CAN_SFF_MASK = 0x7FF
 RX_BATCH = 16
 """Frames drained between two clock reads in the fast path (sooner if a frame's kernel time
@@ -803,8 +933,11 @@ def install_stop_signals(stop: threading.Event) -> None:
 
 
 def kernel_filters(ids: frozenset[int]) -> list[CanFilter]:
-    """python-can filters for exactly these standard IDs (SocketCAN applies them in the kernel)."""
-    return [{"can_id": i, "can_mask": 0x7FF, "extended": False} for i in sorted(ids)]
+    """python-can filters for exactly these IDs (SocketCAN applies them in the kernel): standard
+    ones, and extended ones (`bus_id`: with CAN_EFF_FLAG set)."""
+    return [{"can_id": i & CAN_EFF_MASK, "can_mask": CAN_EFF_MASK, "extended": True}
+            if i & CAN_EFF_FLAG else {"can_id": i, "can_mask": CAN_SFF_MASK, "extended": False}
+            for i in sorted(ids)]
 
 
 def _prepare(service: Service, bus: can.BusABC) -> None:
@@ -911,7 +1044,10 @@ def run_live(service: Service, bus: can.BusABC, stop: threading.Event,
                 due = service.next_step
                 if due is not None and t_rx >= due:
                     service.advance(t_rx, send)
-                receive(msg.arbitration_id, msg.data, t_rx)
+                if msg.is_remote_frame:
+                    service.remote(bus_id(msg.arbitration_id, msg.is_extended_id))
+                else:
+                    receive(bus_id(msg.arbitration_id, msg.is_extended_id), msg.data, t_rx)
             if now_rx >= deadline:
                 return
             timeout = 0.0
@@ -985,8 +1121,12 @@ def run_live(service: Service, bus: can.BusABC, stop: threading.Event,
                 continue
             if t_rx >= due:
                 service.advance(t_rx, send)
-            receive(can_id & (CAN_EFF_MASK if can_id & CAN_EFF_FLAG else CAN_SFF_MASK),
-                    cf[8:8 + dlc], t_rx)
+            fid = can_id & (CAN_EFF_MASK | CAN_EFF_FLAG if can_id & CAN_EFF_FLAG
+                            else CAN_SFF_MASK)
+            if can_id & CAN_RTR_FLAG:  # a remote frame: a request, its bytes are no data
+                service.remote(fid)
+            else:
+                receive(fid, cf[8:8 + dlc], t_rx)
             if now_rx >= deadline:
                 return
 

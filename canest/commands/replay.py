@@ -62,6 +62,10 @@ def register(subparsers: Any) -> None:
                         "onto the bus of -i/-c (like canplayer)")
     p.add_argument("--speed", type=float, default=1.0, metavar="X",
                    help="with --realtime, X times faster (default: 1)")
+    p.add_argument("--keep-own-frames", action="store_true",
+                   help="with --realtime, also send the log's recorded frames of canest's own "
+                        "output IDs (by default they are dropped, and counted: beside the new "
+                        "estimates a monitor would see both)")
     p.add_argument("--exact", action="store_true",
                    help="the per-frame path even for a clean candump log (the vectorised "
                         "one gives the same results; also: CANEST_REPLAY_EXACT=1)")
@@ -93,7 +97,8 @@ def run(args: argparse.Namespace) -> int:
     try:
         with ProgressBar(f"replay {args.log.name}", unit="B") as bar:
             result = replay(config, args.log, sink=frame_log, progress=bar, realtime_bus=bus,
-                            speed=default_speed(args.speed), exact=args.exact)
+                            speed=default_speed(args.speed), exact=args.exact,
+                            keep_own=args.keep_own_frames)
     finally:
         if frame_log is not None:
             frame_log.close()

@@ -240,9 +240,9 @@ class InputMapper:
                 cycle = codec.cycle_time_s
                 timeout_list[i] = TIMEOUT_CYCLES * cycle if cycle else DEFAULT_TIMEOUT_S
             checker = codec.checker(max_delta) if check_e2e and codec.e2e is not None else None
-            if codec.frame_id in self._by_id:
+            if codec.bus_id in self._by_id:
                 raise DbcError(f"message {msg_name}: frame ID {codec.frame_id:#x} used twice")
-            self._by_id[codec.frame_id] = _Entry(codec, checker, feeds)
+            self._by_id[codec.bus_id] = _Entry(codec, checker, feeds)  # extended: flagged
 
         if timeouts is not None:
             for i, t in enumerate(timeouts):

@@ -390,3 +390,134 @@ def test_a_fault_in_the_first_frame_leaves_it_all_to_the_per_frame_path(
     res = replay(config_for(), log)
     assert res.method == "exact" and "CRC" in res.fallback and res.rejected_e2e == 1
     assert_same(res, replay(config_for(), log, exact=True))
+
+
+# --- hostile logs (issue 12: items 3, 6, 12, 17) -------------------------------------------------
+
+
+def _bounded_sink(limit: int = 200_000) -> Callable[[float, int, bytes], None]:
+    """A sink that fails the test (instead of running away) past `limit` estimate frames."""
+    count = [0]
+
+    def sink(t: float, fid: int, data: bytes) -> None:
+        count[0] += 1
+        assert count[0] < limit, "stepping through a gap"
+
+    return sink
+
+
+def test_a_log_with_pauses_and_a_day_long_gap_replays_the_same_both_ways(
+        rows: list[Row], tmp_path: Path) -> None:
+    """Item 3: GIVEN the drive with a 1.5 s pause after 1 s and a one-day gap after 3 s,
+    WHEN it is replayed, THEN neither path steps through the gaps (two gaps counted, the steps
+    of the drive only), the vectorised path takes it all, with the per-frame results."""
+    gapped = []
+    for r in rows:
+        t = r["t"] - T0
+        shift = (1.5 if t >= 1.0 else 0.0) + (86400.0 if t >= 3.0 else 0.0)
+        gapped.append({**r, "t": r["t"] + shift})
+    log = write_log(tmp_path / "gaps.log", gapped)
+    config = config_for("ekf", 0.01)
+    fast = replay(config, log, sink=_bounded_sink())
+    exact = replay(config, log, exact=True, sink=_bounded_sink())
+    assert fast.method == "vectorised", fast.fallback
+    assert_same(fast, exact)
+    s = exact.summary()
+    assert s["gaps"] == 2 and s["gap_s"] == pytest.approx(1.5 + 86400.0, abs=0.05)
+    assert len(exact.trace) == pytest.approx(500, abs=4)  # 5 s of drive at 10 ms
+
+
+def test_the_issues_two_line_log_with_a_huge_gap_ends_at_once(tmp_path: Path) -> None:
+    log = tmp_path / "g.log"
+    log.write_text("(1.0) can0 123#00\n(100000.0) can0 123#00\n")
+    for exact in (False, True):
+        res = replay(load_config(), log, exact=exact, sink=_bounded_sink(100))
+        assert res.gaps == 1 and len(res.trace) == 2  # a step at each frame, none between
+
+
+@pytest.mark.parametrize("stamps", [("nan",), ("inf", "-inf"), ("1e308",), ("nan", "1e308")])
+def test_time_stamps_that_are_no_numbers_are_counted_and_skipped_both_ways(
+        rows: list[Row], tmp_path: Path, stamps: tuple[str, ...]) -> None:
+    """Items 3 and 17: GIVEN the drive with frames stamped NaN, ±inf or 1e308, THEN each is
+    counted (bad_time; the mapped ones rejected by the service), no clock moves to it (no
+    hang, no memory growth) and both paths give the same results."""
+    log = write_log(tmp_path / "times.log", rows[:4 * 2000])
+    lines = log.read_text().splitlines(keepends=True)
+    for k, stamp in enumerate(stamps):
+        at = 4000 + 400 * k
+        lines[at] = f"({stamp}) " + lines[at].split(" ", 1)[1]
+    log.write_text("".join(lines))
+    config = config_for("ekf", 0.01)
+    fast = replay(config, log, sink=_bounded_sink())
+    exact = replay(config, log, exact=True, sink=_bounded_sink())
+    assert fast.method == "vectorised+exact" and "time stamp" in fast.fallback
+    assert_same(fast, exact)
+    s = exact.summary()
+    assert s["bad_time"] == len(stamps) and s["rejected_by"]["bad_time"] == len(stamps)
+    assert exact.span_s == pytest.approx(1.999, abs=1e-6) and s["gaps"] == 0
+
+
+def test_extended_ids_are_not_the_standard_ids_of_their_low_bits(rows: list[Row],
+                                                                   tmp_path: Path) -> None:
+    """Item 12: GIVEN the drive with an extended copy (000000A2#...) of each speed frame,
+    THEN the copies are not taken as the standard 0x0A2 (no repeated counters rejected), on
+    either path alike."""
+    log = write_log(tmp_path / "ext.log", rows[:4 * 1000])
+    lines = []
+    for line in log.read_text().splitlines(keepends=True):
+        lines.append(line)
+        if " 0A2#" in line:
+            lines.append(line.replace(" 0A2#", " 000000A2#"))
+    log.write_text("".join(lines))
+    config = config_for("ekf", 0.01)
+    fast, exact = replay(config, log), replay(config, log, exact=True)
+    assert_same(fast, exact)
+    assert exact.frames_rejected == 0 and exact.mapped_by_id[0xA2] == 1000
+
+
+def test_ids_written_with_the_eff_flag_read_alike_on_both_paths(rows: list[Row],
+                                                                 tmp_path: Path) -> None:
+    """Item 12: GIVEN every frame's ID written in 8 digits (800000A0, 000000A1, ...: one line
+    shape, the vectorised reader's fast case), THEN both paths read extended IDs, none of
+    canest's standard inputs, and agree."""
+    log = write_log(tmp_path / "eff.log", rows[:4 * 500])
+    text = log.read_text()
+    for j, fid in enumerate((0xA0, 0xA1, 0xA2, 0xA3)):
+        text = text.replace(f" {fid:03X}#", f" {(0x80000000 if j == 0 else 0) | fid:08X}#")
+    log.write_text(text)
+    parsed = parse_candump(log.read_bytes())
+    assert parsed is not None and np.all(parsed.ids >= 0x80000000)
+    config = config_for("ekf", 0.01)
+    fast, exact = replay(config, log), replay(config, log, exact=True)
+    assert_same(fast, exact)
+    assert exact.frames_mapped == 0 and exact.mapped_by_id == {}
+
+
+def test_one_over_long_line_costs_no_memory_and_is_reported_by_number(
+        rows: list[Row], tmp_path: Path) -> None:
+    """Item 6: GIVEN a 0.6 MB log with one 32 kB line (and one of 5 MB), THEN the vectorised
+    parser does not allocate frames × the widest payload (it leaves the log to the per-frame
+    reader), and the replay is a one-line error naming that line's number."""
+    import tracemalloc
+
+    from canest.errors import CanestError
+
+    log = write_log(tmp_path / "long.log", rows[:20_000])
+    lines = log.read_text().splitlines(keepends=True)
+    lines[10_000] = lines[10_000].rstrip("\n") + "ab" * 16_000 + "\n"
+    log.write_text("".join(lines))
+    raw = log.read_bytes()
+    tracemalloc.start()
+    try:
+        parsed = parse_candump(raw)
+        peak = tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+    assert parsed is None and peak < 40e6, peak
+    huge = tmp_path / "huge.log"
+    huge.write_text(lines[0] + "(1.0) vcan0 0A0#" + "ab" * 2_500_000 + "\n")
+    for path, number in ((log, 10_001), (huge, 2)):
+        for exact in (False, True):
+            with pytest.raises(CanestError, match=rf"line {number}: expected a candump line "
+                                                  r"of at most 512 characters"):
+                replay(config_for(), path, exact=exact)

@@ -27,6 +27,7 @@ from canest.core.estimator import make_estimator
 from canest.core.params import DEG, Params
 from canest.core.status import Status
 from canest.frames import default_dbc_path
+from canest.frames.codec import CAN_EFF_FLAG, bus_id
 from canest.frames.mapping import G0
 from canest.replay import (
     DBC_PATH_ENV,
@@ -331,8 +332,9 @@ def test_the_fast_candump_reader_yields_what_logreader_yields(tmp_path: Path) ->
     packed = tmp_path / "x.log.gz"
     with gzip.open(packed, "wt") as f:
         f.write(text)
-    want = [(m.timestamp, m.arbitration_id, bytes(m.data)) for m in can.LogReader(plain)
-            if not (m.is_error_frame or m.is_remote_frame)]
+    want = [(m.timestamp, bus_id(m.arbitration_id, m.is_extended_id), bytes(m.data))
+            for m in can.LogReader(plain) if not (m.is_error_frame or m.is_remote_frame)]
+    assert any(w[1] & CAN_EFF_FLAG for w in want)  # extended IDs: flagged, never standard
     n_skipped = sum(1 for m in can.LogReader(plain) if m.is_error_frame or m.is_remote_frame)
     assert len(want) > 2500 and n_skipped == 180
     for path in (plain, packed):
@@ -340,7 +342,8 @@ def test_the_fast_candump_reader_yields_what_logreader_yields(tmp_path: Path) ->
         reader = read_log(path)
         assert isinstance(reader, CandumpReader)
         got = [(t, fid, data) for t, fid, data, _ in reader]
-        # THEN it gives LogReader's data frames: IDs, data and times, and the same skip count
+        # THEN it gives LogReader's data frames: IDs (an extended one with CAN_EFF_FLAG), data
+        # and times, and the same skip count
         assert [g[1:] for g in got] == [w[1:] for w in want]
         assert np.allclose([g[0] for g in got], [w[0] for w in want], rtol=0, atol=1e-6)
         assert reader.skipped == n_skipped
@@ -362,3 +365,88 @@ def test_the_foreign_drive_replays_vectorised_with_the_per_frame_results(
         a.pop(key)
         b.pop(key)
     assert a == b
+
+
+# --- hostile and mistaken input (issue 12: items 19, 22, 23) --------------------------------------
+
+
+@pytest.mark.parametrize(("line", "expected"), [
+    ("(1.5) can0 root:x:0:0:root:/root:/bin/bash", "line 3: expected a frame ID#DATA"),
+    ("(1.5) can0 0A0#zz", "line 3: expected the data as pairs of hex digits"),
+    ("(1.5) can0 0A0#00 extra words here", "line 3: expected a candump line"),
+    ("(soon) can0 0A0#00", "line 3: expected a time stamp"),
+    ("(1.5) can0 123456789#00", "line 3: expected a frame ID of 1 to 8 hex digits"),
+    ("(1.5) can0 0A0#" + "00" * 65, "line 3: expected at most 64 data bytes, got 65"),
+])
+def test_a_bad_log_line_is_reported_by_its_number_without_its_content(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str], line: str, expected: str) -> None:
+    """Item 23: GIVEN a candump log with a bad third line, THEN the error names the file and
+    the line number and says what was expected, without quoting the line."""
+    log = tmp_path / "bad.log"
+    log.write_text(f"(1.0) can0 0A0#00\n\n{line}\n(2.0) can0 0A0#00\n")
+    for exact in ([], ["--exact"]):
+        assert main(["replay", str(log), *exact]) == 2
+        err = capsys.readouterr().err
+        assert expected in err and str(log) in err, err
+        said = err.replace(str(log), "")  # (the path has root in it: /tmp/pytest-of-root)
+        assert "root" not in said and "extra" not in said and "Traceback" not in said
+        assert err.count("\n") == 1
+
+
+def test_replay_of_a_folder_or_a_garbage_blf_is_a_one_line_error(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """Items 23 and 19: `replay DIRECTORY` says it got a folder (not "got none"); a .blf that
+    is none is a one-line error (not a BLFParseError traceback), as is a .asc of garbage."""
+    assert main(["replay", str(tmp_path)]) == 2
+    assert "expected an existing file, got a folder" in capsys.readouterr().err
+    blf = tmp_path / "garbage.blf"
+    blf.write_bytes(bytes(range(256)) * 4)
+    asc = tmp_path / "garbage.asc"
+    asc.write_bytes(b"date Mon Jan 1\nbase hex timestamps absolute\n 1.0 1 0A0 Rx d 9 zz\n")
+    for path in (blf, asc):
+        assert main(["replay", str(path)]) == 2
+        err = capsys.readouterr().err
+        assert err.startswith("canest: error: log ") and err.count("\n") == 1, err
+        assert "Traceback" not in err
+
+
+def test_a_fully_stale_input_reads_100_percent(tmp_path: Path,
+                                               capsys: pytest.CaptureFixture[str]) -> None:
+    """Item 23: `yaw_stale 1e+02 %` reads `yaw_stale 100.0 %`."""
+    log = tmp_path / "stale.log"
+    log.write_text("".join(f"({1.0 + 0.01 * k:.2f}) can0 7FF#00\n" for k in range(100)))
+    assert main(["replay", str(log)]) == 0
+    out = capsys.readouterr().out
+    assert "yaw_stale 100.0 %" in out and "e+02" not in out
+
+
+def test_realtime_replay_drops_canests_own_recorded_frames_and_says_so(
+        foreign: dict[str, Any], tmp_path: Path) -> None:
+    """Item 22: GIVEN a log recorded beside a running canest (its estimate frames in it),
+    WHEN it is replayed in real time, THEN the recorded estimate frames are not sent again
+    beside the new ones (counted, and the summary says so), unless asked to keep them."""
+    from canest.replay import format_summary
+
+    short = tmp_path / "with-own.log"
+    w = can.Logger(short)
+    for k, m in enumerate(list(can.LogReader(foreign["log"]))[:150]):
+        w.on_message_received(m)
+        if k % 3 == 0:  # an old estimate frame of canest's beside each input triple
+            w.on_message_received(can.Message(timestamp=m.timestamp, arbitration_id=0x300,
+                                              data=bytes(8), is_extended_id=False))
+    w.stop()
+    kw: dict[str, Any] = {"interface": "virtual", "channel": "canest-replay-own"}
+    for keep in (False, True):
+        got: list[can.Message] = []
+        with can.Bus(**kw) as tx, can.Bus(**kw) as rx:
+            res = replay(foreign["config"], short, realtime_bus=tx, speed=10.0, keep_own=keep)
+            while (m := rx.recv(timeout=0.05)) is not None:
+                got.append(m)
+        own = [m for m in got if m.arbitration_id == 0x300]
+        if keep:
+            assert res.own_dropped == 0 and len(own) == 50 + len(res.trace)
+        else:
+            assert res.own_dropped == 50 and len(own) == len(res.trace) == 50
+            assert all(m.data != bytes(8) for m in own)
+            assert "50 frames of canest's own IDs in the log not sent again" in \
+                format_summary(res)

@@ -762,3 +762,62 @@ def test_the_fast_path_counts_a_bus_off_and_ends_it_with_the_next_frame(config, 
     assert not reopened and c.bus_reopens == 0
     assert caplog.text.count("reports bus-off") == 1
     assert "frames received again" in caplog.text
+
+
+# --- the outputs section against the DBC (issue 12, item 7) --------------------------------------
+
+
+@pytest.mark.parametrize(("outputs", "key", "expected"), [
+    ({"state": "IMU_YAW_RATE"}, "outputs.state", "expected a message canest sends"),
+    ({"state": "SIM_TRUTH_STATE"}, "outputs.state", "expected a message canest sends"),
+    ({"stiffness": "CANEST_STATE"}, "outputs.stiffness",
+     "expected a stiffness message with the signals CF, CR, CF_STD, CR_STD, got CANEST_STATE"),
+    ({"status": "STEERING_ANGLE"}, "outputs.status", "expected a message canest sends"),
+    ({"status": "CANEST_STIFFNESS"}, "outputs.status", "expected a status message"),
+    ({"state": "CANEST_STATUS"}, "outputs.state", "expected a state message"),
+    ({"state": "CANEST_STAT"}, "outputs.state", "did you mean"),
+])
+def test_an_output_that_is_not_a_canest_message_of_its_kind_is_refused(
+        config, outputs, key, expected):
+    """Item 7: GIVEN `outputs` naming an input's message, the truth's, a message of another
+    kind or none, THEN the service refuses to start with a ConfigError naming the key (not
+    estimates on the IMU's ID, nor an IndexError/KeyError at the first frame)."""
+    from canest.errors import ConfigError
+
+    cfg = replace(config, outputs=replace(config.outputs, **outputs))
+    with pytest.raises(ConfigError) as info:
+        Service(cfg)
+    assert info.value.key == key and expected in str(info.value), str(info.value)
+
+
+def test_an_input_mapped_onto_an_output_message_is_refused(config):
+    """Item 7: an input read from canest's own output message would be dead (every frame of
+    it is taken for a spoofed one): refused, naming the input."""
+    from canest.errors import ConfigError
+    from canest.frames.mapping import InputSpec
+
+    yaw = InputSpec("CANEST_STATE", ("YAW_RATE",), "rad/s")
+    cfg = replace(config, inputs=replace(config.inputs, yaw_rate=yaw))
+    with pytest.raises(ConfigError, match=r"inputs\.yaw_rate\.message.*outputs\.state") as info:
+        Service(cfg)
+    assert info.value.key == "inputs.yaw_rate.message"
+
+
+def test_the_outputs_are_filled_by_signal_name(config, tmp_path):
+    """Item 7: the state and stiffness values go to their signals by name: a DBC listing
+    YAW_RATE before VY still gets v_y in VY."""
+    from pathlib import Path
+
+    text = Path(config.dbc.path).read_text()
+    vy = ' SG_ VY : 16|16@1- (0.0005,0) [-16.384|16.3835] "m/s" VEHICLE,SIM\n'
+    r = ' SG_ YAW_RATE : 32|16@1- (0.0001,0) [-3.2768|3.2767] "rad/s" VEHICLE,SIM\n'
+    assert vy + r in text
+    p = tmp_path / "swapped.dbc"
+    p.write_text(text.replace(vy + r, r + vy))
+    cfg = replace(config, dbc=replace(config.dbc, path=p, vehicle=p))
+    svc = Service(cfg)
+    svc.estimator.vy, svc.estimator.r = 0.5, -0.25
+    sent: dict[int, bytes] = {}
+    svc.advance(0.0, lambda i, d: sent.__setitem__(i, d))
+    values = load_dbc(p).get_message_by_name("CANEST_STATE").decode(sent[0x300])
+    assert values["VY"] == pytest.approx(0.5) and values["YAW_RATE"] == pytest.approx(-0.25)

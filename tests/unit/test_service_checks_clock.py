@@ -164,3 +164,62 @@ def test_a_permanent_jump_back_is_rejected_first_then_accepted_and_the_steps_go_
     assert all(h == 0 for _, _, h in after)
     assert all(w & st.VY_VALID for _, w, _ in after)
     assert sent.count(0x300) == pytest.approx(300 - CLOCK_JUMP_S / 0.01, abs=2)
+
+
+# --- time stamps far ahead, or no numbers (issue 12: items 3, 17) ---------------------------------
+
+
+def test_a_long_gap_in_the_clock_is_skipped_not_stepped_through(config):
+    """Item 3: GIVEN frames, then the same drive one day later (a silent bus, a gap in a log),
+    WHEN the service advances across the gap, THEN it does not run the 8.6 million steps of
+    the gap: it counts the gap, holds the estimator over it (learned stiffness kept), steps on
+    at the rate from the first frame after it, and v_y, r are valid again recover_s later."""
+    from canest.service import GAP_S
+
+    svc, car = _fresh(config)
+    _drive(svc, car, 0.0, 8.0)
+    est, c = svc.estimator, svc.counters
+    cf, cr, steps = est.cf, est.cr, c.steps
+    assert svc.status & st.VY_VALID
+    sent: list[int] = []
+
+    def send(i: int, d: bytes) -> None:  # a hang on the gap would fail here, not run away
+        sent.append(i)
+        assert len(sent) < 10_000, "stepping through the gap"
+
+    gap = 86400.0
+    after = []
+    for k in range(800, 1100):
+        t = k * 0.01
+        for fid, data in car.frames(t):
+            svc.receive(fid, data, t + gap)
+        svc.advance(t + gap, send)
+        if k == 800:  # one step after the gap: the stiffness learned before it, stepped once
+            assert c.gaps == 1 and c.steps == steps + 1
+            assert est.cf == pytest.approx(cf, rel=0.01) and est.cr == pytest.approx(cr, rel=0.01)
+        after.append((t, svc.status))
+    assert c.gaps == 1 and c.gap_s == pytest.approx(gap, abs=0.02) and gap > GAP_S
+    assert c.steps - steps == pytest.approx(300, abs=2)
+    assert sent.count(0x300) == pytest.approx(300, abs=2)
+    valid = [t for t, w in after if w & st.VY_VALID]
+    assert valid and valid[0] >= 8.0 + svc.checks.recover_s - 0.011
+    assert est.cf == pytest.approx(cf, rel=0.1) and est.cr == pytest.approx(cr, rel=0.1)
+
+
+@pytest.mark.parametrize("stamp", [float("nan"), float("inf"), -float("inf"), 1e308, -1e300])
+def test_a_time_stamp_that_is_no_number_is_rejected_and_counted(config, stamp):
+    """Items 3 and 17: GIVEN one input frame stamped NaN, ±inf or 1e308 among good ones, THEN
+    it is rejected and counted (bad_time), the clock is not moved (advance to it runs no step
+    and returns), and the checks of later frames still work (a late frame is still late)."""
+    svc, car = _fresh(config)
+    _drive(svc, car, 0.0, 1.0)
+    c = svc.counters
+    fid, data = car.frames(1.0)[0]
+    svc.receive(fid, data, stamp)
+    assert c.rejected_by["bad_time"] == 1 and c.frames_rejected == 1
+    assert svc.advance(stamp, lambda i, d: None) == 0
+    _drive(svc, car, 1.01, 2.0)
+    assert c.frames_rejected == 1 and c.gaps == 0
+    fid, data = car.frames(2.0)[0]
+    svc.receive(fid, data, 1.5)  # earlier than the frames before it
+    assert c.rejected_by["time_backwards"] == 1
