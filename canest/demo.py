@@ -24,6 +24,7 @@ from typing import Any
 import can
 import numpy as np
 
+from canest.bus import open_bus
 from canest.config import Config
 from canest.core.params import Params
 from canest.emulator import Emulator, run_emulator
@@ -86,7 +87,8 @@ def report_from_recording(rec: BusRecording, scenario: Scenario, estimator: str,
     missing = [n for n in needed if n not in c]
     if missing:
         raise RuntimeError(f"no {', '.join(missing)} frames were recorded on the bus")
-    est, tru = c["CANEST_STATE"], c["SIM_TRUTH_STATE"]
+    tru = c["SIM_TRUTH_STATE"]
+    est = _until(c["CANEST_STATE"], float(tru["t"][-1]))
     kst, ktr = c["CANEST_STIFFNESS"], c["SIM_TRUTH_STIFFNESS"]
     t = est["t"]
     t0 = float(tru["t"][0])
@@ -102,6 +104,14 @@ def report_from_recording(rec: BusRecording, scenario: Scenario, estimator: str,
         cr_est=_latest_before(t, kst["t"], kst["CR"]),
         ident_scale=params.nominal.m0 / params.vehicle.m, step_us=step_us, steps=steps,
         extra=extra)
+
+
+def _until(columns: dict[str, np.ndarray], t_end: float) -> dict[str, np.ndarray]:
+    """The rows of a message up to `t_end` (the truth's last frame): the estimate frames a
+    real-time service sends after the emulator stopped have no truth of their own (held, they
+    would make a segment row of the scenario's next road out of the last one's truth)."""
+    keep = columns["t"] <= t_end + 1e-9
+    return {k: v[keep] for k, v in columns.items()}
 
 
 @dataclass
@@ -158,8 +168,8 @@ def run_realtime(config: Config, scenario: Scenario, sim_params: Params, seed: i
     stop = threading.Event()
     run_for = emu.duration / speed
     start = time.perf_counter()
-    with can.Bus(**bus_kwargs) as rec_bus, can.Bus(**bus_kwargs) as svc_bus, \
-            can.Bus(**bus_kwargs) as ecu_bus:
+    with open_bus(bus_kwargs) as rec_bus, open_bus(bus_kwargs) as svc_bus, \
+            open_bus(bus_kwargs) as ecu_bus:  # (BusError, one line, if it cannot be opened)
         svc_thread = threading.Thread(
             target=run_live, args=(svc, svc_bus, stop), name="canest-service", daemon=True)
         svc_thread.start()
@@ -208,7 +218,8 @@ def plot_recording(rec: BusRecording, path: Any, scenario: Scenario, params: Par
     from canest.plot import plot_run
 
     c = rec.columns
-    est, tru = c["CANEST_STATE"], c["SIM_TRUTH_STATE"]
+    tru = c["SIM_TRUTH_STATE"]
+    est = _until(c["CANEST_STATE"], float(tru["t"][-1]))
     t = est["t"]
     t0 = float(tru["t"][0])
     ts, words = status_words(rec)

@@ -241,10 +241,12 @@ def run_monitor(bus: can.BusABC, monitor: Monitor, out: TextIO, stop: threading.
 
     tty: redraw the full view in place every `interval` s (default 0.25); else print
     `Monitor.line` every `interval` s (default 1). `once`: print the full view once at the
-    end instead (after `duration`, default 1 s, or as soon as every canest message was seen).
+    end instead: after `duration` s if given (rates and ages over that watch), else as soon
+    as every canest message was seen (at most 1 s).
     """
     if interval is None:
         interval = 0.25 if tty else 1.0
+    early = once and duration is None  # no --duration: stop as soon as all were seen
     if once and duration is None:
         duration = 1.0
     start = clock()
@@ -262,7 +264,7 @@ def run_monitor(bus: can.BusABC, monitor: Monitor, out: TextIO, stop: threading.
         now = clock()
         if msg is not None and not msg.is_error_frame:
             monitor.feed(msg.arbitration_id, msg.data, now)
-            if once and all(monitor.by_name[n].values is not None for n in canest_names):
+            if early and all(monitor.by_name[n].values is not None for n in canest_names):
                 break
         if not once and now >= next_draw:
             next_draw = now + interval

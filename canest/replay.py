@@ -661,6 +661,46 @@ class FrameLog:
         self.writer.stop()
 
 
+class CandumpWriter:
+    """Frames to a candump ``-L`` log (``(t) CHANNEL ID#DATA`` lines; ``.gz``: gzipped), the
+    format `replay` reads fastest: a `Sink`, and what ``canest emulate --log`` and
+    ``canest demo --log`` write without any CAN."""
+
+    def __init__(self, path: str | Path, channel: str = "can0") -> None:
+        self.path = Path(path)
+        try:
+            self.path.parent.mkdir(parents=True, exist_ok=True)
+            if "".join(self.path.suffixes[-2:]).lower().endswith(".gz"):
+                self.file: IO[str] = gzip.open(self.path, "wt", encoding="ascii")  # noqa: SIM115
+            else:
+                self.file = open(self.path, "w", encoding="ascii")  # noqa: SIM115 (close())
+        except OSError as err:
+            raise CanestError(f"cannot write {str(self.path)!r}: {err.strerror or err}") from err
+        self.channel = channel
+        self.frames = 0
+
+    def __call__(self, t: float, frame_id: int, data: bytes) -> None:
+        ident = (f"{frame_id & 0x1FFFFFFF:08X}" if frame_id & 0x80000000
+                 else f"{frame_id:03X}")
+        try:
+            self.file.write(f"({t:.6f}) {self.channel} {ident}#{data.hex().upper()}\n")
+        except OSError as err:
+            raise CanestError(f"cannot write {str(self.path)!r}: {err.strerror or err}") from err
+        self.frames += 1
+
+    def close(self) -> None:
+        try:
+            self.file.close()
+        except OSError as err:
+            raise CanestError(f"cannot write {str(self.path)!r}: {err.strerror or err}") from err
+
+    def __enter__(self) -> CandumpWriter:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
 STATUS_COLUMNS = ("VY_VALID", "R_VALID", "CF_VALID", "CR_VALID", "LEARNING", "EXCITED",
                   "FROZEN", "INNOVATION_HIGH")
 

@@ -920,7 +920,8 @@ def enlarge_receive_buffer(bus: can.BusABC, size: int = RECEIVE_BUFFER) -> int:
 
 
 def install_stop_signals(stop: threading.Event) -> None:
-    """SIGINT and SIGTERM set `stop` (main thread only) for a clean exit."""
+    """SIGINT, SIGTERM and SIGHUP (a closed terminal) set `stop` (main thread only) for a
+    clean exit: the learned state is saved, the bus shut down."""
 
     def handler(signum: int, frame: Any) -> None:
         # Not stop.set() here: the handler runs in the main thread between two bytecodes,
@@ -928,8 +929,8 @@ def install_stop_signals(stop: threading.Event) -> None:
         # lock is not reentrant. A short-lived thread sets it once the lock is free.
         threading.Thread(target=stop.set, name="canest-stop", daemon=True).start()
 
-    signal.signal(signal.SIGINT, handler)
-    signal.signal(signal.SIGTERM, handler)
+    for signum in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP):
+        signal.signal(signum, handler)
 
 
 def kernel_filters(ids: frozenset[int]) -> list[CanFilter]:
@@ -976,6 +977,7 @@ def run_live(service: Service, bus: can.BusABC, stop: threading.Event,
     service.advance(start, send)
     end = math.inf if duration is None else start + duration
     failing_since = math.inf  # receive failing since (inf: it works)
+    link_down = False  # a receive said the interface is down (ENETDOWN), none worked since
     retry_at = 0.0
     attempt = 0
     busoff_since = math.inf  # bus-off reported, no frame received since (inf: not in bus-off)
@@ -1012,7 +1014,7 @@ def run_live(service: Service, bus: can.BusABC, stop: threading.Event,
     def pump(timeout: float, deadline: float) -> None:
         """Wait up to `timeout` for a frame, then take what the socket holds, until `deadline`
         or DRAIN_LIMIT frames. (One frame per loop turn would fall behind on a slow machine.)"""
-        nonlocal failing_since, last_rx
+        nonlocal failing_since, last_rx, link_down
         assert current is not None
         for _ in range(DRAIN_LIMIT):
             try:
@@ -1020,9 +1022,10 @@ def run_live(service: Service, bus: can.BusABC, stop: threading.Event,
             except (can.CanError, OSError, ValueError) as err:
                 fail(err, deadline)
                 return
-            if failing_since != math.inf:
+            if failing_since != math.inf or link_down:
                 log.info("receiving works again after %d failed receives", c.rx_errors)
                 failing_since = math.inf
+                link_down = False
             if msg is None:
                 return
             now_rx = clock()
@@ -1053,13 +1056,23 @@ def run_live(service: Service, bus: can.BusABC, stop: threading.Event,
             timeout = 0.0
 
     def fail(err: BaseException, deadline: float) -> None:
-        nonlocal failing_since
+        nonlocal failing_since, link_down
         c.rx_errors += 1
-        if _errno(err) in GONE_ERRNOS:
+        code = _errno(err)
+        if code in GONE_ERRNOS:
             send.gone = True
-        if failing_since == math.inf:
+        if code == errno.ENETDOWN:
+            # The interface is down: the socket stays bound to it and works again once it is
+            # up. No reopen: a new socket would receive this one's last frames, still in the
+            # kernel's queues, as another sender's (spoofed).
+            if not link_down and failing_since == math.inf:
+                log.warning("receive failed (%s): the interface is down; waiting for it to "
+                            "come up, counting further failures silently", err)
+            link_down = True
+        elif failing_since == math.inf:
             failing_since = clock()
-            log.warning("receive failed (%s); counting further failures silently", err)
+            if not link_down:
+                log.warning("receive failed (%s); counting further failures silently", err)
         stop.wait(min(0.01, max(0.0, deadline - clock())))  # no busy loop when dead
 
     def pump_raw(sock: socket.socket, timeout: float, deadline: float) -> None:
@@ -1068,7 +1081,7 @@ def run_live(service: Service, bus: can.BusABC, stop: threading.Event,
         frames, and again as soon as a frame's kernel time stamp is past the last read and
         a step is due by it: a due step waits for the frames that came before its time, never
         for the rest of a batch; the drain stops at `deadline` (checked per frame)."""
-        nonlocal failing_since, last_rx, offset, offset_until
+        nonlocal failing_since, last_rx, offset, offset_until, link_down
         try:
             if timeout > 0.0 and not select.select((sock,), (), (), timeout)[0]:
                 return
@@ -1096,9 +1109,10 @@ def run_live(service: Service, bus: can.BusABC, stop: threading.Event,
             except (OSError, ValueError) as err:
                 fail(err, deadline)
                 return
-            if failing_since != math.inf:
+            if failing_since != math.inf or link_down:
                 log.info("receiving works again after %d failed receives", c.rx_errors)
                 failing_since = math.inf
+                link_down = False
             due = service.next_step
             if due is None:
                 due = math.inf
@@ -1192,6 +1206,7 @@ def run_live(service: Service, bus: can.BusABC, stop: threading.Event,
             send.bus = current
             send.gone = False
             failing_since = math.inf
+            link_down = False
             log.info("bus reopened after %d attempts", attempt + 1)
             continue
         raw = can_socket(current)

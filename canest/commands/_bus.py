@@ -85,15 +85,11 @@ def bus_kwargs(args: argparse.Namespace, config: Config,
 
 
 def open_bus(kw: dict[str, Any]) -> Any:
-    """`can.Bus(**kw)`, or a BusError saying which bus could not be opened and why."""
-    import can
+    """`can.Bus(**kw)`, or a BusError saying which bus could not be opened and why
+    (`canest.bus.open_bus`)."""
+    from canest.bus import open_bus as open_
 
-    from canest.errors import BusError
-
-    try:
-        return can.Bus(**kw)
-    except (can.CanError, OSError, ValueError) as err:
-        raise BusError(f"cannot open the bus {kw}: {err}") from err
+    return open_(kw)
 
 
 def load(args: argparse.Namespace, vehicle_dbc_needed: bool = True) -> Config:

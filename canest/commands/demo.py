@@ -61,6 +61,9 @@ def register(subparsers: Any) -> None:
     p.add_argument("--plot", type=Path, default=Path("canest-demo.png"), metavar="FILE.png",
                    help="the figure (default: canest-demo.png; needs matplotlib)")
     p.add_argument("--no-plot", action="store_true", help="do not draw the figure")
+    p.add_argument("--log", type=Path, default=None, metavar="FILE.log",
+                   help="also write every frame of the bus (inputs, truth, estimates) to "
+                        "FILE.log (candump -L format), for `canest replay FILE.log`")
     p.set_defaults(func=run)
 
 
@@ -106,6 +109,14 @@ def run(args: argparse.Namespace) -> int:
           f"{c.frames_rejected} rejected, {c.frames_tx} estimate frames sent, "
           f"{extra['e2e_errors']} counter/CRC errors in {len(rec.frames)} recorded frames; "
           f"{res.wall_s:.1f} s wall")
+    if args.log is not None:
+        from canest.replay import CandumpWriter
+
+        with CandumpWriter(args.log) as out:
+            for t, frame_id, data in rec.frames:
+                out(t, frame_id, data)
+        print(f"log        {args.log}: {out.frames} frames (candump -L; canest replay "
+              f"{args.log})")
     if args.report is not None:
         try:
             args.report.parent.mkdir(parents=True, exist_ok=True)

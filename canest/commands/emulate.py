@@ -7,6 +7,7 @@ import json
 import logging
 import math
 import threading
+from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from canest.commands._bus import (
@@ -20,7 +21,8 @@ from canest.commands._bus import (
 from canest.sim.scenarios import scenario_names
 
 if TYPE_CHECKING:
-    from canest.faults import FaultSpec
+    from canest.emulator import Emulator
+    from canest.faults import FaultInjector, FaultSpec
 
 log = logging.getLogger("canest.emulate")
 
@@ -40,6 +42,10 @@ def register(subparsers: Any) -> None:
     p.add_argument("--duration", type=float, default=None, metavar="S",
                    help="stop after S simulated seconds (default: the scenario's duration)")
     p.add_argument("--no-truth", action="store_true", help="do not send the truth frames")
+    p.add_argument("--log", type=Path, default=None, metavar="FILE.log",
+                   help="write the frames to FILE.log (candump -L format; .log.gz gzipped) "
+                        "instead of sending them: no CAN needed, as fast as the machine allows; "
+                        "`canest replay FILE.log` reads it")
     add_sim_arguments(p)
     add_fault_arguments(p)
     p.set_defaults(func=run)
@@ -116,6 +122,11 @@ def run(args: argparse.Namespace) -> int:
     faults = FaultInjector(codec, spec) if spec.active else None
     if args.duration is not None:
         emu.car.n = min(emu.car.n, max(1, round(args.duration / emu.dt)))
+    if args.log is not None:
+        if args.interface or args.channel:
+            raise ValueError("--log writes the frames to a file instead of a bus: give "
+                             "-i/-c or --log, not both")
+        return _write_log(emu, faults, args.log)
     kw = bus_kwargs(args, config)
     stop = threading.Event()
     install_stop_signals(stop)
@@ -131,4 +142,22 @@ def run(args: argparse.Namespace) -> int:
     log.info("sent %d frames, %d failed", emu.frames_tx - failed, failed)
     if faults is not None:
         log.info("faults injected: %s", json.dumps(faults.injected.counts))
+    return 0
+
+
+def _write_log(emu: Emulator, faults: FaultInjector | None, path: Path) -> int:
+    """The emulator's frames, tick by tick at their scenario times, to a candump log."""
+    from canest.replay import CandumpWriter
+
+    with CandumpWriter(path) as out:
+        while not emu.done:
+            t, frames = emu.tick()
+            if faults is not None:
+                frames = [f for _, f in faults.apply(t, frames)]
+            for frame_id, data in frames:
+                out(t, frame_id, data)
+    print(f"log        {path}: {out.frames} frames over {emu.duration:.1f} s of "
+          f"{emu.scenario.name} (candump -L; canest replay {path})")
+    if faults is not None:
+        print(f"faults     {json.dumps(faults.injected.counts)}")
     return 0

@@ -40,8 +40,8 @@ def register(subparsers: Any) -> None:
     p.add_argument("--duration", type=float, default=None, metavar="S",
                    help="stop after S seconds (default: until Ctrl-C; with --once: 1)")
     p.add_argument("--once", action="store_true",
-                   help="print the full view once (after --duration, or as soon as every "
-                        "canest message was seen) and exit")
+                   help="print the full view once and exit: after --duration S of watching, "
+                        "or (without it) as soon as every canest message was seen")
     p.add_argument("--interval", type=float, default=None, metavar="S",
                    help="seconds between redraws (default: 0.25 on a terminal, else 1)")
     p.add_argument("--plain", action="store_true",
@@ -65,7 +65,7 @@ def run(args: argparse.Namespace) -> int:
     bus = open_bus(kw)
     tty = sys.stdout.isatty() and not args.plain and not args.once
     stop = threading.Event()
-    previous = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
+    previous = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)}
     install_stop_signals(stop)
     try:
         seen = run_monitor(bus, monitor, sys.stdout, stop, tty=tty, interval=args.interval,

@@ -20,13 +20,18 @@ from canest.commands._bus import (
 
 log = logging.getLogger("canest.run")
 
+SUMMARY_S = 60.0
+"""s between the service's periodic summary lines."""
+
 
 def register(subparsers: Any) -> None:
     p = subparsers.add_parser(
         "run", help="the estimator service: read input frames, send estimate frames",
         description="Read yaw rate, a_y, speed and steering frames from a CAN bus, step the "
                     "estimator at its fixed rate and send the estimate and status frames at "
-                    "their DBC cycle times. Stops cleanly on SIGINT and SIGTERM.",
+                    "their DBC cycle times. Logs a line at start, a summary every minute and "
+                    "a line at the end to stderr. Stops cleanly (saving the learned state) on "
+                    "SIGINT, SIGTERM and SIGHUP.",
         epilog="examples: canest run -i socketcan -c vcan0; canest run -i socketcan -c can0 "
                "--vehicle toyota-rav4-2018 --vehicle-dbc toyota_2017.dbc (a packaged vehicle "
                "profile; its DBC from --vehicle-dbc or a folder of CANEST_DBC_PATH)")
@@ -36,6 +41,9 @@ def register(subparsers: Any) -> None:
                    help="override the configuration's estimator (paper, paper-literal, ekf)")
     p.add_argument("--duration", type=float, default=None, metavar="S",
                    help="stop after S seconds (default: run until stopped)")
+    p.add_argument("--summary", type=float, default=SUMMARY_S, metavar="S",
+                   help=f"log a one-line summary every S seconds (default: {SUMMARY_S:g}; "
+                        "0: none); the start and stop lines are logged in any case")
     p.add_argument("--rt-priority", type=_priority, default=None, metavar="N",
                    help="run at real-time priority N (SCHED_FIFO, 1-99; needs root or "
                         "CAP_SYS_NICE, as systemd's CPUSchedulingPolicy=fifo): the steps stay "
@@ -83,6 +91,10 @@ def run(args: argparse.Namespace) -> int:
     from canest.persist import StateStore
     from canest.service import Service, install_stop_signals, run_live
 
+    if not getattr(args, "verbose", 0):
+        log.setLevel(logging.INFO)  # its own lines (start, summaries, stop) even without -v
+    if not (args.summary >= 0.0 and math.isfinite(args.summary)):
+        raise ValueError(f"--summary: expected a number of seconds >= 0, got {args.summary}")
     config = load(args)
     if args.rt_priority is not None:
         why = set_realtime_priority(args.rt_priority)
@@ -112,8 +124,12 @@ def run(args: argparse.Namespace) -> int:
         store.save(service.good_learned(), now)
         c.state_saves, c.state_save_errors = store.saves, store.errors
 
+    summary = Summary(service, args.summary)
+
     def on_tick(now: float) -> None:
-        assert store is not None
+        summary.tick(now)
+        if store is None:
+            return
         if store.next_save == math.inf:
             store.start(now)
         elif store.due(now):
@@ -125,7 +141,7 @@ def run(args: argparse.Namespace) -> int:
     last: can.BusABC | None = bus
     try:
         last = run_live(service, bus, stop, duration=args.duration, reopen=reopen,
-                        on_tick=on_tick if store is not None else None)
+                        on_tick=on_tick)
     finally:
         if last is not None:
             last.shutdown()  # (a bus the loop replaced was shut down by the loop)
@@ -145,3 +161,40 @@ def run(args: argparse.Namespace) -> int:
         log.info("learned state saved %d times to %s (%d failures)", store.saves, store.path,
                  store.errors)
     return 0
+
+
+class Summary:
+    """The periodic one-line summary of the live service: what came, went and was rejected
+    since the last line, and what the status frame says now."""
+
+    def __init__(self, service: Any, every: float) -> None:
+        self.service = service
+        self.every = every
+        self.next = math.inf
+        self.last = (0, 0, 0, 0)
+        self.lines = 0
+
+    def tick(self, now: float) -> None:
+        if self.every <= 0.0:
+            return
+        if self.next == math.inf:
+            self.next = now + self.every
+            return
+        if now < self.next:
+            return
+        from canest.core.status import InputHealth, Status
+
+        self.next = now + self.every
+        svc = self.service
+        c = svc.counters
+        counts = (c.steps, c.frames_rx, c.frames_rejected, c.frames_tx)
+        d = [a - b for a, b in zip(counts, self.last, strict=True)]
+        self.last = counts
+        valid = [n[:-6].lower() for n in ("VY_VALID", "R_VALID", "CF_VALID", "CR_VALID")
+                 if svc.status & Status[n]]
+        health = [n.lower() for n, m in InputHealth.__members__.items() if svc.health & m]
+        self.lines += 1
+        log.info("last %g s: %d steps, %d input frames (%d rejected), %d sent; now valid: %s;"
+                 " inputs: %s; C_f %.0f, C_r %.0f N/deg", self.every, d[0], d[1], d[2], d[3],
+                 ", ".join(valid) or "none", ", ".join(health) or "ok", svc.estimator.cf,
+                 svc.estimator.cr)

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import io
 import threading
+import time
 from collections.abc import Iterator
 from typing import Any
 
@@ -194,3 +195,15 @@ def test_the_command_prints_lines_for_a_duration(
     assert main(argv) == 0
     lines = capsys.readouterr().out.splitlines()
     assert len(lines) >= 2 and all(ln.startswith("t=") for ln in lines)
+
+
+def test_once_with_a_duration_watches_for_the_whole_duration(
+        sender: str, capsys: pytest.CaptureFixture[str]) -> None:
+    """Issue 12, item 23: `monitor --once --duration 2` exited at 0.0 s (as soon as every
+    message was seen); it watches the 2 s asked for, so the view shows rates and ages."""
+    t0 = time.monotonic()
+    assert main(["monitor", "-i", "virtual", "-c", sender, "--once", "--duration", "1"]) == 0
+    assert time.monotonic() - t0 >= 0.95
+    first = capsys.readouterr().out.splitlines()[0]
+    elapsed = float(first.split("  ")[2].split(" s,")[0])
+    assert elapsed >= 0.8, first

@@ -408,6 +408,28 @@ def test_a_failing_receive_and_send_are_counted_logged_once_and_never_raise(conf
     assert c.steps == 0 and svc.health & 0x0F == 0x0F  # no inputs: stale, not stepped
 
 
+def test_a_link_that_is_down_for_long_is_waited_for_not_reopened(config, caplog):
+    """Issue 12, item 16: GIVEN the interface down (a receive said ENETDOWN) for longer than
+    REOPEN_AFTER_S, THEN the loop keeps its socket (bound, it works again once the link is up)
+    instead of reopening the bus: a new socket would receive the old one's last frames,
+    still queued in the kernel, as another sender's, and count them spoofed. A receive that
+    keeps failing otherwise still reopens it."""
+    from canest.service import REOPEN_AFTER_S
+
+    reopened = []
+    for code, expect in (("ENETDOWN", 0), ("EIO", 1)):
+        svc = Service(config)
+        bus = _FlakyBus(recv_errors=[_down(code)] * 1000)  # failing throughout
+        fresh = _FlakyBus()
+        with caplog.at_level("INFO", logger="canest.service"):
+            run_live(svc, bus, threading.Event(), duration=REOPEN_AFTER_S + 0.6,
+                     reopen=lambda fresh=fresh, code=code: reopened.append(code) or fresh)
+        assert svc.counters.bus_reopens == expect, code
+        assert bus.shut == bool(expect)
+    assert reopened == ["EIO"]
+    assert "the interface is down" in caplog.text
+
+
 def test_a_vanished_interface_is_reopened_with_back_off_and_the_loop_resumes(config, caplog):
     svc = Service(config)
     gone = _FlakyBus(recv_errors=[_down("ENODEV")])
@@ -821,3 +843,26 @@ def test_the_outputs_are_filled_by_signal_name(config, tmp_path):
     svc.advance(0.0, lambda i, d: sent.__setitem__(i, d))
     values = load_dbc(p).get_message_by_name("CANEST_STATE").decode(sent[0x300])
     assert values["VY"] == pytest.approx(0.5) and values["YAW_RATE"] == pytest.approx(-0.25)
+
+
+def test_estimate_frames_after_the_truth_ends_make_no_segment_row(config):
+    """Issue 12, item 23: GIVEN a real-time demo's recording, whose service sends estimate
+    frames for a moment after the emulator (and its truth) stopped at a segment's end, THEN
+    the report has no row for the next segment (with the last one's truth held into it)."""
+    from canest.sim.scenarios import Segment
+
+    params = sim_params(config, "none", False)
+    sc = get_scenario("test1", params.vehicle)
+    res = run_lockstep(config, replace(sc, duration=2.5), params, seed=0, channel="t-rows")
+    db = load_dbc(config.dbc.path)
+    rec = res.recording
+    rec.decode(db, Codec(db))
+    for name in ("SIM_TRUTH_STATE", "SIM_TRUTH_STIFFNESS"):  # the emulator stopped at 2 s
+        cols = rec.columns[name]
+        keep = cols["t"] < 2.0 - 1e-6  # (its ticks: 0, 10 ms, ..., 1.99 s)
+        rec.columns[name] = {k: v[keep] for k, v in cols.items()}
+    assert rec.columns["CANEST_STATE"]["t"][-1] > 2.4
+    first = sc.segments[0]
+    two = replace(sc, segments=(replace(first, t1=2.0), Segment("wet", 2.0, 4.0, 300.0, 300.0)))
+    rep = report_from_recording(rec, two, "ekf", "none", "paper", config.params, None, 0, {})
+    assert [s["name"] for s in rep["segments"]] == [first.name]

@@ -518,3 +518,82 @@ def test_interface_down_and_gone_the_service_survives_and_resumes(_vcan_ready, t
     assert "Traceback" not in text
     assert "bus reopened" in text
     assert text.count("send failed") <= 3  # logged once per episode, not per frame
+
+
+# --- remote frames and a link bounced under the service (issue 12: items 11, 16) -----------------
+
+
+def _wait_running(err: Path, proc: subprocess.Popen[bytes]) -> None:
+    deadline = time.monotonic() + 30
+    while "running ekf" not in err.read_text() and time.monotonic() < deadline:
+        assert proc.poll() is None, err.read_text()
+        time.sleep(0.1)
+
+
+def _faults(text: str) -> str:
+    m = re.search(r"faults: .*", text)
+    return m.group(0) if m else ""
+
+
+def test_a_remote_frame_with_a_valid_payload_is_rejected_not_taken_as_data(
+        _vcan_ready, tmp_path):
+    """Item 11: GIVEN the service on vcan0, WHEN a raw socket sends 100 remote (RTR) frames of
+    the yaw-rate ID whose bytes are a valid yaw-rate payload (right CRC, counters in order),
+    THEN none is taken as data: each is rejected and counted as a remote frame."""
+    import socket
+    import struct
+
+    from canest.frames.codec import Codec, load_dbc
+
+    codec = Codec(load_dbc(DBC))["IMU_YAW_RATE"]
+    svc, err = start_service(tmp_path, "vcan0")
+    try:
+        _wait_running(err, svc)
+        with socket.socket(socket.AF_CAN, socket.SOCK_RAW, socket.CAN_RAW) as s:
+            s.bind(("vcan0",))
+            for k in range(100):
+                values = codec.new_buffer()
+                values[codec.index("YAW_RATE")] = 5.0  # deg/s: plausible, in range
+                data, _ = codec.pack(values, k)
+                s.send(struct.pack("=IB3x8s", 0xA0 | socket.CAN_RTR_FLAG, 8, data))
+                time.sleep(0.005)
+        time.sleep(0.3)
+    finally:
+        rc = stop_service(svc)
+    text = err.read_text()
+    assert rc == 0 and "Traceback" not in text, text
+    assert "'remote': 100" in _faults(text), text
+    assert re.search(r"stopped: \d+ steps, 0 frames received, 100 rejected", text), text
+
+
+def test_bouncing_the_link_counts_no_spoofed_frame(_vcan_ready, tmp_path):
+    """Item 16: GIVEN the service and the emulator on vcan0, WHEN vcan0 goes down and up,
+    briefly and for over a second (long enough for a reopen of the bus, which would have a
+    new socket receive the old one's last frames as another sender's), THEN the service
+    counts no frame of its own IDs as spoofed (only the emulator sends besides it), and it
+    receives and sends again on its socket once the link is up."""
+    svc, err = start_service(tmp_path, "vcan0")
+    emu = None
+    try:
+        _wait_running(err, svc)
+        emu = subprocess.Popen(
+            _canest("emulate", "-i", "socketcan", "-c", "vcan0", "--scenario", "test1",
+                    "--duration", "30", "--seed", str(SEED)),
+            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, env=ENV, cwd=tmp_path)
+        time.sleep(1.0)
+        for down in (0.0, 0.05, 0.3, 1.3, 0.0, 1.6, 1.2, 1.4):
+            _ip("set", "vcan0", "down")
+            time.sleep(down)
+            _ip("set", "vcan0", "up")
+            time.sleep(0.7)
+        time.sleep(0.5)
+    finally:
+        if emu is not None:
+            emu.terminate()
+            emu.wait(timeout=10)
+        _ip("set", "vcan0", "up")
+        rc = stop_service(svc)
+    text = err.read_text()
+    assert rc == 0 and "Traceback" not in text, text
+    assert "spoofed" not in _faults(text), _faults(text)
+    assert "receiving works again" in text and "sending works again" in text
