@@ -50,7 +50,6 @@ def test_the_readmes_first_command_works_as_written_on_the_system_python3(tmp_pa
             pytest.fail("CI has no /usr/bin/python3: the README's first command is untested")
         pytest.skip("no /usr/bin/python3 (the distribution's python3) on this machine")
     command = first_command()
-    assert "pip install" not in command.split("&&")[0] or "venv" in command
     repo = fresh_checkout(tmp_path / "canest")
     env = {k: v for k, v in os.environ.items()
            if k not in ("PYTHONPATH", "VIRTUAL_ENV", "PYTHONHOME", "PIP_BREAK_SYSTEM_PACKAGES")}

@@ -826,8 +826,8 @@ def test_an_input_mapped_onto_an_output_message_is_refused(config):
 
 
 def test_the_outputs_are_filled_by_signal_name(config, tmp_path):
-    """Item 7: the state and stiffness values go to their signals by name: a DBC listing
-    YAW_RATE before VY still gets v_y in VY."""
+    """Item 7: the state and stiffness values go to their signals by name: a DBC with
+    YAW_RATE in bits 16-31 and VY in 32-47 (the other way round) still gets v_y in VY."""
     from pathlib import Path
 
     text = Path(config.dbc.path).read_text()
@@ -835,7 +835,8 @@ def test_the_outputs_are_filled_by_signal_name(config, tmp_path):
     r = ' SG_ YAW_RATE : 32|16@1- (0.0001,0) [-3.2768|3.2767] "rad/s" VEHICLE,SIM\n'
     assert vy + r in text
     p = tmp_path / "swapped.dbc"
-    p.write_text(text.replace(vy + r, r + vy))
+    p.write_text(text.replace(vy + r, r.replace(" 32|", " 16|") + vy.replace(" 16|", " 32|")))
+    assert tuple(Codec(load_dbc(p))["CANEST_STATE"].signal_names) == ("YAW_RATE", "VY")
     cfg = replace(config, dbc=replace(config.dbc, path=p, vehicle=p))
     svc = Service(cfg)
     svc.estimator.vy, svc.estimator.r = 0.5, -0.25
