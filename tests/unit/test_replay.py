@@ -450,3 +450,23 @@ def test_realtime_replay_drops_canests_own_recorded_frames_and_says_so(
             assert all(m.data != bytes(8) for m in own)
             assert "50 frames of canest's own IDs in the log not sent again" in \
                 format_summary(res)
+
+
+def test_realtime_replay_cuts_a_long_pause_short(foreign: dict[str, Any], tmp_path: Path) -> None:
+    """Item 3, in real time: a pause of 5 s between two stretches of a log is cut to GAP_S
+    (1 s) of waiting, not slept through (a one-day gap would be a day)."""
+    from canest.service import GAP_S
+
+    frames = list(can.LogReader(foreign["log"]))[:60]  # 0.2 s of the drive
+    log = tmp_path / "pause.log"
+    w = can.Logger(log)
+    for shift in (0.0, 5.0):
+        for m in frames:
+            w.on_message_received(can.Message(
+                timestamp=m.timestamp + shift, arbitration_id=m.arbitration_id, data=m.data,
+                is_extended_id=False))
+    w.stop()
+    with can.Bus(interface="virtual", channel="canest-replay-pause") as tx:
+        res = replay(foreign["config"], log, realtime_bus=tx)
+    assert res.span_s == pytest.approx(5.2, abs=0.02) and res.gaps == 1
+    assert res.wall_s == pytest.approx(0.2 + GAP_S + 0.2, abs=0.25)
