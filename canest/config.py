@@ -15,8 +15,9 @@ Sections (all optional; a missing key takes its default):
                strictly if it loads so, else non-strictly with a logged warning naming the
                problem. Relative paths resolve against the YAML file's folder; the files
                must exist.
-    estimator  name: paper | paper-literal | ekf (default ekf); dt: s, fixed step (default 0.01);
-               and any other scalar field of `canest.core.params.Params`
+    estimator  name: paper | paper-literal | ekf (default ekf); dt: s, fixed step (default 0.01;
+               0.0005 to 0.1); and any other scalar field of `canest.core.params.Params`
+               (dt and the vehicle and nominal parameters: within `canest.core.params.LIMITS`)
     vehicle, nominal, sensors, paper, ekf, guards
                exactly the fields of the matching dataclasses of `canest.core.params`, found by
                introspection (a field added there is configurable here with no change);
@@ -25,8 +26,11 @@ Sections (all optional; a missing key takes its default):
                combine (sum | mean), sign_signal (sign-magnitude), invalid_signal (a name or a
                list), invalid_values (a number or a list), steering_ratio (steer only; default
                vehicle.steering_ratio); see `canest.frames.mapping` and docs/vehicles.md. A
-               missing input maps canest's own DBC (IMU_YAW_RATE.YAW_RATE, ...).
-    outputs    state, stiffness, status: message names (default CANEST_STATE, ...)
+               missing input maps canest's own DBC (IMU_YAW_RATE.YAW_RATE, ...); an input on
+               that default message takes every field it does not give from the default.
+    outputs    state, stiffness, status: message names (default CANEST_STATE, ...), each a
+               message of dbc.path sent by CANEST of its kind (checked by the service, which
+               loads the DBC: `canest.service.check_outputs`)
     timeouts   yaw_rate, ay, vx, steer: s without an accepted sample before the input is stale
                (default: 5 × the message's GenMsgCycleTime, 0.1 s if it has none)
     state      path: file persisting the learned stiffness (default none: no persistence),

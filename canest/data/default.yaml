@@ -29,7 +29,8 @@ paper: {}                 # the paper's ASMO + KF tuning and ERRATA switches
 ekf: {}                   # the joint EKF's tuning
 guards: {}                # validity guards shared by every estimator
 
-# Where the four inputs come from (canest.frames.mapping). value_SI =
+# Where the four inputs come from (canest.frames.mapping); a field not given is the default
+# input's (`yaw_rate: {unit: rad/s}`), unless the message is another one. value_SI =
 #   sign · unit · (sum or mean of the signals) / steering_ratio
 inputs:
   yaw_rate:
@@ -62,7 +63,7 @@ inputs:
     # while NAME is non-zero); invalid_signal: [A, B] (any flag); invalid_values: [2, 3] (the
     # flag values meaning invalid; default: any non-zero); unit: mph for vx.
 
-outputs:
+outputs:                  # messages of dbc.path sent by CANEST, each of its kind (docs/faults.md)
   state: CANEST_STATE
   stiffness: CANEST_STIFFNESS
   status: CANEST_STATUS
