@@ -62,7 +62,7 @@ import math
 from canest.core import status as st
 from canest.core.ekf.calibration import KinematicRelation
 from canest.core.ekf.fusion import N_COV, fuse
-from canest.core.ekf.model import BicycleModel, G
+from canest.core.ekf.model import G, BicycleModel
 from canest.core.params import EkfTuning
 
 _VAR_FLOOR = 1e-30
