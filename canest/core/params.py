@@ -151,10 +151,10 @@ class EkfTuning:
     excite_r_off: float = 0.0014  # rad/s, linear trend (transients: a steady turn does not
     #                               show the stiffness's scale)
     excite_tau: float = 0.5  # s, time constant of those low-passes
+    learn_ax: float = 1.0  # m/s², and while |a_x| (the tracked speed's rate) stays below this
     learn_usage: float = 0.5  # -, the stiffness learns while both axles use at most this share
     #                           of their grip, |F_y|/(μ·F_z)
     model_error: float = 0.01  # -, the model's relative output error (r and a_y), coloured:
-    model_error_ax: float = 0.2  # -, and grows by this times |a_x|/g (load transfer, traction)
     model_floor: float = 0.01  # m/s², its a_y floor
     model_tau: float = 0.2  # s, its correlation time (per step it counts as σ²·τ/h)
     gate: float = 5.0  # σ, innovation gate (PX4 test ratio ν²/(gate²·S) > 1 rejects)

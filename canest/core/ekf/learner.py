@@ -37,7 +37,8 @@ Learning is gated (L5), each group by what can show it:
     split, so there a sensor offset the model cannot explain would move it along that
     unseen direction; and both axles in their linear range for any friction the
     data allow: |Φ| ≤ learn_usage·Φ_max at μ_low = μ̂ − 2σ_μ (a saturation read as a low
-    stiffness would collapse it, and μ may be lower than believed);
+    stiffness would collapse it, and μ may be lower than believed); and |a_x| ≤ learn_ax
+    (load transfer and the driven axle's traction change what a fixed stiffness stands for);
   * the biases whenever both axles are in their linear range (a straight shows them best);
   * k_ay from (L3) alone, whenever the relation has settled: in (L1), (L2) it is considered.
     Learned through the model, a gain would soak up the model's own errors (a car is not a
@@ -45,9 +46,8 @@ Learning is gated (L5), each group by what can show it:
 A parameter that is not learning is a Schmidt parameter: neither corrected nor random-walked.
 
 Each measurement's noise is its sensor figure plus the model's own error (roll, compliance,
-relaxation: a real car is not a bicycle; more so under braking or traction), coloured over
-its correlation time (L6),
-  R = σ_sensor² + (e²·ŷ² + e_0²)·τ_m/h,   e = e_m + e_x·|a_x|/g,
+relaxation: a real car is not a bicycle), coloured over its correlation time (L6),
+  R = σ_sensor² + (e_m²·ŷ² + e_0²)·τ_m/h,
 times an inflation learned from its own innovations (L7): the low-passed square of block
 means of ν/√S over `inflate_block` s, R_eff = R·max(1, ⟨z²⟩). For white, consistent
 innovations ⟨z²⟩ = 1; a model error the figures do not cover raises it, so the covariance stays
@@ -62,11 +62,10 @@ import math
 from canest.core import status as st
 from canest.core.ekf.calibration import KinematicRelation
 from canest.core.ekf.fusion import N_COV, fuse
-from canest.core.ekf.model import G, BicycleModel
+from canest.core.ekf.model import BicycleModel
 from canest.core.params import EkfTuning
 
 _VAR_FLOOR = 1e-30
-_INV_G = 1.0 / G
 _PRE_TAU = 0.05  # s, the yaw rate's smoothing before the transient test (its noise)
 # indices in P (fusion's upper triangle of 6×6)
 P_KF, P_KFKR, P_KR, P_SI, P_BR, P_BAY, P_KAY = 0, 1, 6, 11, 15, 18, 20
@@ -263,7 +262,12 @@ class Learner:
         elif ex > tu.excite_on and ey > tu.excite_r_on:
             self.excited = True
         live = not frozen and not settling
-        learn_c = self.excited and linear and live
+        # ... and neither braking nor accelerating much: a_x moves load between the axles and
+        # the driven axle's force uses up grip (combined slip), both of which a bicycle with a
+        # fixed stiffness would read as a changed one
+        ax = (vx - vprev) / self.h
+        steady_x = -tu.learn_ax <= ax <= tu.learn_ax
+        learn_c = self.excited and linear and live and steady_x
         self.learning = learn_c
         ec = 1.0 if learn_c else 0.0
         ei = ec if tu.learn_inertia else 0.0
@@ -273,13 +277,7 @@ class Learner:
         if self.free_steps > 0:
             self.free_steps -= 1
             step01 = 1e30
-        # The model's relative error grows with |a_x|: braking and traction move load between
-        # the axles and the driven axle's force uses up grip (combined slip), which a bicycle
-        # with a fixed stiffness would read as a changed one (L6)
-        ax = (vx - vprev) / self.h
-        me = tu.model_error + tu.model_error_ax * (ax if ax >= 0.0 else -ax) * _INV_G
-        self.me = me
-        me2 = me * me
+        me2 = tu.model_error * tu.model_error
         # ---- yaw rate (L1) -------------------------------------------------------------
         # The measurement is the mean of the step's samples: against it the output's mean over
         # the step, ≈ (1 − w)·y(start) + w·y(end), w = (m+1)/(2m) for m samples (L8)
@@ -393,7 +391,7 @@ class Learner:
         c2 = d2
         kay = th[5]
         nu = a_m - kay * ya - th[4]
-        me = self.me
+        me = tu.model_error
         r_eff = (self.r_var_a + (me * me * abody * abody + tu.model_floor * tu.model_floor)
                  * self.m_corr) * self.inf_a_ay
         self.g_a = kay * (c0 * cf + c1 * cr)
