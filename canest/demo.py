@@ -32,7 +32,9 @@ from canest.frames.codec import Codec, load_dbc
 from canest.frames.e2e import E2EStatus
 from canest.service import BusSender, Service, run_live
 from canest.sim import metrics
+from canest.sim.plants import PlantSpec
 from canest.sim.scenarios import Scenario
+from canest.sim.sensors import Mounting
 
 Record = tuple[float, int, bytes]  # (t s, frame id, payload)
 Progress = Callable[[int, int], None]
@@ -124,10 +126,11 @@ class DemoResult:
 
 def run_lockstep(config: Config, scenario: Scenario, sim_params: Params, seed: int,
                  channel: str = "canest-demo", duration: float | None = None,
-                 progress: Progress | None = None) -> DemoResult:
+                 progress: Progress | None = None, plant: PlantSpec | None = None,
+                 mounting: Mounting | None = None) -> DemoResult:
     """Emulator, service and recorder on one in-process `virtual` bus, tick by tick."""
     codec = Codec(load_dbc(config.dbc.path))
-    emu = Emulator(codec, scenario, sim_params, seed)
+    emu = Emulator(codec, scenario, sim_params, seed, plant=plant, mounting=mounting)
     svc = Service(config)
     svc.phase_lock = False  # lock-step: the step already comes right after the samples
     rec = BusRecording()
@@ -154,13 +157,14 @@ def run_lockstep(config: Config, scenario: Scenario, sim_params: Params, seed: i
 
 def run_realtime(config: Config, scenario: Scenario, sim_params: Params, seed: int,
                  bus_kwargs: dict[str, Any], duration: float | None = None, speed: float = 1.0,
-                 progress: Progress | None = None) -> DemoResult:
+                 progress: Progress | None = None, plant: PlantSpec | None = None,
+                 mounting: Mounting | None = None) -> DemoResult:
     """Emulator and service in their own threads with their own buses; the main thread records.
 
     On SocketCAN the recorder uses the kernel's receive timestamps.
     """
     codec = Codec(load_dbc(config.dbc.path))
-    emu = Emulator(codec, scenario, sim_params, seed)
+    emu = Emulator(codec, scenario, sim_params, seed, plant=plant, mounting=mounting)
     if duration is not None:
         emu.car.n = min(emu.car.n, round(duration / emu.dt))
     svc = Service(config)

@@ -20,7 +20,9 @@ from canest.core.params import DEG, Params
 from canest.faults import FaultInjector
 from canest.frames.codec import Codec, MessageCodec
 from canest.frames.e2e import AliveCounter
+from canest.sim.plants import PlantSpec
 from canest.sim.scenarios import Scenario
+from canest.sim.sensors import Mounting
 from canest.sim.vehicle import Sample, VehicleSim
 
 INPUT_MESSAGES = ("IMU_YAW_RATE", "IMU_ACCEL_Y", "VEHICLE_SPEED", "STEERING_ANGLE")
@@ -49,7 +51,8 @@ class Emulator:
     """Produces, tick by tick, the frames a vehicle (and the simulator's truth) would send."""
 
     def __init__(self, codec: Codec, scenario: Scenario, params: Params, seed: int = 0,
-                 truth: bool = True) -> None:
+                 truth: bool = True, plant: PlantSpec | None = None,
+                 mounting: Mounting | None = None) -> None:
         ratio_out = params.vehicle.steering_ratio / scenario.steering_ratio
         to_deg = 1.0 / DEG
         sources: dict[str, dict[str, Callable[[Sample], float]]] = {
@@ -63,7 +66,7 @@ class Emulator:
         names = EMULATOR_MESSAGES if truth else INPUT_MESSAGES
         self.tx = [_Tx(codec[n], sources[n]) for n in names]
         self.dt = min(t.cycle for t in self.tx)
-        self.car = VehicleSim(scenario, params, self.dt, seed)
+        self.car = VehicleSim(scenario, params, self.dt, seed, plant=plant, mounting=mounting)
         self.scenario = scenario
         self.frames_tx = 0
 

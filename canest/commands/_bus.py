@@ -13,12 +13,16 @@ import argparse
 import os
 from dataclasses import replace
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from canest.config import Config, load_config
 from canest.core.estimator import estimator_names
 from canest.core.params import Params
 from canest.errors import ConfigError
+
+if TYPE_CHECKING:
+    from canest.sim.plants import PlantSpec
+    from canest.sim.sensors import Mounting
 
 NOISE_CHOICES = ("none", "paper", "realistic")
 NOMINAL_CHOICES = ("paper", "exact")
@@ -58,6 +62,48 @@ def add_sim_arguments(p: argparse.ArgumentParser) -> None:
     g.add_argument("--bias", action="store_true",
                    help="constant sensor biases: a_y 0.05 m/s², r 0.002 rad/s")
     g.add_argument("--seed", type=int, default=0, help="noise seed (default: 0)")
+    add_plant_arguments(g)
+
+
+def add_plant_arguments(g: Any) -> None:
+    """--plant, --car, --short, --steer-latency, --imu-x (docs/plants.md)."""
+    g.add_argument("--plant", choices=("bicycle", "mb"), default="bicycle",
+                   help="the true plant: bicycle (the paper's linear model) or mb (the "
+                        "multibody model of commonroad-vehicle-models, the extra canest[sim]) "
+                        "(default: bicycle)")
+    g.add_argument("--car", type=int, choices=(1, 2, 3), default=1,
+                   help="the MB plant's car: 1 Ford Escort (front-wheel drive), 2 BMW 320i, "
+                        "3 VW Vanagon (default: 1)")
+    g.add_argument("--short", action="store_true",
+                   help="the short variant of a scenario at the limit (the tests')")
+    g.add_argument("--steer-latency", type=float, default=None, metavar="MS",
+                   help="the steering sensor lags the IMU by MS milliseconds (a closed-loop "
+                        "run; default 0)")
+    g.add_argument("--imu-x", type=float, default=None, metavar="M",
+                   help="the IMU sits M metres ahead of the CG (a closed-loop run; default: "
+                        "0.3 on the MB plant, 0 on the bicycle)")
+
+
+def plant_spec(args: argparse.Namespace) -> PlantSpec:
+    from canest.sim.plants import PlantSpec
+
+    return PlantSpec(kind=args.plant, car=args.car)
+
+
+def mounting(args: argparse.Namespace, spec: PlantSpec) -> Mounting | None:
+    """The sensors' mounting the options ask for (None: the plant's default)."""
+    from canest.sim.sensors import default_mounting
+
+    if args.steer_latency is None and args.imu_x is None:
+        return None
+    m = default_mounting(spec.kind)
+    if args.steer_latency is not None:
+        if not 0.0 <= args.steer_latency <= 1000.0:
+            raise ValueError(f"--steer-latency: expected 0 to 1000 ms, got {args.steer_latency}")
+        m = replace(m, steer_latency=args.steer_latency / 1000.0)
+    if args.imu_x is not None:
+        m = replace(m, imu_x=args.imu_x)
+    return m
 
 
 def bus_kwargs(args: argparse.Namespace, config: Config,
@@ -129,6 +175,19 @@ def sim_params(config: Config, noise: str, bias: bool) -> Params:
     if bias:
         sensors = replace(sensors, **BIAS)
     return replace(config.params, sensors=sensors)
+
+
+def with_plant(config: Config, spec: PlantSpec) -> Config:
+    """On the MB plant, the configured vehicle is the car's (and `nominal paper` the paper's
+    ratios of its m, I_z), so that the estimator is given the car it drives."""
+    if spec.kind == "bicycle":
+        return config
+    from canest.core.params import Nominal
+    from canest.sim.run import PAPER_NOMINAL_RATIO
+
+    v = replace(spec.vehicle(), steering_ratio=config.params.vehicle.steering_ratio)
+    nominal = Nominal(m0=v.m * PAPER_NOMINAL_RATIO[0], iz0=v.iz * PAPER_NOMINAL_RATIO[1])
+    return replace(config, params=replace(config.params, vehicle=v, nominal=nominal))
 
 
 def with_nominal(config: Config, nominal: str) -> Config:

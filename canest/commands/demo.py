@@ -14,8 +14,11 @@ from canest.commands._bus import (
     add_sim_arguments,
     bus_kwargs,
     load,
+    mounting,
+    plant_spec,
     sim_params,
     with_nominal,
+    with_plant,
 )
 from canest.sim.scenarios import scenario_names
 
@@ -76,18 +79,24 @@ def run(args: argparse.Namespace) -> int:
     from canest.progress import ProgressBar
     from canest.sim.scenarios import get_scenario
 
-    config = with_nominal(load(args), args.nominal)
+    spec = plant_spec(args)
+    config = with_nominal(with_plant(load(args), spec), args.nominal)
     params = sim_params(config, args.noise, args.bias)
-    scenario = get_scenario(args.scenario, params.vehicle)
+    scenario = get_scenario(args.scenario, params.vehicle, spec, short=args.short)
+    mount = mounting(args, spec)
     kw = bus_kwargs(args, config, default_interface="virtual")
     lockstep = kw["interface"] == "virtual" and not args.realtime
     with ProgressBar(f"demo {scenario.name}", unit="ticks" if lockstep else "") as bar:
         if lockstep:
             res = run_lockstep(config, scenario, params, args.seed, channel=str(kw["channel"]),
-                               duration=args.duration, progress=bar)
+                               duration=args.duration, progress=bar, plant=spec,
+                               mounting=mount)
         else:
             res = run_realtime(config, scenario, params, args.seed, kw, args.duration,
-                               default_speed(args.speed), progress=bar)
+                               default_speed(args.speed), progress=bar, plant=spec,
+                               mounting=mount)
+    if res.emulator.car.ended:
+        print(f"plant      {spec.label()}: the run ends early: {res.emulator.car.ended}")
     db = load_dbc(config.dbc.path)
     rec = res.recording
     rec.decode(db, Codec(db))

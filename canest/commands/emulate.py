@@ -15,8 +15,11 @@ from canest.commands._bus import (
     add_sim_arguments,
     bus_kwargs,
     load,
+    mounting,
     open_bus,
+    plant_spec,
     sim_params,
+    with_plant,
 )
 from canest.sim.scenarios import scenario_names
 
@@ -114,11 +117,17 @@ def run(args: argparse.Namespace) -> int:
 
     speed = default_speed(args.speed)
     spec = fault_spec(args)
-    config = load(args)
+    plant = plant_spec(args)
+    config = with_plant(load(args), plant)
     params = sim_params(config, args.noise, args.bias)
-    scenario = get_scenario(args.scenario, params.vehicle)
+    scenario = get_scenario(args.scenario, params.vehicle, plant, short=args.short)
     codec = Codec(load_dbc(config.dbc.path))
-    emu = Emulator(codec, scenario, params, args.seed, truth=not args.no_truth)
+    if plant.kind == "mb":
+        log.info("running the MB plant through %s first (cached afterwards)", scenario.name)
+    emu = Emulator(codec, scenario, params, args.seed, truth=not args.no_truth, plant=plant,
+                   mounting=mounting(args, plant))
+    if emu.car.ended:
+        log.warning("the plant run ends early: %s", emu.car.ended)
     faults = FaultInjector(codec, spec) if spec.active else None
     if args.duration is not None:
         emu.car.n = min(emu.car.n, max(1, round(args.duration / emu.dt)))

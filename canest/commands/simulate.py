@@ -14,6 +14,7 @@ from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
+from canest.commands._bus import add_plant_arguments, mounting, plant_spec
 from canest.core.estimator import DEFAULT_ESTIMATOR, estimator_names
 from canest.errors import CanestError
 from canest.sim.scenarios import scenario_names
@@ -84,6 +85,7 @@ def register(subparsers: Any) -> None:
     p.add_argument("--plot", type=Path, metavar="FILE.png",
                    help="draw the run figure to FILE (needs matplotlib: canest[plot])")
     p.add_argument("--duration", type=_positive_float, metavar="S", help=argparse.SUPPRESS)
+    add_plant_arguments(p.add_argument_group("plant and sensors (docs/plants.md)"))
     p.set_defaults(func=run)
 
 
@@ -93,24 +95,35 @@ def run(args: argparse.Namespace) -> int:
     from canest.sim.metrics import report
     from canest.sim.run import sim_params, simulate
     from canest.sim.scenarios import get_scenario
+    from canest.sim.vehicle import VehicleSim
 
     if args.dt > 0.1:
         raise ValueError(f"--dt: expected a step of at most 0.1 s, got {args.dt:g}")
-    params = sim_params(args.dt, args.noise, args.bias, args.nominal)
-    scenario = get_scenario(args.scenario, params.vehicle)
+    spec = plant_spec(args)
+    params = sim_params(args.dt, args.noise, args.bias, args.nominal, plant=spec)
+    scenario = get_scenario(args.scenario, params.vehicle, spec, short=args.short)
     if args.duration is not None:
         scenario = replace(scenario, duration=args.duration)
     estimator = make_estimator(args.estimator, params)
-    log.info("scenario %s, %g s; estimator %s; dt %g s; nominal m0 %g kg; sensors %s",
-             scenario.name, scenario.duration, args.estimator, params.dt, params.nominal.m0,
-             params.sensors)
+    log.info("scenario %s, %g s; plant %s; estimator %s; dt %g s; nominal m0 %g kg; "
+             "sensors %s", scenario.name, scenario.duration, spec.label(), args.estimator,
+             params.dt, params.nominal.m0, params.sensors)
 
+    with ProgressBar(f"{scenario.name} plant", unit="samples") as bar:
+        car = VehicleSim(scenario, params, params.dt, args.seed, plant=spec,
+                         mounting=mounting(args, spec), progress=bar)
     with ProgressBar(f"{scenario.name} {args.estimator}", unit="steps") as bar:
-        trace = simulate(scenario, estimator, params, seed=args.seed, progress=bar)
+        trace = simulate(scenario, estimator, params, progress=bar, car=car)
     rep = report(trace, args.estimator, args.noise, args.nominal, params,
                  bias=args.bias, seed=args.seed)
+    if spec.kind != "bicycle":
+        rep["plant"] = trace.plant
+    if trace.ended:
+        rep["ended"] = trace.ended
 
     print(format_table(rep, scenario.description, params.nominal.m0 / params.vehicle.m))
+    if trace.ended:
+        print(f"ended      the plant run ends early: {trace.ended}")
 
     if args.report is not None:
         _write_json(args.report, rep)

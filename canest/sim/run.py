@@ -2,21 +2,24 @@
 
 The simulator feeds the estimator exactly as the service does: one sample of each input per
 fixed step dt (the sensors are sampled at the estimator's rate); the plant integrates with RK4
-between samples (`canest.sim.vehicle`).
+between samples (`canest.sim.vehicle`). `plant` picks the bicycle or the MB plant
+(`canest.sim.plants.PlantSpec`), `mounting` the sensors of a closed-loop run.
 """
 
 from __future__ import annotations
 
+import math
 import time
-from collections.abc import Callable
-from dataclasses import dataclass, replace
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
 from canest.core.estimator import Estimator
-from canest.core.params import Params
+from canest.core.params import Nominal, Params, Vehicle
+from canest.sim.plants import PlantSpec
 from canest.sim.scenarios import Scenario
-from canest.sim.sensors import BIAS, NOISE_LEVELS
+from canest.sim.sensors import BIAS, NOISE_LEVELS, Mounting
 from canest.sim.vehicle import VehicleSim
 
 Progress = Callable[[int, int], None]  # (steps done, steps total)
@@ -44,36 +47,73 @@ class SimTrace:
     cr_est: np.ndarray
     status: np.ndarray  # int, Status bits
     step_us: float  # µs, mean wall time of one estimator step
+    # The truth beyond v_y, r, C (NaN where a plant does not compute it) and the rest
+    vx_meas: np.ndarray = field(default_factory=lambda: np.zeros(0))  # m/s, as reported
+    ay_true: np.ndarray = field(default_factory=lambda: np.zeros(0))  # m/s², at the CG
+    roll: np.ndarray = field(default_factory=lambda: np.zeros(0))  # rad, + right side down
+    mu: np.ndarray = field(default_factory=lambda: np.zeros(0))  # -, the road's friction
+    util_f: np.ndarray = field(default_factory=lambda: np.zeros(0))  # -, |F_yf|/(μ_peak·F_zf)
+    util_r: np.ndarray = field(default_factory=lambda: np.zeros(0))  # -, rear
+    limit: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))  # flags
+    extra: dict[str, np.ndarray] = field(default_factory=dict)  # `record`ed attributes
+    plant: str = "bicycle"  # the plant's label
+    ended: str | None = None  # why the run ended before the scenario's end (None: it did not)
 
     @property
     def steps(self) -> int:
         return len(self.t)
 
 
-def sim_params(dt: float, noise: str, bias: bool, nominal: str) -> Params:
+PAPER_NOMINAL_RATIO = (Nominal().m0 / Vehicle().m, Nominal().iz0 / Vehicle().iz)
+"""The paper's nominal m0/m and Iz0/Iz (1155/1270, 1550/1537): `nominal paper` on another car."""
+
+
+def sim_params(dt: float, noise: str, bias: bool, nominal: str,
+               plant: PlantSpec | None = None) -> Params:
     """The parameters of a simulator run: `noise` (a `NOISE_LEVELS` name), `bias` (`BIAS`),
-    `nominal` "paper" (m0, Iz0 as printed) or "exact" (the plant's m, Iz)."""
+    `nominal` "paper" (m0, Iz0 as printed) or "exact" (the plant's m, Iz).
+
+    On the MB plant the vehicle is the car's (`PlantSpec.vehicle`: m, I_z, l_f, l_r of its
+    parameter set), and `nominal paper` scales its m and I_z by the paper's ratios.
+    """
     sensors = NOISE_LEVELS[noise]
     if bias:
         sensors = replace(sensors, **BIAS)
     params = Params(dt=dt, sensors=sensors)
+    if plant is not None and plant.kind != "bicycle":
+        v = plant.vehicle()
+        params = replace(params, vehicle=v, nominal=Nominal(
+            m0=v.m * PAPER_NOMINAL_RATIO[0], iz0=v.iz * PAPER_NOMINAL_RATIO[1]))
     return params.with_exact_nominal() if nominal == "exact" else params
 
 
 def simulate(scenario: Scenario, estimator: Estimator, params: Params, seed: int = 0,
-             progress: Progress | None = None, steering_ratio: float | None = None) -> SimTrace:
+             progress: Progress | None = None, steering_ratio: float | None = None,
+             plant: PlantSpec | None = None, mounting: Mounting | None = None,
+             record: Sequence[str] = (), plant_progress: Progress | None = None,
+             car: VehicleSim | None = None) -> SimTrace:
     """Run `scenario` for its duration at the estimator's dt (params.dt).
 
     `steering_ratio` is the ratio the estimator's input mapping assumes (default: the
-    scenario's own, i.e. a correctly configured car).
+    scenario's own, i.e. a correctly configured car). `plant`, `mounting`: see
+    `canest.sim.vehicle.VehicleSim` (`plant_progress` reports its closed-loop plant run).
+    `record` names estimator attributes to record per step into `SimTrace.extra` (NaN where
+    the estimator has none), e.g. ("var_cf", "var_cr", "std_vy"). `car`: the `VehicleSim`
+    to sample, built already (then `seed`, `plant`, `mounting` are its own).
     """
     dt = params.dt
-    car = VehicleSim(scenario, params, dt, seed)
+    if car is None:
+        car = VehicleSim(scenario, params, dt, seed, plant=plant, mounting=mounting,
+                         progress=plant_progress)
     n = car.n
     est_ratio = scenario.steering_ratio if steering_ratio is None else steering_ratio
     names = ("t", "vx", "delta", "steer_meas", "r_meas", "ay_meas", "vy_true", "r_true",
              "cf_true", "cr_true", "vy_est", "r_est", "cf_est", "cr_est")
     cols = {name: np.zeros(n) for name in names}
+    truth_names = ("vx_meas", "ay_true", "roll", "mu", "util_f", "util_r")
+    truth = {name: np.zeros(n) for name in truth_names}
+    limit = np.zeros(n, dtype=np.int64)
+    extra = {name: np.full(n, math.nan) for name in record}
     status = np.zeros(n, dtype=np.int64)
     spent = 0.0
     every = max(1, n // 200)
@@ -91,8 +131,17 @@ def simulate(scenario: Scenario, estimator: Estimator, params: Params, seed: int
             ("cr_est", estimator.cr),
         ):
             cols[name][k] = value
+        for name, value in (
+            ("vx_meas", s.vx_meas), ("ay_true", s.ay_true), ("roll", s.roll), ("mu", s.mu),
+            ("util_f", s.util_f), ("util_r", s.util_r),
+        ):
+            truth[name][k] = value
+        limit[k] = s.limit
+        for name, arr in extra.items():
+            arr[k] = getattr(estimator, name, math.nan)
         status[k] = word
         if progress is not None and (k % every == 0 or k == n - 1):
             progress(k + 1, n)
     return SimTrace(scenario=scenario, dt=dt, status=status, step_us=spent / max(n, 1) * 1e6,
-                    **cols)
+                    limit=limit, extra=extra, plant=car.spec.label(), ended=car.ended,
+                    **cols, **truth)

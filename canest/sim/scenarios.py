@@ -1,8 +1,12 @@
-"""Driving scenarios: speed, steering and road (true C_f, C_r) over time, with named segments.
+"""Driving scenarios: speed, steering and road (true C_f, C_r, μ) over time, named segments.
 
 `steer(t)` is the steering angle the car's sensor reports [rad]; `steering_ratio` maps it to the
 front-wheel angle the plant sees (δ_fw = steer / ratio): 16 for a steering-wheel angle, 1 when
 the scenario gives the front-wheel angle directly (`test1-fw`, the paper's printed reading).
+
+The paper's seven scenarios are open loop (`vx`, `steer` given over time; `maneuver` None). The
+scenarios at the limit (`canest.sim.limits`) are closed loop: their `maneuver` is what the
+driver (`canest.sim.driver`) is asked to do, and `vx`, `steer` are only its references.
 """
 
 from __future__ import annotations
@@ -10,14 +14,17 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 from canest.core.params import DEG, Vehicle
+from canest.sim.roads import DRY, DRY_TEST2, ROADS, SNOW, WET, Road
 
-# Road conditions, N/deg per tire (paper §4.1, ERRATA 5)
-SNOW = (558.5, 698.0)
-WET = (977.4, 1222.0)
-DRY = (1400.0, 1745.0)
-DRY_TEST2 = (1400.0, 1746.0)  # §4.2 prints 1746 for Test#2
+if TYPE_CHECKING:
+    from canest.sim.driver import Maneuver
+    from canest.sim.plants import PlantSpec
+
+__all__ = ["DRY", "DRY_TEST2", "ROADS", "SNOW", "WET", "Road", "Scenario", "Segment",
+           "get_scenario", "scenario_names"]
 
 
 @dataclass(frozen=True)
@@ -25,8 +32,13 @@ class Segment:
     name: str
     t0: float  # s
     t1: float  # s
-    cf: float  # N/deg per tire, true
+    cf: float  # N/deg per tire, true (the bicycle plant's)
     cr: float  # N/deg per tire, true
+    mu: float = 1.0  # -, the road's friction (the MB plant's tire friction scale)
+
+    @property
+    def road(self) -> Road:
+        return Road(self.name, self.cf, self.cr, self.mu)
 
 
 @dataclass(frozen=True)
@@ -38,6 +50,7 @@ class Scenario:
     steer: Callable[[float], float]  # rad, as the sensor reports it (see steering_ratio)
     steering_ratio: float  # -, steer / front-wheel angle
     segments: tuple[Segment, ...]
+    maneuver: Maneuver | None = None  # closed loop: what the driver does (None: open loop)
 
     def road(self, t: float) -> tuple[float, float]:
         """True (C_f, C_r) in N/deg per tire at time t."""
@@ -46,6 +59,13 @@ class Scenario:
                 return seg.cf, seg.cr
         last = self.segments[-1]
         return last.cf, last.cr
+
+    def segment_at(self, t: float) -> Segment:
+        """The road segment at time t (the last one after the end)."""
+        for seg in self.segments:
+            if t < seg.t1:
+                return seg
+        return self.segments[-1]
 
 
 def _understeer_gradient(v: Vehicle, cf_deg: float, cr_deg: float) -> float:
@@ -57,9 +77,9 @@ def _understeer_gradient(v: Vehicle, cf_deg: float, cr_deg: float) -> float:
 def _three_roads(duration: float = 60.0) -> tuple[Segment, ...]:
     third = duration / 3.0
     return (
-        Segment("snow", 0.0, third, *SNOW),
-        Segment("wet", third, 2 * third, *WET),
-        Segment("dry", 2 * third, duration, *DRY),
+        Segment("snow", 0.0, third, *SNOW, mu=ROADS["snow"].mu),
+        Segment("wet", third, 2 * third, *WET, mu=ROADS["wet"].mu),
+        Segment("dry", 2 * third, duration, *DRY, mu=ROADS["dry"].mu),
     )
 
 
@@ -104,9 +124,11 @@ def _straight() -> Scenario:
     def steer(t: float) -> float:
         return 16.5 * DEG * math.sin(0.5 * math.pi * t) if t < 20.0 else 0.0
 
+    wet = ROADS["wet"].mu
     return Scenario("straight", "20 s sine steering (wet), then 60 s straight", 80.0,
                     lambda t: 15.0, steer, 16.0,
-                    (Segment("turn", 0.0, 20.0, *WET), Segment("straight", 20.0, 80.0, *WET)))
+                    (Segment("turn", 0.0, 20.0, *WET, mu=wet),
+                     Segment("straight", 20.0, 80.0, *WET, mu=wet)))
 
 
 def _lane_change() -> Scenario:
@@ -144,7 +166,8 @@ def _step_steer() -> Scenario:
         return sign * amp * (1.0 - (tau - 6.0) / ramp)
 
     return Scenario("step-steer", "ISO 7401-like ±40° step steers at 72 km/h, wet", 40.0,
-                    lambda t: 20.0, steer, 16.0, (Segment("wet", 0.0, 40.0, *WET),))
+                    lambda t: 20.0, steer, 16.0,
+                    (Segment("wet", 0.0, 40.0, *WET, mu=ROADS["wet"].mu),))
 
 
 def _crawl() -> Scenario:
@@ -157,12 +180,31 @@ def _crawl() -> Scenario:
                     (Segment("dry", 0.0, 40.0, *DRY),))
 
 
+PAPER_SCENARIOS = ("test1", "test1-fw", "test2", "straight", "lane-change", "step-steer", "crawl")
+
+
 def scenario_names() -> list[str]:
-    return ["test1", "test1-fw", "test2", "straight", "lane-change", "step-steer", "crawl"]
+    """Every scenario: the paper's seven, then the ones at the limit (`canest.sim.limits`)."""
+    from canest.sim.limits import LIMIT_SCENARIOS
+
+    return [*PAPER_SCENARIOS, *LIMIT_SCENARIOS]
 
 
-def get_scenario(name: str, vehicle: Vehicle | None = None) -> Scenario:
-    """The scenario called `name`; ValueError naming the choices otherwise."""
+def get_scenario(name: str, vehicle: Vehicle | None = None, plant: PlantSpec | None = None,
+                 short: bool = False) -> Scenario:
+    """The scenario called `name`; ValueError naming the choices otherwise.
+
+    A scenario at the limit is built for the plant it runs on (`plant`, default the bicycle
+    of `vehicle`): its steering amplitudes and speeds follow that plant's own linear model
+    and friction. `short` picks its short variant (the tests'); the paper's seven have none.
+    """
+    from canest.sim.limits import LIMIT_SCENARIOS, limit_scenario
+
+    if name in LIMIT_SCENARIOS:
+        return limit_scenario(name, vehicle or Vehicle(), plant, short)
+    if short:
+        raise ValueError(f"scenario {name!r} has no short variant: only "
+                         f"{', '.join(LIMIT_SCENARIOS)} have one")
     v = vehicle or Vehicle()
     builders: dict[str, Callable[[], Scenario]] = {
         "test1": lambda: _test1(False),
