@@ -90,6 +90,7 @@ def register(subparsers: Any) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from canest.baselines import format_errors, trace_errors
     from canest.core.estimator import make_estimator
     from canest.progress import ProgressBar
     from canest.sim.metrics import report
@@ -122,6 +123,7 @@ def run(args: argparse.Namespace) -> int:
         rep["ended"] = trace.ended
 
     print(format_table(rep, scenario.description, params.nominal.m0 / params.vehicle.m))
+    print(format_errors(trace_errors(trace, params)))
     if trace.ended:
         print(f"ended      the plant run ends early: {trace.ended}")
 
