@@ -1,5 +1,5 @@
 #!/usr/bin/env python3
-"""Run every registered estimator over the scenarios and noise levels; write docs/results.md.
+"""Run every registered estimator over the paper's scenarios and noise levels; write the results.
 
     python tools/results.py [--quick] [--out docs/results.md] [--json out/results.json] [-j 2]
 
@@ -26,11 +26,20 @@ from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
+from canest.baselines import trace_errors
 from canest.core.estimator import estimator_names, make_estimator
 from canest.progress import ProgressBar
 from canest.sim.metrics import report, summary
 from canest.sim.run import sim_params, simulate
-from canest.sim.scenarios import get_scenario, scenario_names
+from canest.sim.scenarios import PAPER_SCENARIOS, get_scenario
+
+LIMIT_START = "<!-- limit-results:start"  # the section tools/limit_results.py writes
+LIMIT_END = "<!-- limit-results:end -->"
+
+
+def scenario_names() -> list[str]:
+    """The paper's seven (the scenarios at the limit are tools/limit_results.py's)."""
+    return list(PAPER_SCENARIOS)
 
 ROOT = Path(__file__).resolve().parent.parent
 ESTIMATORS = ("paper", "paper-literal", "ekf")
@@ -83,6 +92,9 @@ def run_job(job: Job) -> dict[str, Any]:
         trace = simulate(scenario, make_estimator(job.estimator, params), params, seed=SEED)
         rep = report(trace, job.estimator, job.noise, job.nominal, params, bias=job.bias,
                      seed=SEED)
+        base = trace_errors(trace, params)
+        rep["baselines"] = {name: base[name]["all"] for name in ("zero", "open_loop",
+                                                                 "linear_kf")}
     except Exception as err:  # reported in the table and on stderr, never swallowed
         return {"job": asdict(job), "error": f"{type(err).__name__}: {err}",
                 "wall_s": time.perf_counter() - start}
@@ -137,13 +149,15 @@ def _row(rep: dict[str, Any]) -> str:
     head = (f"| {job['estimator']} | {job['noise']} | {job['nominal']} | "
             f"{'yes' if job['bias'] else ''} | {job['dt'] * 1e3:g} |")
     if "error" in rep:
-        return head + f" error: {rep['error']} |" + " |" * 8
+        return head + f" error: {rep['error']} |" + " |" * 9
     s = summary(rep)
     cells = [
         _f(s["cf_err_pct"], "+.1f"), _f(s["cr_err_pct"], "+.1f"),
         _f(s["cf_err_ident_pct"], "+.1f"), _f(s["cr_err_ident_pct"], "+.1f"),
         _f(s["t10_max"], ".1f", "never"),
         _f(None if s["vy_rms"] is None else s["vy_rms"] * 1e3, ".2f", "diverged"),
+        " / ".join(_f(None if b is None else b * 1e3, ".2f")
+                   for b in rep.get("baselines", {}).values()) or "–",
         _f(None if s["r_rms"] is None else s["r_rms"] * 1e3, ".3f", "diverged"),
         _f(s["step_us"], ".1f"),
     ]
@@ -152,8 +166,9 @@ def _row(rep: dict[str, Any]) -> str:
 
 TABLE_HEAD = (
     "| estimator | noise | nominal | bias | dt ms | Cf err % | Cr err % | Cf vs m0/m % "
-    "| Cr vs m0/m % | max t10 s | v_y RMS mm/s | r RMS mrad/s | µs/step |\n"
-    "|---|---|---|---|--:|--:|--:|--:|--:|--:|--:|--:|--:|"
+    "| Cr vs m0/m % | max t10 s | v_y RMS mm/s | baselines: v_y=0 / open-loop / linear KF "
+    "mm/s | r RMS mrad/s | µs/step |\n"
+    "|---|---|---|---|--:|--:|--:|--:|--:|--:|--:|--:|--:|--:|"
 )
 
 LEGEND = """\
@@ -168,6 +183,10 @@ How to read the tables
 - **max t10 s**: the slowest segment's time from its start to enter and stay within ±10 % of
   the truth (Cf or Cr); "never" if some segment does not settle there.
 - **v_y RMS, r RMS**: RMS estimation error after the first second.
+- **baselines**: the v_y RMS error, over the same rows, of answers nobody would call an
+  estimator (`canest.baselines`): v_y = 0; the open-loop linear bicycle model and a linear
+  Kalman filter on [v_y, r] (fusing the measured r and a_y), both with the plant's own
+  stiffness and the estimator's nominal m0, Iz0, from the inputs the estimator gets.
 - **µs/step**: mean wall time of one estimator step (Python), measured inside the simulator loop
   while {jobs} runs shared the machine.
 - Noise `paper`: a_y 5e-4 m/s², r 5e-5 rad/s; `realistic`: a_y 0.05 m/s², r 0.005 rad/s,
@@ -291,7 +310,12 @@ def main(argv: list[str] | None = None) -> int:
             "commit": _git_rev(), "machine": machine(), "estimators": estimators,
             "missing": missing, "runs": len(jobs), "jobs": args.jobs, "wall_s": wall}
     args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text(markdown(reports, meta), encoding="utf-8")
+    text = markdown(reports, meta)
+    old = args.out.read_text(encoding="utf-8") if args.out.exists() else ""
+    if LIMIT_START in old and LIMIT_END in old:  # keep tools/limit_results.py's section
+        section = LIMIT_START + old.split(LIMIT_START, 1)[1].split(LIMIT_END, 1)[0] + LIMIT_END
+        text = text.rstrip("\n") + "\n\n" + section + "\n"
+    args.out.write_text(text, encoding="utf-8")
     print(f"results: {len(jobs)} runs in {wall:.0f} s -> {args.out}", file=sys.stderr)
     if args.json is not None:
         args.json.parent.mkdir(parents=True, exist_ok=True)

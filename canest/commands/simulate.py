@@ -38,6 +38,12 @@ examples:
   canest simulate test1 --estimator paper --noise paper --nominal exact
                                                   the paper's scheme under the paper's conditions
   canest simulate test2 --bias --report out/test2.json --plot out/test2.png
+  canest simulate sine-dwell --plant mb --dt 0.01   a scenario at the limit on the multibody
+                                                  plant (the extra canest[sim]; docs/plants.md)
+
+The last lines give the v_y RMS error beside three baselines (v_y = 0, the open-loop linear
+model and a linear KF with the plant's own stiffness; canest.baselines), overall and where
+|a_y| < 4 m/s², and, if the plant run ended early (a spin, a wheel lifting), why.
 
 error % = (estimate − truth)/truth·100 (negative: below the truth), estimate averaged over the
 last half of each road segment; t10 = time from the segment start until the estimate enters and

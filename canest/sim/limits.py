@@ -14,12 +14,12 @@ plant its μ. Every one has a short variant for the tests (`short=True`).
   lane, back over 24.5 m; a path-following driver (5 runs 200 m apart; short 1) (dry).
 - `sine-dwell`    UN R140 / FMVSS 126 sine with dwell at 80 km/h, coasting: 0.7 Hz, a 500 ms
   dwell at the second peak, amplitudes 1.5, 3, 4.5, 6.5 × A (A: the angle of 0.3 g in the
-  linear model), left-first then right-first, 7 s apart (short: 6.5 A left-first) (dry).
-- `track`         a lap of straights and six corners at sustained 0.6–0.9 g, 23–40 m/s, with
-  braking at 5 m/s² and the acceleration a small car's power allows (short: the first 20 s,
-  straight and a 0.9 g corner) (dry).
-- `grip-change`   a steady 80 m corner at 0.85 μ_peak g on a dry road that turns wet mid-corner:
-  the driver slows to 0.85 of the wet limit 0.5 s later (30 s, change at 15 s; short 10 s, 6 s).
+  linear model), each left-first then right-first, 7 s apart (short: 3 A left-first) (dry).
+- `track`         a lap of straights and six corners at sustained 0.6–0.9 g (the corner's speed
+  held through its clothoid entry and exit), 23–40 m/s, braking at 4 m/s² and the acceleration
+  a small car's power allows (short: the first 20 s, straight and a 0.9 g corner) (dry).
+- `grip-change`   a steady 80 m corner at 0.8 μ_peak g on a dry road that turns wet mid-corner:
+  the driver slows to 0.8 of the wet limit 0.5 s later (30 s, change at 15 s; short 10 s, 6 s).
 - `snow-limit`    a slalom on snow at 54 km/h, 0.2 Hz, its lateral acceleration demand rising
   from 0.5 to 1.3 × μ_peak g (60 s; short 12 s, from 0.8).
 """

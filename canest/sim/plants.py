@@ -34,8 +34,7 @@ PlantKind = Literal["bicycle", "mb"]
 PLANT_KINDS: tuple[PlantKind, ...] = ("bicycle", "mb")
 BICYCLE_DT = 0.001  # s, the bicycle plant's RK4 step (as `canest.sim.vehicle.PLANT_DT`)
 BICYCLE_VX_MIN = 1.0  # m/s, below this the closed-loop bicycle run ends (the model divides)
-BICYCLE_STEER_RATE_MAX = 1.2  # rad/s, the same steering robot as the MB plant's
-BICYCLE_DELTA_MAX = 0.6  # rad, its angle limit
+BICYCLE_DELTA_MAX = 0.6  # rad, the steering robot's angle limit on the bicycle plant
 
 
 class ClosedLoopPlant(Protocol):
@@ -69,7 +68,7 @@ class PlantSpec:
     kind: PlantKind = "bicycle"
     car: int = 1
     dt: float | None = None  # s
-    steer_rate_max: float = 1.2  # rad/s, the MB steering robot's front-wheel rate limit
+    steer_rate_max: float = 1.2  # rad/s, the steering robot's front-wheel rate limit
 
     def __post_init__(self) -> None:
         if self.kind not in PLANT_KINDS:
@@ -114,7 +113,7 @@ class PlantSpec:
             from canest.sim.mb import MbCar, MbPlant
 
             return MbPlant(MbCar(self.car, self.steer_rate_max))
-        return BicyclePlant(vehicle or Vehicle())
+        return BicyclePlant(vehicle or Vehicle(), self.steer_rate_max)
 
 
 class BicyclePlant:
@@ -123,8 +122,9 @@ class BicyclePlant:
 
     kind = "bicycle"
 
-    def __init__(self, vehicle: Vehicle) -> None:
+    def __init__(self, vehicle: Vehicle, steer_rate_max: float = 1.2) -> None:
         self.vehicle = vehicle
+        self.steer_rate_max = steer_rate_max  # rad/s, as the MB plant's steering robot
         self.plant = Plant(vehicle)
         self.state = PlantState()
         self._h = 0.0
@@ -154,9 +154,10 @@ class BicyclePlant:
         flags = 0
         target = max(-BICYCLE_DELTA_MAX, min(BICYCLE_DELTA_MAX, delta_cmd))
         step = target - st.delta
-        if abs(step) > BICYCLE_STEER_RATE_MAX * h or target != delta_cmd:
+        most = self.steer_rate_max * h
+        if abs(step) > most or target != delta_cmd:
             flags |= STEER_LIMIT
-            step = max(-BICYCLE_STEER_RATE_MAX * h, min(BICYCLE_STEER_RATE_MAX * h, step))
+            step = max(-most, min(most, step))
         self._delta_next = st.delta + step
         self._h, self._a, self._road = h, a_cmd, road
         cf, cr = road.cf / DEG, road.cr / DEG

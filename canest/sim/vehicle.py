@@ -89,6 +89,7 @@ class VehicleSim:
         self.sensors = SensorModel(mounted_sensors(params.sensors, self.mounting), self.n, dt,
                                    seed)
         self.truth = run_truth(scenario, self.spec, dt, params.vehicle, progress)
+        self._delta = self.truth.columns["delta"]
         self.n = self.truth.n
         self.ended = self.truth.ended
 
@@ -151,8 +152,7 @@ class VehicleSim:
 
     def _delta_at(self, pos: float) -> float:
         """The true front-wheel angle at fractional sample index pos (held before the start)."""
-        delta = self.truth.columns["delta"] if self.truth is not None else None
-        assert delta is not None
+        delta = self._delta
         if pos <= 0.0:
             return float(delta[0])
         i = int(pos)
