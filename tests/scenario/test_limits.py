@@ -8,6 +8,7 @@ own tires' limit (≈ μ_peak·g), on a dry road and on snow; a spin must end a 
 from __future__ import annotations
 
 import math
+import os
 from dataclasses import replace
 from functools import cache
 
@@ -25,7 +26,10 @@ from canest.sim.run import sim_params, simulate
 from canest.sim.scenarios import Scenario, get_scenario
 from canest.sim.truth import TruthRun, run_truth
 
-pytest.importorskip("vehiclemodels")  # the extra canest[sim]: tools/run-tests installs it
+if os.environ.get("CI"):  # CI installs the extra canest[sim]: missing, the tests fail
+    import vehiclemodels  # noqa: F401
+else:
+    pytest.importorskip("vehiclemodels")
 
 DT = 0.01
 PLANTS = ("bicycle", "mb")

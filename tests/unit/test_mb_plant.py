@@ -8,6 +8,7 @@ roll-induced gravity with the physical sign, and a missing extra a one-line erro
 from __future__ import annotations
 
 import math
+import os
 import sys
 from dataclasses import replace
 
@@ -25,8 +26,11 @@ from canest.sim.scenarios import get_scenario
 from canest.sim.sensors import IDEAL_MOUNTING, Mounting, sensor_site
 from canest.sim.truth import cache_dir, cache_key, run_truth
 
-vehiclemodels = pytest.importorskip("vehiclemodels")  # the extra canest[sim]: run-tests has it
-from vehiclemodels.utils.tire_model import formula_lateral  # noqa: E402
+if os.environ.get("CI"):  # CI installs the extra canest[sim]: missing, the tests fail
+    import vehiclemodels  # noqa: F401
+else:
+    pytest.importorskip("vehiclemodels")
+from vehiclemodels.utils.tire_model import formula_lateral
 
 
 @pytest.mark.parametrize("car", [1, 2, 3])
