@@ -165,6 +165,15 @@ def _road_params(car: int, steer_rate_max: float, mu: float) -> Any:
     p.steering.v_min = -steer_rate_max
     p.tire.p_dy1 = p.tire.p_dy1 * mu
     p.tire.p_dx1 = p.tire.p_dx1 * mu
+    # The package applies sign(γ) to the lateral shifts, S_Hy = sign(γ)·(p_hy1 + p_hy3·|γ|) and
+    # likewise S_Vy: a force step at zero camber that PAC2002 does not have (there p_hy1,
+    # p_vy1 are offsets at any camber, p_hy3, p_vy3 linear in γ). As the body rolls, the left
+    # and right tires' camber take opposite signs and the step flips between them: the small-
+    # slip secant stiffness of an axle came out about twice the tire's; without the step it
+    # matches (1117/932 N/deg against the tire's 1119/932, car 2). Those four are zeroed: the
+    # package's tire then has no lateral shift at all (its K_y = p_ky1·F_z and D_y = μ_y·F_z
+    # are linear in the load).
+    p.tire.p_hy1 = p.tire.p_hy3 = p.tire.p_vy1 = p.tire.p_vy3 = 0.0
     return p
 
 
