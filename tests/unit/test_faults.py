@@ -198,7 +198,12 @@ def _assert_sane_and_recovered(run: Run, clean: Run, codec, after: float = WINDO
             v = values[layout.name]
             assert math.isfinite(v)
     late = run.t >= after
-    assert (run.status[late] & st.VY_VALID).all(), "v_y not valid again after the fault"
+    # valid again wherever the clean run is, a second later (the ekf's observer restarts from
+    # its start-up covariance after a hold, and v_y's σ is honest: mid-manoeuvre it takes
+    # ~0.5 s to come under the validity threshold)
+    clean_valid = (run.t >= after + 1.0) & ((clean.status & st.VY_VALID) > 0)
+    assert clean_valid.sum() > 0.5 * (run.t >= after + 1.0).sum()
+    assert (run.status[clean_valid] & st.VY_VALID).all(), "v_y not valid again after the fault"
     assert (run.health[late] == 0).all()
     # v_y, r back on the clean run's; C_f, C_r about as close to the truth as the clean run's
     # (learning was frozen a while; the estimator's tuning may still change)

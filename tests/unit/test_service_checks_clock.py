@@ -159,7 +159,13 @@ def test_a_permanent_jump_back_is_rejected_first_then_accepted_and_the_steps_go_
     assert c.steps - steps == pytest.approx((6.0 - at) / 0.01, abs=2)
     assert c.overruns == 0 and c.estimator_resets == 0
     assert c.spikes == [0, 0, 0, 0]  # no spike check across the jump
-    assert est.cf == pytest.approx(cf, rel=0.1) and est.cr == pytest.approx(cr, rel=0.1)
+    # no reset: the stiffness goes on from where it was, as on the same drive without a jump
+    # (3 s in, it is still learning)
+    assert est.resets == 0
+    twin, twin_car = _fresh(config)
+    _drive(twin, twin_car, 0.0, 6.0)
+    tw = twin.estimator
+    assert est.cf == pytest.approx(tw.cf, rel=0.1) and est.cr == pytest.approx(tw.cr, rel=0.1)
     after = [(t, w, h) for t, w, h in trace if t > at + 0.05]
     assert all(h == 0 for _, _, h in after)
     assert all(w & st.VY_VALID for _, w, _ in after)

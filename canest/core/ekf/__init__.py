@@ -177,6 +177,8 @@ class EkfEstimator(Estimator):
             lrn.start(0.0, yaw_rate - th[3])
             self.kinematics.restart()
             self._restart_block()
+            # the hold is over; v_y and r are valid again only once the observer says so
+            self.status &= st.CF_VALID | st.CR_VALID | st.FROZEN
         self.kinematics.step(yaw_rate - th[3], ay, v)
         word = self._learn(yaw_rate, ay, delta, v)
         self.o_r += yaw_rate
