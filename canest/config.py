@@ -28,7 +28,7 @@ Sections (all optional; a missing key takes its default):
                vehicle.steering_ratio); see `canest.frames.mapping` and docs/vehicles.md. A
                missing input maps canest's own DBC (IMU_YAW_RATE.YAW_RATE, ...); an input on
                that default message takes every field it does not give from the default.
-    outputs    state, stiffness, status: message names (default CANEST_STATE, ...), each a
+    outputs    state, stiffness, grip, status: message names (default CANEST_STATE, ...), each a
                message of dbc.path sent by CANEST of its kind (checked by the service, which
                loads the DBC: `canest.service.check_outputs`)
     timeouts   yaw_rate, ay, vx, steer: s without an accepted sample before the input is stale
@@ -106,6 +106,7 @@ class EstimatorConfig:
 class OutputsConfig:
     state: str = "CANEST_STATE"
     stiffness: str = "CANEST_STIFFNESS"
+    grip: str = "CANEST_GRIP"
     status: str = "CANEST_STATUS"
 
 

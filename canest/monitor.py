@@ -29,15 +29,16 @@ from canest.frames import default_dbc_path
 from canest.frames.codec import MessageCodec, load_dbc
 from canest.frames.e2e import ACCEPT_MAX
 
-MESSAGES: tuple[str, ...] = ("CANEST_STATE", "CANEST_STIFFNESS", "CANEST_STATUS",
-                             "SIM_TRUTH_STATE", "SIM_TRUTH_STIFFNESS")
+MESSAGES: tuple[str, ...] = ("CANEST_STATE", "CANEST_STIFFNESS", "CANEST_GRIP",
+                             "CANEST_STATUS", "SIM_TRUTH_STATE", "SIM_TRUTH_STIFFNESS")
 """The messages watched, those of them the DBC has, in display order."""
 
 RATE_WINDOW_S = 1.0  # s of frames the rate is measured over
 STALE_CYCLES = 5  # a message is STALE after this many cycle times without a frame
 DEG = 180.0 / math.pi  # deg per rad (display)
 _INPUT_NAMES = ("yaw", "ay", "vx", "steer")
-_VALID = (("v_y", "VY_VALID"), ("r", "R_VALID"), ("Cf", "CF_VALID"), ("Cr", "CR_VALID"))
+_VALID = (("v_y", "VY_VALID"), ("r", "R_VALID"), ("Cf", "CF_VALID"), ("Cr", "CR_VALID"),
+          ("mu", "MU_VALID"))
 
 CLEAR = "\x1b[H\x1b[2J"  # cursor home, clear screen
 
@@ -218,6 +219,9 @@ class Monitor:
         if kf is not None and kf.values is not None:
             out.append(f"stiffness {kf.rate(now):.0f}Hz cf={kf.get('CF'):.1f} "
                        f"cr={kf.get('CR'):.1f}")
+        kg = self.by_name.get("CANEST_GRIP")
+        if kg is not None and kg.values is not None:
+            out.append(f"grip mu={kg.get('MU'):.2f}±{kg.get('MU_STD'):.2f}")
         ss = self.by_name.get("CANEST_STATUS")
         if ss is not None and ss.values is not None:
             names = ss.codec.signal_names

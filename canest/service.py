@@ -180,25 +180,28 @@ class _Output:
 OUTPUT_SENDER = "CANEST"
 """The DBC node of canest: an output message must be sent by it."""
 OUTPUT_SIGNALS: dict[str, tuple[str, ...]] = {
-    "state": ("VY", "YAW_RATE"),
+    "state": ("VY", "YAW_RATE", "VY_STD", "YAW_RATE_STD"),
     "stiffness": ("CF", "CR", "CF_STD", "CR_STD"),
+    "grip": ("MU", "MU_STD"),
 }
-"""The data signals of the state and stiffness messages, exactly (any order; the E2E CRC and
-COUNTER besides). The status message's signals are the `Status` and `InputHealth` bits and
+"""The data signals of the state, stiffness and grip messages, exactly (any order; the E2E
+CRC and COUNTER besides). A σ is sent saturated at its signal's maximum, which also stands
+for "unknown" (an estimator that gives none). The status message's signals are the `Status` and `InputHealth` bits and
 ESTIMATOR, FRAMES_REJECTED, NIS_AY, REJECT_REASON (`Service._status_filler`), VY_VALID and
 ESTIMATOR among them."""
 _STATUS_OTHER = ("ESTIMATOR", "FRAMES_REJECTED", "NIS_AY", "REJECT_REASON")
+OUTPUT_KINDS = ("state", "stiffness", "grip", "status")
 
 
 def check_outputs(config: Config, own_db: Any, input_ids: dict[int, str]) -> None:
-    """ConfigError unless each of `outputs` (state, stiffness, status) names a message of
-    canest's DBC that canest sends (sender CANEST) of its kind (`OUTPUT_SIGNALS`), standard,
-    at most 8 bytes, with a cycle time, the three distinct, and none on an input's ID
+    """ConfigError unless each of `outputs` (state, stiffness, grip, status) names a message
+    of canest's DBC that canest sends (sender CANEST) of its kind (`OUTPUT_SIGNALS`), standard,
+    at most 8 bytes, with a cycle time, all distinct, and none on an input's ID
     (`input_ids`: bus ID -> input name; an input mapped onto an output message is dead: every
     frame of it would be taken for a spoofed one)."""
     by_name = {m.name: m for m in own_db.messages}
     seen: dict[int, str] = {}
-    for kind in ("state", "stiffness", "status"):
+    for kind in OUTPUT_KINDS:
         key = f"outputs.{kind}"
         name = getattr(config.outputs, kind)
         msg = by_name.get(name)
@@ -261,7 +264,7 @@ class Service:
             src = str(config.source) if config.source is not None else None
             raise ConfigError(err.key, err.detail, src) from None
         out = config.outputs
-        self.codec = Codec(own_db, [out.state, out.stiffness, out.status])
+        self.codec = Codec(own_db, [out.state, out.stiffness, out.grip, out.status])
         self.estimator_id = _enum_value(self.codec[out.status], "ESTIMATOR",
                                         self.estimator.name)
         self.counters = Counters()
@@ -274,9 +277,16 @@ class Service:
         self._state_at = tuple(self.codec[out.state].index(n) for n in OUTPUT_SIGNALS["state"])
         self._stiffness_at = tuple(self.codec[out.stiffness].index(n)
                                    for n in OUTPUT_SIGNALS["stiffness"])
+        self._grip_at = tuple(self.codec[out.grip].index(n) for n in OUTPUT_SIGNALS["grip"])
+        # a σ goes out saturated at its signal's maximum (the maximum also says "unknown")
+        self._std_max = {n: self.codec[getattr(out, kind)].signal(n).maximum
+                         for kind, n in (("state", "VY_STD"), ("state", "YAW_RATE_STD"),
+                                         ("stiffness", "CF_STD"), ("stiffness", "CR_STD"),
+                                         ("grip", "MU_STD"))}
         self._outputs = [
             _Output(self.codec[out.state], self._fill_state),
             _Output(self.codec[out.stiffness], self._fill_stiffness),
+            _Output(self.codec[out.grip], self._fill_grip),
             _Output(self.codec[out.status], self._status_filler(self.codec[out.status])),
         ]
         self.output_ids = frozenset(o.codec.frame_id for o in self._outputs)
@@ -697,24 +707,42 @@ class Service:
                 send(o.codec.frame_id, data)
                 c.frames_tx += 1
 
+    def _std(self, var: float, signal: str) -> float:
+        """σ of a variance, saturated at its signal's maximum, which a NaN (unknown) sends."""
+        top = self._std_max[signal]
+        if not var >= 0.0:  # NaN: the estimator gives none
+            return top
+        s = math.sqrt(var)
+        return s if s < top else top
+
     def _fill_state(self, out: list[float]) -> None:
         est = self.estimator
-        i_vy, i_r = self._state_at
+        i_vy, i_r, i_svy, i_sr = self._state_at
         out[i_vy] = est.vy
         out[i_r] = est.r
+        out[i_svy] = self._std(est.var_vy, "VY_STD")
+        out[i_sr] = self._std(est.var_r, "YAW_RATE_STD")
 
     def _fill_stiffness(self, out: list[float]) -> None:
         est = self.estimator
         i_cf, i_cr, i_sf, i_sr = self._stiffness_at
         out[i_cf] = est.cf
         out[i_cr] = est.cr
-        out[i_sf] = math.sqrt(est.var_cf) if est.var_cf > 0.0 else 0.0
-        out[i_sr] = math.sqrt(est.var_cr) if est.var_cr > 0.0 else 0.0
+        out[i_sf] = self._std(est.var_cf, "CF_STD")
+        out[i_sr] = self._std(est.var_cr, "CR_STD")
+
+    def _fill_grip(self, out: list[float]) -> None:
+        est = self.estimator
+        i_mu, i_smu = self._grip_at
+        mu = est.mu
+        out[i_mu] = mu if mu - mu == 0.0 else 0.0  # none: 0, and MU_VALID clear
+        out[i_smu] = self._std(est.var_mu, "MU_STD")
 
     def _status_filler(self, codec: MessageCodec) -> Callable[[list[float]], None]:
         """Build, once, the filler of the status frame from its DBC signal names."""
         status_, health_, estimator_, rejected_, nis_, reason_ = range(6)
         plan: list[tuple[int, int]] = []  # (what, bit) per signal, in the frame's order
+        most = 0  # FRAMES_REJECTED saturates at its signal's maximum
         for name in codec.signal_names:
             if name in Status.__members__:
                 plan.append((status_, int(Status[name])))
@@ -724,6 +752,7 @@ class Service:
                 plan.append((estimator_, 0))
             elif name == "FRAMES_REJECTED":
                 plan.append((rejected_, 0))
+                most = int(codec.signal(name).maximum)
             elif name == "NIS_AY":
                 plan.append((nis_, 0))
             elif name == "REJECT_REASON":
@@ -742,7 +771,7 @@ class Service:
                 elif what == estimator_:
                     out[i] = float(self.estimator_id)
                 elif what == rejected_:
-                    out[i] = float(min(self.counters.frames_rejected, 65535))
+                    out[i] = float(min(self.counters.frames_rejected, most))
                 elif what == reason_:
                     out[i] = float(self._last_reason)
                 else:

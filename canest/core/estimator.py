@@ -7,6 +7,8 @@ attributes read after the step; nothing is returned but the status word (a plain
 
 from __future__ import annotations
 
+import math
+
 from abc import ABC, abstractmethod
 from collections.abc import Callable
 from typing import ClassVar, NamedTuple
@@ -56,6 +58,11 @@ class Estimator(ABC):
         self.cr = 0.0
         self.var_cf = 0.0
         self.var_cr = 0.0
+        # what an estimator that does not estimate them leaves: unknown (sent as such)
+        self.var_vy = math.nan  # (m/s)²
+        self.var_r = math.nan  # (rad/s)²
+        self.mu = math.nan  # -, road friction
+        self.var_mu = math.nan
         self.nis_ay = 0.0
         self.status = 0
         self.t = 0.0

@@ -110,11 +110,11 @@ def test_decode_into_writes_signal_names_in_order_and_rejects_a_wrong_length(
     own_db: Database,
 ) -> None:
     codec = Codec(own_db)["CANEST_STATE"]
-    assert codec.signal_names == ("VY", "YAW_RATE")
-    payload, _ = codec.encode([-1.25, 0.5])
+    assert codec.signal_names == ("VY", "YAW_RATE", "VY_STD", "YAW_RATE_STD")
+    payload, _ = codec.encode([-1.25, 0.5, 0.02, 0.001])
     out = codec.new_buffer()
     assert codec.decode_into(payload, out) is True
-    assert out == [-1.25, 0.5]
+    assert out == pytest.approx([-1.25, 0.5, 0.02, 0.001])
     before = list(out)
     assert codec.decode_into(payload[:7], out) is False
     assert codec.decode_into(payload + b"\x00", out) is False
@@ -127,13 +127,14 @@ def test_an_out_of_range_value_is_clamped_to_the_dbc_range_and_flagged(own_db: D
     codec = Codec(own_db)["CANEST_STATE"]
     msg = own_db.get_message_by_name("CANEST_STATE")
     vy, r = codec.signal("VY"), codec.signal("YAW_RATE")
-    payload, clamped = codec.encode([20.0, -0.1])
+    payload, clamped = codec.encode([20.0, -0.1, 0.0, 0.0])
     assert clamped == 0b01
-    assert payload == cantools_encode(msg, {"VY": vy.maximum, "YAW_RATE": -0.1})
-    payload, clamped = codec.encode([0.3, -9.0])
+    assert payload == cantools_encode(msg, {"VY": vy.maximum, "YAW_RATE": -0.1, "VY_STD": 0.0,
+                                            "YAW_RATE_STD": 0.0})
+    payload, clamped = codec.encode([0.3, -9.0, 0.0, 0.0])
     assert clamped == 0b10
     assert codec.decode(payload)["YAW_RATE"] == r.minimum
-    _, clamped = codec.encode([vy.maximum, r.minimum])  # the bounds themselves are not clamped
+    _, clamped = codec.encode([vy.maximum, r.minimum, 0.0, 0.0])  # the bounds are not clamped
     assert clamped == 0
 
 

@@ -31,7 +31,8 @@ EXPECTED: dict[str, tuple[int, int, str, dict[str, tuple[int, int, bool, float, 
     ),
     "CANEST_STATE": (
         0x300, 10, "CANEST",
-        {"VY": (16, 16, True, 0.0005, "m/s"), "YAW_RATE": (32, 16, True, 0.0001, "rad/s")},
+        {"VY": (16, 16, True, 0.0005, "m/s"), "YAW_RATE": (32, 16, True, 0.0001, "rad/s"),
+         "VY_STD": (48, 8, False, 0.005, "m/s"), "YAW_RATE_STD": (56, 8, False, 0.0005, "rad/s")},
     ),
     "CANEST_STIFFNESS": (
         0x301, 100, "CANEST",
@@ -44,7 +45,12 @@ EXPECTED: dict[str, tuple[int, int, str, dict[str, tuple[int, int, bool, float, 
     ),
     "CANEST_STATUS": (
         0x302, 100, "CANEST",
-        {"ESTIMATOR": (12, 4, False, 1, None), "FRAMES_REJECTED": (40, 16, False, 1, "frames")},
+        {"ESTIMATOR": (12, 4, False, 1, None), "FRAMES_REJECTED": (40, 13, False, 1, "frames"),
+         "REJECT_REASON": (53, 3, False, 1, None)},
+    ),
+    "CANEST_GRIP": (
+        0x303, 100, "CANEST",
+        {"MU": (16, 10, False, 0.002, None), "MU_STD": (26, 8, False, 0.002, None)},
     ),
     "SIM_TRUTH_STATE": (
         0x310, 10, "SIM",
@@ -108,7 +114,7 @@ def test_every_signal_is_intel_commented_within_its_raw_range(db: Database) -> N
             assert math.isclose(s.minimum, raw_lo * s.scale + s.offset, abs_tol=1e-9), where
             assert math.isclose(s.maximum, raw_hi * s.scale + s.offset, abs_tol=1e-9), where
             if s.scale != 1:  # a scaled signal is a physical quantity: it has a unit
-                assert s.unit or s.name == "NIS_AY", where
+                assert s.unit or s.name in ("NIS_AY", "MU", "MU_STD"), where  # dimensionless
 
 
 def test_every_message_is_e2e_profile2_with_its_derived_data_ids(db: Database) -> None:

@@ -8,6 +8,7 @@ DBC's quantization.
 
 from __future__ import annotations
 
+import math
 import socket
 import struct
 import threading
@@ -836,7 +837,7 @@ def test_the_outputs_are_filled_by_signal_name(config, tmp_path):
     assert vy + r in text
     p = tmp_path / "swapped.dbc"
     p.write_text(text.replace(vy + r, r.replace(" 32|", " 16|") + vy.replace(" 16|", " 32|")))
-    assert tuple(Codec(load_dbc(p))["CANEST_STATE"].signal_names) == ("YAW_RATE", "VY")
+    assert tuple(Codec(load_dbc(p))["CANEST_STATE"].signal_names)[:2] == ("YAW_RATE", "VY")
     cfg = replace(config, dbc=replace(config.dbc, path=p, vehicle=p))
     svc = Service(cfg)
     svc.estimator.vy, svc.estimator.r = 0.5, -0.25
@@ -867,3 +868,28 @@ def test_estimate_frames_after_the_truth_ends_make_no_segment_row(config):
     two = replace(sc, segments=(replace(first, t1=2.0), Segment("wet", 2.0, 4.0, 300.0, 300.0)))
     rep = report_from_recording(rec, two, "ekf", "none", "paper", config.params, None, 0, {})
     assert [s["name"] for s in rep["segments"]] == [first.name]
+
+
+def test_the_sigmas_and_the_friction_go_out_decodable_and_saturated(config):
+    """v_y's and r's σ in CANEST_STATE, μ and its σ in CANEST_GRIP, as the estimator has
+    them; a σ beyond its signal's range, or none (NaN: an estimator that gives none), goes
+    out at the signal's maximum."""
+    db = load_dbc(config.dbc.path)
+    svc = Service(config)
+    est = svc.estimator
+    est.vy, est.r, est.var_vy, est.var_r = 0.5, -0.25, 0.02**2, 0.003**2
+    est.mu, est.var_mu = 0.85, 0.04**2
+    sent: dict[int, bytes] = {}
+    svc.advance(0.0, lambda i, d: sent.__setitem__(i, d))
+    state = db.get_message_by_name("CANEST_STATE").decode(sent[0x300])
+    grip = db.get_message_by_name("CANEST_GRIP").decode(sent[0x303])
+    assert state["VY_STD"] == pytest.approx(0.02, abs=0.0025)
+    assert state["YAW_RATE_STD"] == pytest.approx(0.003, abs=0.00025)
+    assert grip["MU"] == pytest.approx(0.85, abs=0.001)
+    assert grip["MU_STD"] == pytest.approx(0.04, abs=0.001)
+    est.var_vy, est.mu, est.var_mu = 9.0, math.nan, math.nan
+    svc.advance(1.0, lambda i, d: sent.__setitem__(i, d))
+    state = db.get_message_by_name("CANEST_STATE").decode(sent[0x300])
+    grip = db.get_message_by_name("CANEST_GRIP").decode(sent[0x303])
+    assert state["VY_STD"] == pytest.approx(1.275)  # saturated, not wrapped
+    assert grip["MU"] == 0.0 and grip["MU_STD"] == pytest.approx(0.51)  # unknown

@@ -104,6 +104,7 @@ class EkfEstimator(Estimator):
         self.std_vy = self.std_r = 0.0
         self.mu = self.tu.mu0
         self.std_mu = self.tu.mu0_std
+        self.var_mu = self.std_mu * self.std_mu
         self.bias_r = self.bias_ay = 0.0
         self.k_ay = self.tu.k_ay0
         self.status = 0
@@ -322,6 +323,7 @@ class EkfEstimator(Estimator):
         self.std_r = math.sqrt(var_r)
         self.mu = obs.mu
         self.std_mu = math.sqrt(var_mu)
+        self.var_mu = var_mu
         th = lrn.theta
         self.bias_r = th[3]
         self.bias_ay = th[4]
