@@ -186,9 +186,9 @@ OUTPUT_SIGNALS: dict[str, tuple[str, ...]] = {
 }
 """The data signals of the state, stiffness and grip messages, exactly (any order; the E2E
 CRC and COUNTER besides). A σ is sent saturated at its signal's maximum, which also stands
-for "unknown" (an estimator that gives none). The status message's signals are the `Status` and `InputHealth` bits and
-ESTIMATOR, FRAMES_REJECTED, NIS_AY, REJECT_REASON (`Service._status_filler`), VY_VALID and
-ESTIMATOR among them."""
+for "unknown" (an estimator that gives none). The status message's signals are the `Status`
+and `InputHealth` bits and ESTIMATOR, FRAMES_REJECTED, NIS_AY, REJECT_REASON
+(`Service._status_filler`), VY_VALID and ESTIMATOR among them."""
 _STATUS_OTHER = ("ESTIMATOR", "FRAMES_REJECTED", "NIS_AY", "REJECT_REASON")
 OUTPUT_KINDS = ("state", "stiffness", "grip", "status")
 

@@ -8,7 +8,6 @@ attributes read after the step; nothing is returned but the status word (a plain
 from __future__ import annotations
 
 import math
-
 from abc import ABC, abstractmethod
 from collections.abc import Callable
 from typing import ClassVar, NamedTuple
