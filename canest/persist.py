@@ -297,11 +297,14 @@ class StateStore:
     def due(self, now: float) -> bool:
         return now >= self.next_save
 
-    def save(self, learned: Learned | None, now: float | None = None) -> bool:
-        """Write `learned` (None: nothing learned yet, nothing written). True if written."""
+    def save(self, learned: Learned | None, now: float | None = None,
+             final: bool = False) -> bool:
+        """Write `learned` (None: nothing learned yet, nothing written); a periodic save skips
+        an unchanged state, the `final` one at the stop writes it anyway (its time stamp says
+        it was still current then). True if written."""
         if now is not None:
             self.next_save = now + self.interval
-        if learned is None or learned == self._last:
+        if learned is None or (learned == self._last and not final):
             return False
         try:
             save_state(self.path, learned, self.fp)

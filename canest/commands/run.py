@@ -121,7 +121,7 @@ def run(args: argparse.Namespace) -> int:
 
     def save(now: float | None = None) -> None:
         assert store is not None
-        store.save(service.good_learned(), now)
+        store.save(service.good_learned(), now, final=now is None)
         c.state_saves, c.state_save_errors = store.saves, store.errors
 
     summary = Summary(service, args.summary)

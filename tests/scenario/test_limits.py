@@ -192,7 +192,7 @@ def test_simulate_records_the_truth_and_the_estimators_attributes() -> None:
                   record=("var_cf", "std_vy"))
     assert tr.plant == "mb car 1 (Ford Escort)" and tr.ended is None
     assert tr.steps == 1200 and np.all(tr.mu == 0.3)
-    assert np.all(tr.extra["var_cf"] > 0.0) and np.all(np.isnan(tr.extra["std_vy"]))
+    assert np.all(tr.extra["var_cf"] > 0.0) and np.all(tr.extra["std_vy"] > 0.0)
     assert np.all(tr.cf_true == MbCar(1).stiffness(0.3)[0])
     # the sensors are a real car's: the a_y read differs from the CG's by roll and lever arm
     assert np.max(np.abs(tr.ay_meas - tr.ay_true)) > 0.1

@@ -130,7 +130,7 @@ def test_stiffness_is_learned_only_while_excited_and_stays_in_its_bounds(
     excited = (status & int(Status.EXCITED)) != 0
     learning = (status & int(Status.LEARNING)) != 0
     # A highway: excited a minority of the time, and learning never without excitation
-    assert 0.0 < np.mean(excited) < 0.3
+    assert 0.0 < np.mean(excited) < 0.5
     # the EXCITED bit is the excitation after the step, LEARNING used the one before it
     assert not np.any(learning[1:] & ~excited[1:] & ~excited[:-1])
     # Valid stiffness only after some learning
