@@ -19,7 +19,7 @@ from canest.core.estimator import Estimator
 from canest.core.params import Nominal, Params, Vehicle
 from canest.sim.plants import PlantSpec
 from canest.sim.scenarios import Scenario
-from canest.sim.sensors import BIAS, NOISE_LEVELS, Mounting
+from canest.sim.sensors import BIAS, NOISE_LEVELS, Mounting, default_mounting
 from canest.sim.vehicle import VehicleSim
 
 Progress = Callable[[int, int], None]  # (steps done, steps total)
@@ -74,7 +74,10 @@ def sim_params(dt: float, noise: str, bias: bool, nominal: str,
     `nominal` "paper" (m0, Iz0 as printed) or "exact" (the plant's m, Iz).
 
     On the MB plant the vehicle is the car's (`PlantSpec.vehicle`: m, I_z, l_f, l_r of its
-    parameter set), and `nominal paper` scales its m and I_z by the paper's ratios.
+    parameter set), `nominal paper` scales its m and I_z by the paper's ratios, and the
+    estimator is told where the IMU sits (`nominal.imu_x` of the plant's default mounting), as
+    a user configures it. The bicycle plant's tire is linear (no friction limit): there the
+    `ekf` runs with `ekf.tire: linear`, as `nominal exact` gives it the plant's mass.
     """
     sensors = NOISE_LEVELS[noise]
     if bias:
@@ -83,7 +86,10 @@ def sim_params(dt: float, noise: str, bias: bool, nominal: str,
     if plant is not None and plant.kind != "bicycle":
         v = plant.vehicle()
         params = replace(params, vehicle=v, nominal=Nominal(
-            m0=v.m * PAPER_NOMINAL_RATIO[0], iz0=v.iz * PAPER_NOMINAL_RATIO[1]))
+            m0=v.m * PAPER_NOMINAL_RATIO[0], iz0=v.iz * PAPER_NOMINAL_RATIO[1],
+            imu_x=default_mounting(plant.kind).imu_x))
+    else:
+        params = replace(params, ekf=replace(params.ekf, tire="linear"))
     return params.with_exact_nominal() if nominal == "exact" else params
 
 
