@@ -120,7 +120,7 @@ def test_nothing_absurd_is_published(runs: list[Run]) -> None:
         assert np.abs(tr.vy_est).max() <= 5.0, r.scenario
         # r within a few σ of the measured yaw rate (the bias and noise aside)
         assert np.abs(tr.r_est - tr.r_meas).max() < 0.2, r.scenario
-        assert 50.0 <= tr.cf_est.min() and tr.cf_est.max() <= 4000.0, r.scenario
+        assert tr.cf_est.min() >= 50.0 and tr.cf_est.max() <= 4000.0, r.scenario
 
 
 def test_no_road_change_is_detected_on_a_constant_road(runs: list[Run]) -> None:
