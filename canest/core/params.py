@@ -151,8 +151,6 @@ class EkfTuning:
     excite_r_off: float = 0.0014  # rad/s, linear trend (transients: a steady turn does not
     #                               show the stiffness's scale)
     excite_tau: float = 0.5  # s, time constant of those low-passes
-    learn_ax: float = 2.0  # m/s², and while |a_x| (the tracked speed's rate) is at most this
-    #                        (0.2 g moves ~10 % of an axle's load; the paper's Test#2 reaches 1.8)
     learn_usage: float = 0.5  # -, the stiffness learns while both axles use at most this share
     #                           of their grip, |F_y|/(μ·F_z)
     model_error: float = 0.01  # -, the model's relative output error (r and a_y), coloured:

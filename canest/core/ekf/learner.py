@@ -37,8 +37,7 @@ Learning is gated (L5), each group by what can show it:
     split, so there a sensor offset the model cannot explain would move it along that
     unseen direction; and both axles in their linear range for any friction the
     data allow: |Φ| ≤ learn_usage·Φ_max at μ_low = μ̂ − 2σ_μ (a saturation read as a low
-    stiffness would collapse it, and μ may be lower than believed); and |a_x| ≤ learn_ax
-    (load transfer and the driven axle's traction change what a fixed stiffness stands for);
+    stiffness would collapse it, and μ may be lower than believed);
   * the biases whenever both axles are in their linear range (a straight shows them best);
   * k_ay from (L3) alone, whenever the relation has settled: in (L1), (L2) it is considered.
     Learned through the model, a gain would soak up the model's own errors (a car is not a
@@ -262,12 +261,7 @@ class Learner:
         elif ex > tu.excite_on and ey > tu.excite_r_on:
             self.excited = True
         live = not frozen and not settling
-        # ... and neither braking nor accelerating much: a_x moves load between the axles and
-        # the driven axle's force uses up grip (combined slip), both of which a bicycle with a
-        # fixed stiffness would read as a changed one
-        ax = (vx - vprev) / self.h
-        steady_x = -tu.learn_ax <= ax <= tu.learn_ax
-        learn_c = self.excited and linear and live and steady_x
+        learn_c = self.excited and linear and live
         self.learning = learn_c
         ec = 1.0 if learn_c else 0.0
         ei = ec if tu.learn_inertia else 0.0
