@@ -53,7 +53,7 @@ ROOT = Path(__file__).resolve().parent.parent
 START = "<!-- limit-results:start (tools/limit_results.py writes this section) -->"
 END = "<!-- limit-results:end -->"
 VY_SIGMA_FALLBACK = 0.05  # m/s, the ekf's vy_std_valid: for an estimator without a v_y σ
-RECORD = ("std_vy", "var_vy", "var_cf", "var_cr")
+RECORD = ("std_vy", "var_vy", "var_cf", "var_cr", "mu", "var_mu")
 CONSTANT_ROAD = tuple(s for s in LIMIT_SCENARIOS if s != "grip-change")
 
 
@@ -78,6 +78,13 @@ def _beyond(valid: np.ndarray, err: np.ndarray, sigma: np.ndarray) -> tuple[int,
     return int(np.count_nonzero(valid)), int(np.count_nonzero(valid & bad))
 
 
+def _nees(err: np.ndarray, sigma: np.ndarray, rows: np.ndarray) -> float | None:
+    """Mean of (err/σ)² over `rows` where σ is finite and positive (None if there are none):
+    1 for a calibrated σ, above 1 for an overconfident one."""
+    ok = rows & np.isfinite(sigma) & (sigma > 0.0) & np.isfinite(err)
+    return float(np.mean((err[ok] / sigma[ok]) ** 2)) if ok.any() else None
+
+
 def run_job(job: Job) -> dict[str, Any]:
     start = time.perf_counter()
     try:
@@ -95,6 +102,20 @@ def run_job(job: Job) -> dict[str, Any]:
         else:
             sigma_vy, vy_src = np.full(tr.steps, VY_SIGMA_FALLBACK), "fixed"
         st = tr.status
+        after = tr.t > 1.0
+        sd_cf = np.sqrt(np.maximum(ex["var_cf"], 0.0))
+        sd_cr = np.sqrt(np.maximum(ex["var_cr"], 0.0))
+        nees = {"vy": _nees(tr.vy_est - tr.vy_true, sigma_vy, after) if vy_src != "fixed"
+                else None,
+                "cf": _nees(tr.cf_est - tr.cf_true, sd_cf, after),
+                "cr": _nees(tr.cr_est - tr.cr_true, sd_cr, after),
+                "mu": None}
+        if job.plant == "mb" and np.all(np.isfinite(ex["mu"])):
+            from canest.sim.mb import MbCar
+
+            mu_true = tr.mu * MbCar(job.car).peak_mu(1.0)
+            nees["mu"] = _nees(ex["mu"] - mu_true, np.sqrt(np.maximum(ex["var_mu"], 0.0)),
+                               after)
         out: dict[str, Any] = {
             "job": asdict(job), "plant": tr.plant, "run_s": tr.steps * tr.dt,
             "duration_s": sc.duration, "ended": tr.ended, "errors": errs,
@@ -108,6 +129,7 @@ def run_job(job: Job) -> dict[str, Any]:
                                 np.sqrt(np.maximum(ex["var_cr"], 0.0))),
             "rows": tr.steps,
             "changes": getattr(est, "changes", None),
+            "nees": nees,
         }
     except Exception as err:  # reported in the table and on stderr, never swallowed
         return {"job": asdict(job), "error": f"{type(err).__name__}: {err}",
@@ -244,8 +266,8 @@ def markdown(reports: list[dict[str, Any]], meta: dict[str, Any]) -> str:
         out += [f"### What the estimators publish and claim at dt {dt * 1e3:g} ms", "",
                 "| scenario | plant | estimator | max \\|v_y\\| m/s | max \\|r − r_m\\| rad/s "
                 "| VY_VALID % / > 3σ % | CF_VALID % / > 3σ % | CR_VALID % / > 3σ % "
-                "| road changes mean / max |",
-                "|---|---|---|--:|--:|--:|--:|--:|--:|"]
+                "| road changes mean / max | NEES v_y / C_f / C_r / μ |",
+                "|---|---|---|--:|--:|--:|--:|--:|--:|--:|"]
         for scen in LIMIT_SCENARIOS:
             for plant in plants:
                 for est in ests:
@@ -262,9 +284,12 @@ def markdown(reports: list[dict[str, Any]], meta: dict[str, Any]) -> str:
                     src = reps[0]["vy_sigma"]
                     vy = _share(reps, "vy_valid") + (" (σ fixed)" if src == "fixed" else "")
                     label = "bicycle" if plant == "bicycle" else f"mb {meta['car']}"
+                    nees = " / ".join(
+                        _f(_mean([r["nees"][q] for r in reps]), ".2g")
+                        for q in ("vy", "cf", "cr", "mu"))
                     out.append(f"| {scen} | {label} | {est} | {mvy:.3g} | {mr:.3g} | {vy} | "
                                f"{_share(reps, 'cf_valid')} | {_share(reps, 'cr_valid')} | "
-                               f"{chs} |")
+                               f"{chs} | {nees} |")
         out.append("")
     ended = sorted({(r["job"]["scenario"], r["plant"], r["ended"]) for r in reports
                     if "error" not in r and r["ended"]})
@@ -297,7 +322,10 @@ How to read the tables
   {fallback:g} m/s, marked "σ fixed"; C_f, C_r: √`var_cf`, √`var_cr`). A calibrated σ gives
   0.3 %.
 - **road changes**: the estimator's road-change detections (its `changes` counter) per run;
-  every road here is constant except grip-change's (one real change)."""
+  every road here is constant except grip-change's (one real change).
+- **NEES**: the mean of (error/σ)² over every row after the first second, σ the estimator's
+  own (μ: on the MB plant, against the tire's peak friction); 1 for a calibrated σ, above 1
+  overconfident, below 1 cautious; "–" where the estimator gives no σ."""
 
 
 def write_section(path: Path, section: str) -> None:
