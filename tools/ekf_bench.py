@@ -6,7 +6,7 @@ and checks under tracemalloc that stepping allocates nothing that stays.
 
     python tools/ekf_bench.py                 # dt = 1 ms and 10 ms
     python tools/ekf_bench.py --steps 20000 --blocks 30
-    python tools/ekf_bench.py --set refit_window=0 --set c_rate_max=1e9   # without E23, E24
+    python tools/ekf_bench.py --set c_rate_max=1e9   # without the trust region
 """
 
 from __future__ import annotations

@@ -60,7 +60,7 @@ def run_one(job: Job) -> dict[str, Any]:
         rep["cr_drift_pct"] = float((tr.cr_est[-1] / tr.cr_est[i0] - 1.0) * 100.0)
     rep["changes"] = getattr(est, "changes", None)
     rep["resets"] = getattr(est, "resets", None)
-    rep["refits"] = getattr(est, "refits", None)
+    rep["resets"] = getattr(est, "resets", None)
     return rep
 
 
@@ -123,7 +123,7 @@ def main(argv: list[str] | None = None) -> int:
             print(f"  v_y RMS mm/s mean {np.nanmean(vy):5.2f} max {np.nanmax(vy):5.2f} | "
                   f"r RMS mrad/s mean {np.nanmean(rr):5.3f} max {np.nanmax(rr):5.3f} | "
                   f"step {np.median(us):5.1f} µs (in-sim mean) | changes {ch} | "
-                  f"re-fits {[r['refits'] for r in rs]}")
+                  f"resets {[r['resets'] for r in rs]}")
             if s == "straight":
                 df = np.array([r["cf_drift_pct"] for r in rs])
                 dr = np.array([r["cr_drift_pct"] for r in rs])
