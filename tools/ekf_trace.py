@@ -41,7 +41,7 @@ class Tracer:
         self.est = est
         self.rows: list[Row] = []
         self._step = est.step
-        est.step = self.step  # type: ignore[method-assign]
+        est.step = self.step  # type: ignore[method-assign, assignment]
 
     def step(self, t: float, *inputs: float) -> int:
         est = self.est
@@ -86,7 +86,7 @@ def trace_simulation(a: argparse.Namespace, tuning: dict[str, Any]) -> None:
               f"   {1e3 * br:+9.3f}   {1e3 * bay:+9.1f}")
 
 
-def trace_log(a: argparse.Namespace, tuning: dict[str, float]) -> None:
+def trace_log(a: argparse.Namespace, tuning: dict[str, Any]) -> None:
     from canest.core.estimator import make_estimator
     from canest.replay import load_vehicle_config, replay
 
