@@ -175,7 +175,8 @@ class EkfTuning:
     cd_active_std: float = 0.1  # -, the test runs while σ_C/C of both axles is below this
     cd_tau: float = 0.5  # s, exponential window of the test
     cd_threshold: float = 30.0  # -, χ²(1) statistic that declares a change
-    cd_min_jump: float = 0.05  # -, smallest relative stiffness jump acted upon
+    cd_min_jump: float = 0.15  # -, smallest relative stiffness jump acted upon
+    cd_ax_max: float = 1.0  # m/s², the test runs while |a_x| is at most this
     cd_clip: float = 3.0  # σ, innovations clipped to this in the test (spike robustness)
     cd_inflate: float = 2.0  # -, common-mode stiffness variance added: cd_inflate·(jump·C)²
     cd_inflate_min: float = 0.3  # -, relative common-mode stiffness std added at the least

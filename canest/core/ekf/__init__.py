@@ -240,7 +240,11 @@ class EkfEstimator(Estimator):
         # transient must not be taken for one (the trust region is lifted after a detection)
         cd2 = self.cd_active2
         confident = (lrn.var_cf < cd2 * lrn.cf * lrn.cf and lrn.var_cr < cd2 * lrn.cr * lrn.cr)
-        if lrn.learning and confident:
+        # ... and at a steady speed: braking and traction move load between the axles and use
+        # up the driven axle's grip, which the bicycle reads as a stiffness change
+        ax = self.speed.ax
+        steady = -self.tu.cd_ax_max <= ax <= self.tu.cd_ax_max
+        if lrn.learning and confident and steady:
             eps = self.detector.update(lrn.nu_r, lrn.s_r, lrn.g_r, lrn.nu_a, lrn.s_a, lrn.g_a)
             if eps != 0.0:
                 tu = self.tu
