@@ -38,7 +38,7 @@ ROOT = Path(__file__).resolve().parents[2]
 DBC = ROOT / "dbc" / "canest.dbc"
 DURATION = 22.0  # s of test1, real time
 SEED = 5
-OUTPUTS = ("CANEST_STATE", "CANEST_STIFFNESS", "CANEST_STATUS")
+OUTPUTS = ("CANEST_STATE", "CANEST_STIFFNESS", "CANEST_GRIP", "CANEST_STATUS")
 
 
 def _canest(*args: str) -> list[str]:
