@@ -178,15 +178,20 @@ def sim_params(config: Config, noise: str, bias: bool) -> Params:
 
 
 def with_plant(config: Config, spec: PlantSpec) -> Config:
-    """On the MB plant, the configured vehicle is the car's (and `nominal paper` the paper's
-    ratios of its m, I_z), so that the estimator is given the car it drives."""
+    """The estimator is given the car it drives, as `canest.sim.run.sim_params` gives it: on
+    the MB plant the configured vehicle is the car's (`nominal paper` the paper's ratios of
+    its m, I_z) with the IMU where the plant's sensors sit; the bicycle plant's tire is linear
+    (no friction limit), so there the `ekf` runs the linear tire."""
     if spec.kind == "bicycle":
-        return config
+        ekf = replace(config.params.ekf, tire="linear")
+        return replace(config, params=replace(config.params, ekf=ekf))
     from canest.core.params import Nominal
     from canest.sim.run import PAPER_NOMINAL_RATIO
+    from canest.sim.sensors import default_mounting
 
     v = replace(spec.vehicle(), steering_ratio=config.params.vehicle.steering_ratio)
-    nominal = Nominal(m0=v.m * PAPER_NOMINAL_RATIO[0], iz0=v.iz * PAPER_NOMINAL_RATIO[1])
+    nominal = Nominal(m0=v.m * PAPER_NOMINAL_RATIO[0], iz0=v.iz * PAPER_NOMINAL_RATIO[1],
+                      imu_x=default_mounting(spec.kind).imu_x)
     return replace(config, params=replace(config.params, vehicle=v, nominal=nominal))
 
 

@@ -82,11 +82,13 @@ def _wait_for(path: Path, pattern: str, timeout: float,
 LEARNED = (540.0, 690.0, 400.0, 600.0)  # C_f, C_r [N/deg] and variances: a previous drive's
 # Input timeouts of 0.15 s instead of 5 cycles (50 ms): the 1-vCPU VM on a shared host stalls
 # processes for tens of ms at times, which would make the inputs flicker stale.
+# the emulator's bicycle plant has a linear tire: the ekf is told so (as `canest demo` does)
 CONFIG = """\
 state:
   path: state.json
   interval: 2
 timeouts: {yaw_rate: 0.15, ay: 0.15, vx: 0.15, steer: 0.15}
+ekf: {tire: linear}
 """
 
 

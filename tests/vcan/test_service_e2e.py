@@ -38,6 +38,8 @@ ROOT = Path(__file__).resolve().parents[2]
 DBC = ROOT / "dbc" / "canest.dbc"
 DURATION = 22.0  # s of test1, real time
 SEED = 5
+# the emulator's bicycle plant has a linear tire: the ekf is told so (as `canest demo` does)
+CONFIG = "ekf: {tire: linear}\n"
 OUTPUTS = ("CANEST_STATE", "CANEST_STIFFNESS", "CANEST_GRIP", "CANEST_STATUS")
 
 
@@ -56,7 +58,9 @@ def _run_session(tmp: Path) -> dict:
     env = {**os.environ, "PYTHONUNBUFFERED": "1"}
     rec = CandumpRecording(tmp / "bus.log", ("vcan0",))
     svc_log = (tmp / "service.err").open("w")
-    svc = subprocess.Popen(_canest("-v", "run", "-i", "socketcan", "-c", "vcan0"),
+    (tmp / "canest.yaml").write_text(CONFIG)
+    svc = subprocess.Popen(_canest("-v", "run", "-i", "socketcan", "-c", "vcan0", "--config",
+                                   str(tmp / "canest.yaml")),
                            stderr=svc_log, env=env, cwd=tmp)
     time.sleep(1.5)  # start-up: imports, DBC compile; the service then sends stale status
     decode = subprocess.run(
@@ -149,8 +153,9 @@ def test_every_estimate_frame_decodes_and_passes_counter_and_crc(frames, db):
             last = counter
 
 
-def test_estimates_match_truth_like_the_simulator(frames, db):
-    config = load_config()
+def test_estimates_match_truth_like_the_simulator(frames, db, tmp_path):
+    (tmp_path / "canest.yaml").write_text(CONFIG)
+    config = load_config(tmp_path / "canest.yaml")
     params = sim_params(config, "realistic", False)
     scenario = replace(get_scenario("test1", params.vehicle), duration=DURATION)
     codec = Codec(db)
