@@ -1,13 +1,13 @@
 """Faults on a real SocketCAN vcan: `canest run` and a faulty `canest emulate` as OS processes.
 
 GIVEN the service running and converged (restored from a state file), WHEN the emulator
-injects a fault from 4 s to 6 s of scenario time (every frame dropped, bad CRCs, bad counters,
+injects a fault from 6 s to 8 s of scenario time (every frame dropped, bad CRCs, bad counters,
 a stuck yaw rate, a_y spikes, a burst of random frames), THEN the status frames recorded by
 candump show it (bits, FRAMES_REJECTED, REJECT_REASON), no estimate is NaN or outside its
-bounds, and from 8.5 s on the estimates are valid and back on the truth. A fuzz test floods
+bounds, and from 10.5 s on the estimates are valid and back on the truth. A fuzz test floods
 the bus with >= 100,000 random frames from can-utils' cangen while the emulator runs; a bus
 test takes the interface down and deletes it under the running service. Every session is
-~11 s of bus time.
+~13 s of bus time.
 """
 
 from __future__ import annotations
@@ -33,9 +33,11 @@ from canest.frames.e2e import parse_data_ids, profile2_crc
 
 ROOT = Path(__file__).resolve().parents[2]
 DBC = ROOT / "dbc" / "canest.dbc"
-DURATION = 11.0  # s of test1 (first road: C_f, C_r = 558.5, 698 N/deg)
-WINDOW = (4.0, 6.0)  # s of scenario time; ends where test1's 0.25 Hz sine steer crosses zero
-RECOVERED = 8.5  # s: from here on everything must be back
+DURATION = 13.0  # s of test1 (first road: C_f, C_r = 558.5, 698 N/deg)
+# s of scenario time; ends where test1's 0.25 Hz sine steer crosses zero. It starts after the
+# restored stiffness has been confirmed by the data (3 s of excited driving) and v_y is valid.
+WINDOW = (6.0, 8.0)
+RECOVERED = 10.5  # s: from here on everything must be back
 SEED = 5
 SNOW = (558.5, 698.0)
 ENV = {**os.environ, "PYTHONUNBUFFERED": "1"}
