@@ -1,13 +1,16 @@
 """The fixed-step loop between a CAN bus and the estimator core.
 
-    bus frames ──> InputMapper.feed (decode, E2E, units) ──> latest samples ──┐
-                                                                             │ every dt
-    bus frames <── OutputScheduler (encode, counter, CRC) <── Estimator.step ─┘
+    bus frames ──> InputChecker.feed (time, decode, E2E, range, spike) ──> held samples ─┐
+                                                                                    │ every dt
+    bus frames <── outputs (encode, counter, CRC) <── Estimator.step or hold <── health ┘
 
 `Service` itself does no I/O: `receive(frame_id, data, t)` takes a frame, `advance(t, send)`
-runs every step due up to time t and hands the output frames that fell due to `send`. The
-live loop (`run_live`) feeds it from a python-can bus and a monotonic clock; the demo drives it
-in lock-step with the emulator on a virtual bus; a log replay drives it from recorded times.
+runs every step due up to time t and hands the output frames that fell due to `send`;
+`take_block(frames, send)` does both over a block of recorded frames as arrays, as far as they
+are clean (the offline replay, `canest.replay`). The input checks and the samples they hold
+are `canest.checks.InputChecker`'s (`Service.inputs`). The live loop (`run_live`) feeds it
+from a python-can bus and a monotonic clock; the demo drives it in lock-step with the emulator
+on a virtual bus; a log replay drives it from recorded times.
 
 Nothing in the loop raises (docs/faults.md): a bad frame is rejected and counted by reason
 (`Counters.rejected_by`, the status frame's REJECT_REASON), an implausible, spiking or stuck
@@ -28,13 +31,24 @@ import struct
 import threading
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field, replace
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
 import can
 from can.typechecking import CanFilter
 
+from canest.checks import (
+    CLOCK_JUMP,
+    HEALTH_BITS,
+    MAX_TIME_S,
+    REASON_NAMES,
+    REASON_SHIFT,
+    STUCK_FOUND,
+    STUCK_NOW,
+    InputChecker,
+    Reject,
+)
 from canest.config import Config, InputChecks  # (the `checks` section)
 from canest.core import status as st
 from canest.core.estimator import Estimator, Learned, make_estimator
@@ -49,8 +63,9 @@ from canest.frames.codec import (
     did_you_mean,
     load_dbc,
 )
-from canest.frames.e2e import AliveCounter, E2EStatus
+from canest.frames.e2e import AliveCounter
 from canest.frames.mapping import INPUTS, N_INPUTS, InputMapper, load_vehicle_dbc
+from canest.io.frames import CAN_ERR_FLAG, FrameArrays
 
 log = logging.getLogger(__name__)
 
@@ -87,45 +102,13 @@ REJECT_CODES: dict[str, int] = {
     "dlc": 1, "crc": 2, "repeated": 3, "wrong_sequence": 4, "out_of_range": 5,
     "non_finite": 5, "time_backwards": 6, "spoofed": 7, "remote": 1, "bad_time": 6, "other": 1,
 }
-MAX_TIME_S = 1e10
-"""s, the largest time stamp magnitude taken (317 years: any epoch or monotonic time). Beyond
-it t + dt rounds to t (1e308) or is no number (inf, NaN): such a frame is rejected (bad_time)
-and never moves the step schedule."""
 GAP_S = 1.0
 """s: when the clock is this far past the step schedule (a silent bus or a stalled loop live,
 a gap in a log's time stamps), the steps of the gap are not run one by one (the inputs are
 stale meanwhile: the estimator would be held through all of them): the schedule restarts at
 the new time (`Counters.gaps`), with the estimator's states and learned stiffness as they were."""
-_E2E_REASON: dict[E2EStatus | None, str] = {
-    E2EStatus.CRC_ERROR: "crc",
-    E2EStatus.REPEATED: "repeated",
-    E2EStatus.WRONG_SEQUENCE: "wrong_sequence",
-}
-
-
-_NAN = math.nan
-TIME_TOLERANCE_S = 0.001
-"""A frame up to this much earlier than the last one is taken at the last one's time (the
-kernel's time stamps mapped onto the monotonic clock jitter by microseconds)."""
-JUMP_DT = 0.01
-CLOCK_JUMP_FRAMES = 10
-"""Input frames in a row, each earlier than the last one taken by more than TIME_TOLERANCE_S,
-after which (with CLOCK_JUMP_S) the frames' clock is taken to have jumped back for good (a
-replayed log restarting, a clock step) and the service re-anchors on the new time line. Fewer,
-or any frame on the old time line in between, are out-of-order frames (a late sender, a merged
-log): rejected as time_backwards, as a single one always is."""
-CLOCK_JUMP_S = 0.1
-"""s of their own (new) time line the backwards frames must span too, so that a burst of late
-frames arriving at once is not taken for a new clock. Two default input timeouts: the data of
-this stretch is lost (rejected), about as long as a short stale episode."""
-"""s: the interval `InputChecks.jump` is given for."""
-
-
-_ALL_INPUTS = (1 << N_INPUTS) - 1
-_SET_BITS = tuple(tuple(i for i in range(N_INPUTS) if m >> i & 1) for m in range(1 << N_INPUTS))
-"""The input indices whose bits are set, per bit mask of updated inputs."""
-
-
+_SAMPLE_REASONS = frozenset({Reject.OUT_OF_RANGE, Reject.NON_FINITE})
+"""`Reject` reasons of one sample of a frame: the frame's other samples are taken."""
 _CF_CR_VALID = st.CF_VALID | st.CR_VALID
 _VY_R_VALID = st.VY_VALID | st.R_VALID
 _RESET = st.RESET
@@ -267,7 +250,11 @@ class Service:
         self.codec = Codec(own_db, [out.state, out.stiffness, out.grip, out.status])
         self.estimator_id = _enum_value(self.codec[out.status], "ESTIMATOR",
                                         self.estimator.name)
-        self.counters = Counters()
+        ch = self.checks = checks if checks is not None else config.checks
+        self.inputs = InputChecker(self.mapper, ch, params.guards)
+        # spikes and stuck: the checker's own counts (it alone writes them), shown here too
+        self.counters = Counters(spikes=self.inputs.spikes, stuck=self.inputs.stuck)
+        self.samples = [math.nan] * N_INPUTS  # the inputs the last step used (SI)
         self.health = 0  # InputHealth word of the last step
         self.status = 0  # Status word as sent (estimator's, masked by input health)
         self._next_step: float | None = None
@@ -298,33 +285,9 @@ class Service:
         self._phase_id = bus_id(yaw.frame_id, yaw.is_extended_frame)
         self.phase_lock = True
 
-        # --- input plausibility (all allocated here; the per-frame path allocates nothing)
-        ch = self.checks = checks if checks is not None else config.checks
-        g = params.guards
-        self._lo = (-g.r_in_max, -g.ay_max, -g.vx_max, -g.delta_max)
-        self._hi = (g.r_in_max, g.ay_max, g.vx_max, g.delta_max)
-        self._jump = tuple(j / JUMP_DT for j in ch.jump)  # largest rate of change, unit/s
-        self._good = [math.nan] * N_INPUTS  # last accepted value per input
-        self._good_t = [-math.inf] * N_INPUTS  # its time
-        self._spike_run = [0] * N_INPUTS
-        self._const_val = [math.nan] * N_INPUTS  # value held since _const_since
-        self._const_since = [math.inf] * N_INPUTS
-        self._ref_lo = [math.inf] * N_INPUTS  # range of the reference input since then
-        self._lp = [math.nan] * N_INPUTS  # low-passed accepted value per input (stuck_ref_tau)
-        self._ref_hi = [-math.inf] * N_INPUTS
-        self._refd_by = tuple(tuple(j for j in range(N_INPUTS) if ch.stuck_ref[j] == i)
-                              for i in range(N_INPUTS))
-        self._stuck_inputs = tuple(i for i in range(N_INPUTS)
-                                   if ch.stuck_ref[i] >= 0 and math.isfinite(ch.stuck_s[i]))
-        self._stuck_mask = 0  # InputHealth FAULT bits of inputs stuck now
-        self._fault_until = [-math.inf] * N_INPUTS  # FAULT bit i held up to this time
-        self._last_rx = -math.inf  # time of the last frame taken
-        self._back_n = 0  # input frames in a row earlier than _last_rx (a clock jump?)
-        self._back_t0 = self._back_last = -math.inf  # first and latest time of that run
         self._last_reason = 0  # REJECT_REASON code since the last status frame
         self._good_since = math.inf  # since when every input is healthy (inf: not now)
         self._reset_until = -math.inf  # RESET shown in the status frame up to this time
-        self._pending_reset = False  # reset the estimator at this step (stuck input found)
         # Last good learned stiffness (both valid, finite): what a reset returns to.
         self.last_good: Learned | None = None
         self._gcf = self._gcr = self._gvf = self._gvr = math.nan
@@ -335,42 +298,28 @@ class Service:
         """Take one frame received at time t (s, the same clock as `advance`). Never raises.
 
         Rejected (counted in `Counters.rejected_by`, shown in the status frame): canest's own
-        output IDs sent by someone else (spoofed), a time earlier than the last frame's
-        (time_backwards; once that persists, CLOCK_JUMP_FRAMES over CLOCK_JUMP_S, the clock
-        has jumped back: the service re-anchors on the new time line, `Counters.clock_jumps`),
-        the mapper's length and E2E checks, a value outside the guards (out_of_range,
-        non_finite).
+        output IDs sent by someone else (spoofed), and what the input checks reject
+        (`InputChecker.feed`: a bad time stamp, a time earlier than the last frame's, the
+        length and E2E checks, a value outside the guards). When the frames' clock has jumped
+        back for good (CLOCK_JUMP_FRAMES over CLOCK_JUMP_S) the service re-anchors on the new
+        time line (`Counters.clock_jumps`).
         """
         if frame_id in self.output_ids:
             self._reject("spoofed")  # someone else sends our IDs (ours are not looped back)
             return
         if frame_id not in self.input_ids:
             return
-        c = self.counters
-        c.frames_rx += 1
-        if not -MAX_TIME_S <= t <= MAX_TIME_S:  # NaN fails too
-            self._reject("bad_time")
-            return
-        if t < self._last_rx:
-            if t < self._last_rx - TIME_TOLERANCE_S:
-                if not self._clock_jumped(t):
-                    self._reject("time_backwards")
-                    return
-            else:
-                t = self._last_rx  # clock jitter of two time sources, not time going back
-        self._back_n = 0
-        self._last_rx = t
-        mapper = self.mapper
-        before = mapper.rejected
-        updated = mapper.feed(frame_id, data, t)
-        if mapper.rejected != before:
-            if len(data) != self._lengths.get(frame_id, len(data)):
-                self._reject("dlc")
-            else:
-                self._reject(_E2E_REASON.get(mapper.e2e_status(frame_id), "other"))
-            return
-        if updated:
-            self._check_samples(updated, t)
+        self.counters.frames_rx += 1
+        got = self.inputs.feed(frame_id, data, t)
+        if got & CLOCK_JUMP:
+            self._reanchor(t)
+            got = self.inputs.feed(frame_id, data, t)
+        reason = got >> REASON_SHIFT & 0x0F
+        if reason:
+            self._reject(REASON_NAMES[reason])
+            if reason not in _SAMPLE_REASONS:
+                return  # the whole frame (else one of its samples)
+        t = self.inputs.last_time  # (a frame just before the last one is taken at its time)
         if (frame_id == self._phase_id and self.phase_lock and self._next_step is not None
                 and self._phase_mark != self._steps_run):
             # At most one correction per step: a yaw sender faster than the step (or a
@@ -389,22 +338,6 @@ class Service:
         if frame_id in self.output_ids or frame_id in self.input_ids:
             self._reject("remote")
 
-    def _clock_jumped(self, t: float) -> bool:
-        """Count a frame earlier than the last one taken; True once such frames have persisted
-        (CLOCK_JUMP_FRAMES in a row over CLOCK_JUMP_S s of their own time line), after
-        re-anchoring the service on the time line of t (`_reanchor`)."""
-        if self._back_n and t >= self._back_last - TIME_TOLERANCE_S:
-            self._back_n += 1
-            if t > self._back_last:
-                self._back_last = t
-        else:  # the first of a run, or the new time line itself went back: start over
-            self._back_n = 1
-            self._back_t0 = self._back_last = t
-        if self._back_n < CLOCK_JUMP_FRAMES or t - self._back_t0 < CLOCK_JUMP_S - 1e-9:
-            return False
-        self._reanchor(t)
-        return True
-
     def _reanchor(self, t: float) -> None:
         """Move the service's time line so that its present is t (s, the new clock).
 
@@ -416,26 +349,22 @@ class Service:
         not a spike). The estimator keeps its states and learned stiffness.
         """
         dt = self.dt
-        old_now = self._last_rx
+        old_now = self.inputs.last_time
         if self._next_step is not None:
             old_now = max(old_now, self._next_step - dt)  # the last step, if later
         d = t - old_now  # s, < 0: the jump (as far as the frames show it)
         c = self.counters
         c.clock_jumps += 1
         if c.clock_jumps == 1 or c.clock_jumps % 100 == 0:
+            n, t0 = self.inputs.backwards_run
             log.warning("the frames' clock went back by %.3f s (%d frames in a row): "
                         "re-anchored on the new time line (%d clock jumps so far)",
-                        self._last_rx - self._back_t0, self._back_n, c.clock_jumps)
+                        self.inputs.last_time - t0, n, c.clock_jumps)
         if self._next_step is not None:
             self._next_step += d
             for o in self._outputs:
                 o.due += d
-        stamps = self.mapper.stamps
-        for i in range(N_INPUTS):
-            stamps[i] += d  # (-inf stays -inf: no sample yet)
-            self._good_t[i] = -math.inf
-            self._const_since[i] += d
-            self._fault_until[i] += d
+        self.inputs.reanchor(d)
         self._good_since += d
         self._reset_until += d
 
@@ -444,54 +373,6 @@ class Service:
         c.frames_rejected += 1
         c.rejected_by[reason] += 1
         self._last_reason = REJECT_CODES[reason]
-
-    def _check_samples(self, updated: int, t: float) -> None:
-        """Range, spike and stuck bookkeeping of the samples a frame just updated."""
-        mapper = self.mapper
-        values = mapper.values
-        stamps = mapper.stamps
-        good = self._good
-        good_t = self._good_t
-        rejected = ""
-        lo, hi, jump, timeouts = self._lo, self._hi, self._jump, mapper.timeouts
-        for i in _SET_BITS[updated & _ALL_INPUTS]:
-            v = values[i]
-            if not lo[i] <= v <= hi[i]:  # NaN fails too
-                values[i] = good[i]
-                stamps[i] = good_t[i]
-                rejected = rejected or ("out_of_range" if math.isfinite(v) else "non_finite")
-                continue
-            age = t - good_t[i]
-            # |x_k − x_good| > jump · max(Δt, 10 ms): no car moves (or measures) that fast
-            if age <= timeouts[i] and abs(v - good[i]) > jump[i] * max(age, JUMP_DT):
-                self.counters.spikes[i] += 1
-                self._fault_until[i] = t + self.checks.fault_hold_s
-                self._spike_run[i] += 1
-                if self._spike_run[i] < self.checks.spike_accept:
-                    values[i] = good[i]
-                    stamps[i] = good_t[i]
-                    continue
-            self._spike_run[i] = 0
-            lp = self._lp[i]
-            a = min(1.0, age / self.checks.stuck_ref_tau)  # age is inf for the first sample
-            lp = v if lp != lp else lp + a * (v - lp)  # lp != lp: NaN, no sample yet
-            self._lp[i] = lp
-            good[i] = v
-            good_t[i] = t
-            # stuck bookkeeping: when the value changes, restart the reference's range
-            if v != self._const_val[i]:
-                self._const_val[i] = v
-                self._const_since[i] = t
-                ref = self.checks.stuck_ref[i]
-                if ref >= 0:
-                    self._ref_lo[i] = self._ref_hi[i] = self._lp[ref]
-            for j in self._refd_by[i]:
-                if lp < self._ref_lo[j]:
-                    self._ref_lo[j] = lp
-                if lp > self._ref_hi[j]:
-                    self._ref_hi[j] = lp
-        if rejected:
-            self._reject(rejected)
 
     # --- steps and frames out --------------------------------------------------------------
 
@@ -539,20 +420,72 @@ class Service:
         self._next_step = now
         self._good_since = math.inf  # v_y, r: valid again recover_s after the gap
 
+    def take_block(self, frames: FrameArrays, send: SendFn) -> tuple[int, str]:
+        """Take a block of recorded frames (all of them, mapped or not, in log order) as far as
+        they are clean, as `advance` then `receive` of each would: returns how many (n; the
+        caller goes on per frame from frame n) and why not further ("" if all). The steps
+        due before each frame run with the samples and health the per-frame path gives them
+        (`InputChecker.plan`, `at_steps`), the output frames go to `send`, and the input
+        checker is left as those frames leave it (`InputChecker.take`). Only with the phase
+        lock off (a recording's clock)."""
+        if self.phase_lock:
+            return 0, "phase lock on"
+        p = self.inputs.plan(frames)
+        if not p.end:
+            return 0, p.why
+        import numpy as np
+
+        t = frames.t[:p.end]
+        steps = self._block_steps(t)
+        if steps:
+            at = np.array(steps)
+            # frames taken before step k: those before the first with t + eps >= its time
+            before = np.searchsorted(t + ADVANCE_EPS, at, side="left")
+            values, health = self.inputs.at_steps(p, at, before)
+            self.run_steps(steps, health, values, send)
+        self.counters.frames_rx += p.mapped
+        self.inputs.take(p)
+        return p.end, p.why
+
+    def _block_steps(self, t: Any) -> list[float]:
+        """The steps `advance` runs over frames at times `t` (a numpy array, non-decreasing,
+        valid) from the schedule now: from the next step (the first frame anchors it if none),
+        by repeated addition of dt (the same rounding), up to the last frame's time +
+        ADVANCE_EPS; where a frame comes more than GAP_S after the next step, the steps
+        restart at its time (`_skip_gap`). Past the first frame, only a frame more than GAP_S
+        after the one before can be such a gap: the next step is within dt of every frame."""
+        import numpy as np
+
+        eps, dt = ADVANCE_EPS, self.dt
+        out: list[float] = []
+        s = float(t[0]) if self._next_step is None else self._next_step
+        gaps = (np.flatnonzero(np.diff(t) > GAP_S) + 1).tolist()
+        starts = [0, *gaps] if float(t[0]) - s > GAP_S else gaps
+        k0 = 0
+        for k in [*starts, len(t)]:
+            if k > k0:
+                end = float(t[k - 1]) + eps  # the segment's last frame
+                while s <= end:
+                    out.append(s)
+                    s = s + dt
+            if k < len(t) and float(t[k]) - s > GAP_S:
+                s = float(t[k])
+            k0 = k
+        return out
+
     def run_steps(self, times: Sequence[float], health: Sequence[int],
                   inputs: Sequence[Sequence[float]], send: SendFn) -> int:
         """Run the steps at `times` (s) as `advance` would, each with the given input samples
-        (SI, in input order, NaN before the first) and InputHealth word: the vectorised offline
-        replay (`canest.fastreplay`), which has checked that no frame between the steps would
-        be rejected or raise a check. `times` must be what `advance` makes: the first one
-        anchors the schedule (if not yet anchored), then each is the previous one + dt.
-        Returns the steps run."""
+        (SI, in input order, NaN before the first) and InputHealth word (no STUCK_* bits):
+        `take_block`, which has checked that no frame between the steps would be rejected or
+        raise a check. `times` must be what `advance` makes: the first one anchors the
+        schedule (if not yet anchored), then each is the previous one + dt, or after a gap
+        of over GAP_S a new start. Returns the steps run."""
         if not times:
             return 0
         if self._next_step is None:
             for o in self._outputs:
                 o.due = times[0]
-        values = self.mapper.values
         step = self._step_health
         send_due = self._send_due
         outputs = self._outputs
@@ -563,11 +496,7 @@ class Service:
             if nxt is not None and t - nxt > GAP_S:  # as advance: a gap skipped
                 self._skip_gap(t)
             nxt = t + dt
-            values[0] = v0
-            values[1] = v1
-            values[2] = v2
-            values[3] = v3
-            step(t, h)
+            step(t, h, v0, v1, v2, v3)
             self._next_step = t + dt
             if t + ADVANCE_EPS >= due:  # what _send_due would find: some output is due
                 send_due(t, send)
@@ -579,56 +508,58 @@ class Service:
     def next_step(self) -> float | None:
         return self._next_step
 
-    def _input_faults(self, t: float) -> int:
-        """FAULT bits of the service's own checks (stuck now, or a spike/stuck held)."""
-        ch = self.checks
-        stuck = 0
-        for i in self._stuck_inputs:
-            if (t - self._const_since[i] >= ch.stuck_s[i]
-                    and self._ref_hi[i] - self._ref_lo[i] > ch.stuck_move[i]):
-                stuck |= 16 << i
-                self._fault_until[i] = t + ch.fault_hold_s
-        new = stuck & ~self._stuck_mask
-        if new:
-            for i in range(N_INPUTS):
-                if new & (16 << i):
-                    self.counters.stuck[i] += 1
-            # Found only after stuck_s: learning ran on the frozen value meanwhile.
-            self._pending_reset = True
-        self._stuck_mask = stuck
-        faults = 0
-        fu = self._fault_until
-        for i in range(N_INPUTS):
-            if t < fu[i]:
-                faults |= 16 << i
-        return faults
+    def snapshot(self) -> dict[str, Any]:
+        """Every plain value of the service's state, by name: its own, its outputs', its input
+        checker's (`InputChecker.state`), the counters and the estimator's outputs (to compare
+        two services: what the next frame and step would see)."""
+        def plain(v: Any) -> bool:
+            if isinstance(v, list | tuple):
+                return all(plain(x) for x in v)
+            return isinstance(v, bool | int | float | str | None)
+
+        out: dict[str, Any] = {k: v for k, v in vars(self).items() if plain(v)}
+        out["outputs"] = [(o.due, o.counter.value, o.clamped, list(o.values))
+                          for o in self._outputs]
+        out["inputs"] = self.inputs.state()
+        counters = asdict(self.counters)
+        counters.pop("step_s")  # wall time
+        out["counters"] = counters
+        est = self.estimator
+        out["estimator"] = {n: getattr(est, n) for n in ("vy", "r", "cf", "cr", "var_cf",
+                                                         "var_cr", "status", "nis_ay")}
+        return out
 
     def _step(self, t: float) -> None:
-        self._step_health(t, self.mapper.health(t) | self._input_faults(t))
+        v = self.inputs.value
+        self._step_health(t, self.inputs.health(t), v[0], v[1], v[2], v[3])
 
-    def _step_health(self, t: float, health: int) -> None:
-        """One step at t (s) with its InputHealth word (the mapper's, and the service's own
-        checks') already known."""
+    def _step_health(self, t: float, health: int, v0: float, v1: float, v2: float,
+                     v3: float) -> None:
+        """One step at t (s) with its InputHealth word (`InputChecker.health`, STUCK_NOW and
+        STUCK_FOUND besides) and the held samples."""
         est = self.estimator
-        est.frozen = health != 0
-        v = self.mapper.values
+        est.frozen = health & HEALTH_BITS != 0
+        sv = self.samples
+        sv[0] = v0
+        sv[1] = v1
+        sv[2] = v2
+        sv[3] = v3
         c = self.counters
-        if self._pending_reset:
+        if health & STUCK_FOUND:
             # The stiffness learned while the input was stuck (before it could be detected)
             # is not trusted: back to the last good learned values. The states are held
             # until the input moves, then resume as after a stale input.
-            self._pending_reset = False
             good = self.good_learned()
             if good is not None:
                 est.restore(good)
             self.counters.estimator_resets += 1
             log.info("an input is stuck: learned stiffness back to the last good values")
             word = est.status | st.RESET | st.FROZEN
-        elif self._stuck_mask:
-            # A stuck input: the estimator is told so by non-finite inputs, its guard holds
-            # the step and it resumes from fresh states once the input moves again (what it
-            # integrated from the frozen value before the detection is not kept).
-            word = (est.step(t, _NAN, _NAN, _NAN, _NAN) & ~st.INPUT_INVALID) | st.FROZEN
+        elif health & STUCK_NOW:
+            # A stuck input: the estimator holds this step and resumes from fresh states once
+            # the input moves again (what it integrated from the frozen value before the
+            # detection is not kept).
+            word = est.hold(t) | st.FROZEN
         elif health & STALE_BITS:
             # A stale input: integrating the model with a held, old sample would be worse
             # than holding the estimate; learning is frozen and v_y, r reported invalid. The
@@ -636,7 +567,7 @@ class Service:
             word = est.status | st.FROZEN
         else:
             t0 = _perf_counter()
-            word = est.step(t, v[0], v[1], v[2], v[3])
+            word = est.step(t, v0, v1, v2, v3)
             c.step_s += _perf_counter() - t0
             c.steps += 1
             # Guard: any non-finite output is a divergence the estimator did not catch.
@@ -649,6 +580,7 @@ class Service:
                 self._gcr = cr
                 self._gvf = var_cf
                 self._gvr = var_cr
+        health &= HEALTH_BITS
         if word & _RESET:
             self._reset_until = t + self.checks.reset_hold_s
         elif t < self._reset_until:
@@ -860,9 +792,6 @@ _ANC_SIZE = socket.CMSG_SPACE(_CAN_TIMESPEC.size) if hasattr(socket, "CMSG_SPACE
 _CAN_MTU_FD = 72
 """Bytes read per frame: a CAN FD frame if the bus has FD on, else the kernel gives 16."""
 CAN_RTR_FLAG = 0x40000000
-CAN_ERR_FLAG = 0x20000000
-CAN_ERR_BUSERROR = 0x00000080
-"""Error class bit: with CAN_ERR_FLAG, a logged frame is an error frame (LogReader's rule)."""
 CAN_SFF_MASK = 0x7FF
 RX_BATCH = 16
 """Frames drained between two clock reads in the fast path (sooner if a frame's kernel time

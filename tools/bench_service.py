@@ -190,7 +190,7 @@ def serve(args: argparse.Namespace) -> int:
     clock = time.monotonic
     wall_offset = _wall_offset()
     inner_step, inner_send_due = svc._step, svc._send_due
-    stamps = svc.mapper.stamps
+    stamps = svc.inputs.stamp
     step_stamp = [math.nan]
 
     cpu: list[float] = []  # --cpu-trace: the process's CPU time at each step's start

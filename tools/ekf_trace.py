@@ -88,7 +88,8 @@ def trace_simulation(a: argparse.Namespace, tuning: dict[str, Any]) -> None:
 
 def trace_log(a: argparse.Namespace, tuning: dict[str, Any]) -> None:
     from canest.core.estimator import make_estimator
-    from canest.replay import load_vehicle_config, replay
+    from canest.replay import replay
+    from canest.vehicles import load_vehicle_config
 
     config = load_vehicle_config(a.config, a.vehicle, a.vehicle_dbc)
     config = replace(config, params=replace(config.params,

@@ -4,7 +4,7 @@ python-can's conventions: `-i/--interface`, `-c/--channel`, `-b/--bitrate`; wher
 not given, the environment (`CAN_INTERFACE`, `CAN_CHANNEL`, `CAN_BITRATE`), then the
 configuration file's `bus:` section. The configuration: `--config FILE.yaml`, or (commands with
 `add_vehicle_arguments`) `--vehicle NAME`, a packaged profile, with `--vehicle-dbc PATH` or
-`CANEST_DBC_PATH` for the vehicle DBC it names (`canest.replay.load_vehicle_config`).
+`CANEST_DBC_PATH` for the vehicle DBC it names (`canest.vehicles.load_vehicle_config`).
 """
 
 from __future__ import annotations
@@ -43,7 +43,7 @@ def add_bus_arguments(p: argparse.ArgumentParser, default_interface: str | None 
 
 def add_vehicle_arguments(p: argparse.ArgumentParser) -> None:
     """`--vehicle NAME` (a packaged profile instead of --config) and `--vehicle-dbc PATH`."""
-    from canest.replay import DBC_PATH_ENV, vehicle_names
+    from canest.vehicles import DBC_PATH_ENV, vehicle_names
 
     names = ", ".join(vehicle_names()) or "none"
     g = p.add_argument_group("vehicle")
@@ -148,7 +148,7 @@ def load(args: argparse.Namespace, vehicle_dbc_needed: bool = True) -> Config:
     """
     if hasattr(args, "vehicle_dbc"):
         from canest.frames import default_dbc_path
-        from canest.replay import load_vehicle_config
+        from canest.vehicles import load_vehicle_config
 
         try:
             config = load_vehicle_config(args.config, args.vehicle, args.vehicle_dbc)

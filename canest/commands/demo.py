@@ -119,7 +119,7 @@ def run(args: argparse.Namespace) -> int:
           f"{extra['e2e_errors']} counter/CRC errors in {len(rec.frames)} recorded frames; "
           f"{res.wall_s:.1f} s wall")
     if args.log is not None:
-        from canest.replay import CandumpWriter
+        from canest.io.candump import CandumpWriter
 
         with CandumpWriter(args.log) as out:
             for t, frame_id, data in rec.frames:

@@ -156,7 +156,7 @@ def run(args: argparse.Namespace) -> int:
 
 def _write_log(emu: Emulator, faults: FaultInjector | None, path: Path) -> int:
     """The emulator's frames, tick by tick at their scenario times, to a candump log."""
-    from canest.replay import CandumpWriter
+    from canest.io.candump import CandumpWriter
 
     with CandumpWriter(path) as out:
         while not emu.done:

@@ -17,9 +17,11 @@ EPILOG = """\
 The recorded timestamps are the clock: before each frame the estimator steps due up to its time
 run, then the frame is taken; as fast as the machine allows (--realtime: at the recorded pace,
 onto a bus). Logs: anything can.LogReader reads (candump .log, .asc, .blf, .trc; also .gz).
-A candump log is replayed vectorised as far as it is clean (every frame accepted, no input
-check raised), then frame by frame, with the same results; the summary says which path ran
-(--exact: always frame by frame).
+A candump log is read a block at a time, each block vectorised as far as it is clean (every
+frame accepted, no input check raised), the rest frame by frame, with the same results; the
+summary says which path ran (--exact: always frame by frame). Memory stays bounded whatever
+the length of the log: the outputs are written as they are made, the plot is drawn from a
+decimated trace.
 --out by suffix: .csv the estimates per step (t, v_y, r, C_f, C_r, status and input-health
 bits, inputs); .log/.asc/.blf the estimate frames (canest's DBC) with the recording's times.
 
@@ -35,7 +37,7 @@ examples:
 
 
 def register(subparsers: Any) -> None:
-    from canest.replay import vehicle_names
+    from canest.vehicles import vehicle_names
 
     p = subparsers.add_parser(
         "replay", help="replay a recorded CAN log through the estimator; summary, CSV, plot",
@@ -73,12 +75,14 @@ def register(subparsers: Any) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-
     from canest.core.estimator import estimator_names
     from canest.emulator import default_speed
+    from canest.io.logs import FrameLog
     from canest.progress import ProgressBar
-    from canest.replay import FrameLog, format_summary, load_vehicle_config, plot_replay, replay
-    from canest.replay import write_csv as write_trace_csv
+    from canest.replay import format_summary, replay
+    from canest.replay.table import CsvTrace
+    from canest.replay.trace import RowSink
+    from canest.vehicles import load_vehicle_config
 
     config = load_vehicle_config(args.config, args.vehicle, args.vehicle_dbc)
     if args.estimator is not None:
@@ -88,32 +92,37 @@ def run(args: argparse.Namespace) -> int:
         config = replace(config, estimator=replace(config.estimator, name=args.estimator))
     out: Path | None = args.out
     frame_log = None
+    rows: list[RowSink] = []
     if out is not None and out.suffix.lower() != ".csv":
         frame_log = FrameLog(out)  # ValueError (exit 2) for a suffix python-can does not know
     bus = None
-    if args.realtime:
-        kw = bus_kwargs(args, config)
-        bus = open_bus(kw)
     try:
+        if out is not None and frame_log is None:
+            rows.append(CsvTrace(out))
+        if args.realtime:
+            kw = bus_kwargs(args, config)
+            bus = open_bus(kw)
         with ProgressBar(f"replay {args.log.name}", unit="B") as bar:
             result = replay(config, args.log, sink=frame_log, progress=bar, realtime_bus=bus,
                             speed=default_speed(args.speed), exact=args.exact,
-                            keep_own=args.keep_own_frames)
+                            keep_own=args.keep_own_frames, keep_trace=False, row_sinks=rows)
     finally:
         if frame_log is not None:
             frame_log.close()
+        for r in rows:
+            r.close()
         if bus is not None:
             bus.shutdown()
     print(format_summary(result))
     if out is not None:
-        if frame_log is None:
-            write_trace_csv(result, out)
         print(f"out        {out}")
     if args.json is not None:
         args.json.parent.mkdir(parents=True, exist_ok=True)
         args.json.write_text(json.dumps(result.summary(), indent=2) + "\n")
         print(f"json       {args.json}")
     if args.plot is not None:
+        from canest.replay.plot import plot_replay
+
         ratio = config.inputs.steer.steering_ratio
         title = (f"canest replay {args.log.name}: {config.source.stem if config.source else ''}"
                  f", estimator {result.estimator}, dt {result.dt * 1e3:g} ms")

@@ -90,6 +90,18 @@ class Estimator(ABC):
     def step(self, t: float, yaw_rate: float, ay: float, vx: float, delta: float) -> int:
         """Advance one fixed step dt with the latest samples; return the status word."""
 
+    def hold(self, t: float) -> int:
+        """Hold every estimate this step at t (s), whatever the samples: no integration, no
+        learning, and the next step starts afresh, as after unusable inputs (the service holds
+        the estimator so while an input is stuck). Returns the status word: the stiffness
+        keeps its validity, v_y and r are not valid.
+
+        This default holds through the step's own guard (with samples no guard passes) and
+        leaves out the INPUT_INVALID that sets; an estimator overrides it with its own hold."""
+        nan = math.nan
+        self.status = self.step(t, nan, nan, nan, nan) & ~st.INPUT_INVALID
+        return self.status
+
     @abstractmethod
     def reset(self) -> None:
         """Back to the initial state (states, gains, covariance)."""

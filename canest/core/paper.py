@@ -196,18 +196,26 @@ class PaperEstimator(Estimator):
         self.p12 = 0.0
         self.learn_time = self._valid_time  # a persisted value counts as learned
 
+    def hold(self, t: float) -> int:
+        self.t = t
+        return self._hold(0)
+
+    def _hold(self, bits: int) -> int:
+        """Held (`bits`: the guard's reasons): no integration, no learning; the stiffness keeps
+        its validity."""
+        self._have_prev = False
+        self.nis_ay = 0.0
+        s = bits | self._cvalid
+        if self.frozen:
+            s |= FROZEN
+        self.status = s
+        return s
+
     def step(self, t: float, yaw_rate: float, ay: float, vx: float, delta: float) -> int:
         self.t = t
         hold = self.guard(yaw_rate, ay, vx, delta)
         if hold:
-            # Held: no integration, no learning; the stiffness keeps its validity.
-            self._have_prev = False
-            self.nis_ay = 0.0
-            s = hold | self._cvalid
-            if self.frozen:
-                s |= FROZEN
-            self.status = s
-            return s
+            return self._hold(hold)
 
         vys = self.vy_strapdown
         vyh = self.vy

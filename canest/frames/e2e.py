@@ -29,6 +29,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from enum import IntEnum
+from typing import Any
 
 CRC8H2F_POLY = 0x2F
 COUNTER_MODULO = 16
@@ -135,6 +136,10 @@ class Profile2Checker:
         """Forget the last counter: the next valid frame is INITIAL."""
         self._last = -1
 
+    def state(self) -> int:
+        """What the next check depends on: the last counter (`canest.checks.Integrity`)."""
+        return self._last
+
     @property
     def last_counter(self) -> int:
         """Counter of the last frame with a good CRC, -1 if none yet."""
@@ -158,6 +163,64 @@ class Profile2Checker:
         if delta <= self.max_delta:
             return E2EStatus.OK_SOME_LOST
         return E2EStatus.WRONG_SEQUENCE
+
+    # The same check over arrays (numpy, imported here only): `canest.checks.Integrity`.
+
+    def check_array(self, data: Any) -> Any:
+        """The status `check` would give each row of `data` (a uint8 matrix: this message's
+        frames in order, each `length` bytes), from the state now; the state is unchanged."""
+        import numpy as np
+
+        counter, crc_ok = self._counters(data)
+        counter = counter.astype(np.int64)
+        n = len(counter)
+        # each row's previous counter: that of the last row before it with a good CRC
+        good_at = np.where(crc_ok, np.arange(n), -1)
+        prev_at = np.maximum.accumulate(np.r_[-1, good_at[:-1]]) if n else good_at
+        prev = np.where(prev_at >= 0, counter[np.maximum(prev_at, 0)], self._last)
+        delta = (counter - prev) & 0x0F
+        status = np.select(
+            [~crc_ok, prev < 0, delta == 1, delta == 0, delta <= self.max_delta],
+            [E2EStatus.CRC_ERROR, E2EStatus.INITIAL, E2EStatus.OK, E2EStatus.REPEATED,
+             E2EStatus.OK_SOME_LOST], E2EStatus.WRONG_SEQUENCE)
+        return status.astype(np.int8)
+
+    def take_array(self, data: Any) -> None:
+        """The state `check` of each row of `data` leaves: the last good row's counter."""
+        import numpy as np
+
+        counter, crc_ok = self._counters(data)
+        good = np.flatnonzero(crc_ok)
+        if len(good):
+            self._last = int(counter[good[-1]])
+
+    def _counters(self, data: Any) -> tuple[Any, Any]:
+        """Each row's alive counter, and whether its CRC (and length) is right."""
+        import numpy as np
+
+        table = _crc8_array()
+        rows = np.ascontiguousarray(np.asarray(data, dtype=np.uint8).T)
+        counter = rows[1] & 0x0F if len(rows) > 1 else np.zeros(rows.shape[1], np.uint8)
+        if rows.shape[0] != self.length:
+            return counter, np.zeros(rows.shape[1], dtype=bool)
+        crc = np.full(rows.shape[1], 0xFF, dtype=np.uint8)
+        for k in range(1, rows.shape[0]):
+            crc = table.take(crc ^ rows[k])
+        ids = np.array(self._ids, dtype=np.uint8)
+        crc = table.take(crc ^ ids.take(counter)) ^ np.uint8(0xFF)
+        return counter, crc == rows[0]
+
+
+_CRC8_ARRAY: list[Any] = []
+
+
+def _crc8_array() -> Any:
+    """CRC8H2F_TABLE as a numpy array (made once, on first use)."""
+    if not _CRC8_ARRAY:
+        import numpy as np
+
+        _CRC8_ARRAY.append(np.array(CRC8H2F_TABLE, dtype=np.uint8))
+    return _CRC8_ARRAY[0]
 
 
 class AliveCounter:

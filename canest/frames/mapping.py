@@ -25,14 +25,12 @@ Conventions of other cars' DBCs, each a configuration key (docs/vehicles.md):
                          LSB), without it when non-zero. The value signal itself may be listed:
                          invalid_signal: SPEED, invalid_values: [655.35] is a "not available" code.
 
-An invalidated sample is not used: the value is not updated and the input's InputHealth FAULT
-bit is set until a valid sample arrives. Inputs on different messages may come at different
-rates: each keeps its latest accepted sample and its own timeout. A message that is E2E
-protected in its DBC is checked (profile 2): frames with a bad CRC or length, a repeated
-counter or a wrong sequence are rejected and counted (`rejected_length`, `rejected_e2e`).
-
-`InputMapper.feed(frame_id, data, t)` is the per-frame path: one dict lookup, one compiled decode
-of just the signals used, the E2E check, a few multiplications. Inputs are indexed
+`InputMapper` only decodes: `decode(frame_id, data)` is one dict lookup, one compiled decode of
+just the signals used and a few multiplications, the sample of each input the frame carries in
+`sample` (or, for a flagged one, its flag bit); `decode_array` is the same over a matrix of
+payloads (numpy, the same float operations). It holds no samples and checks nothing but the
+length: what the samples are worth (E2E, range, spikes, stuck inputs, staleness) is
+`canest.checks.InputChecker`'s, which holds the samples a step uses. Inputs are indexed
 YAW_RATE, AY, VX, STEER = 0..3, the order of `canest.core.status.InputHealth`'s STALE bits
 (bit i) and FAULT bits (bit 4 + i).
 """
@@ -48,7 +46,6 @@ from typing import Any, Literal
 from canest.core.params import DEG, Vehicle
 from canest.errors import ConfigError, DbcError
 from canest.frames.codec import MessageCodec, did_you_mean, load_dbc
-from canest.frames.e2e import ACCEPT_MAX, DEFAULT_MAX_DELTA, E2EStatus, Profile2Checker
 
 log = logging.getLogger(__name__)
 
@@ -158,25 +155,26 @@ def _flagged(flags: tuple[tuple[int, tuple[float, ...], float], ...], buf: list[
 
 
 class _Entry:
-    """Per frame ID: the compiled decoder, its buffer, the E2E checker and the inputs it feeds."""
+    """Per frame ID: the compiled decoder, its buffer and the inputs it feeds."""
 
-    __slots__ = ("buf", "checker", "codec", "feeds", "last_e2e")
+    __slots__ = ("buf", "codec", "feeds")
 
-    def __init__(self, codec: MessageCodec, checker: Profile2Checker | None, feeds: list[_Feed]):
+    def __init__(self, codec: MessageCodec, feeds: list[_Feed]):
         self.codec = codec
         self.buf = codec.new_buffer()
-        self.checker = checker
         self.feeds = tuple(feeds)
-        self.last_e2e: E2EStatus | None = None
+
+
+WRONG_LENGTH = -1
+"""`InputMapper.decode`: the payload is not the DBC's length (nothing decoded)."""
 
 
 class InputMapper:
-    """Latest value of each input, in SI units, updated from the frames that carry them.
+    """The vehicle's frames decoded into the four inputs, in SI units (see the module docstring).
 
-    After `feed`: ``values[i]`` the last accepted sample (NaN before the first), ``stamps[i]``
-    its time (−inf before the first), ``faults`` the InputHealth FAULT bits of inputs whose
-    last frame was flagged invalid, ``rejected`` the count of rejected frames (wrong length,
-    E2E failure). Never raises per frame.
+    `codecs` (bus ID -> `MessageCodec`) are the mapped messages, `frame_ids` their IDs,
+    `timeouts[i]` input i's timeout (s). `decode` writes `sample[i]` for each input a frame
+    carries; nothing else changes. Never raises per frame.
     """
 
     def __init__(
@@ -184,8 +182,6 @@ class InputMapper:
         db: Any,
         specs: InputSpecs,
         timeouts: Sequence[float | None] | None = None,
-        check_e2e: bool = True,
-        max_delta: int = DEFAULT_MAX_DELTA,
     ) -> None:
         by_name = {m.name: m for m in db.messages}
         groups: dict[str, list[int]] = {}
@@ -239,10 +235,9 @@ class InputMapper:
                 )
                 cycle = codec.cycle_time_s
                 timeout_list[i] = TIMEOUT_CYCLES * cycle if cycle else DEFAULT_TIMEOUT_S
-            checker = codec.checker(max_delta) if check_e2e and codec.e2e is not None else None
             if codec.bus_id in self._by_id:
                 raise DbcError(f"message {msg_name}: frame ID {codec.frame_id:#x} used twice")
-            self._by_id[codec.bus_id] = _Entry(codec, checker, feeds)  # extended: flagged
+            self._by_id[codec.bus_id] = _Entry(codec, feeds)  # extended: flagged
 
         if timeouts is not None:
             for i, t in enumerate(timeouts):
@@ -250,69 +245,99 @@ class InputMapper:
                     timeout_list[i] = float(t)
         self.timeouts = tuple(timeout_list)
         self.frame_ids: frozenset[int] = frozenset(self._by_id)
-        self.values: list[float] = [math.nan] * N_INPUTS
-        self.stamps: list[float] = [-math.inf] * N_INPUTS
-        self.faults = 0
-        self.rejected = 0
-        self.rejected_length = 0  # of `rejected`: payload length not the DBC's
-        self.rejected_e2e = 0  # of `rejected`: E2E failure (CRC, counter)
+        self.codecs: dict[int, MessageCodec] = {fid: e.codec for fid, e in self._by_id.items()}
+        self.sample: list[float] = [math.nan] * N_INPUTS  # the last decoded frame's samples
 
-    def feed(self, frame_id: int, data: bytes | bytearray, t: float) -> int:
-        """Take one received frame at time t; return the bit mask of inputs it updated."""
+    def decode(self, frame_id: int, data: bytes | bytearray) -> int:
+        """Decode one frame: WRONG_LENGTH, or the bit mask of the inputs whose sample it carries
+        (bit i, the value in ``sample[i]``) | those whose sample its sender flags invalid
+        (bit 4 + i, the InputHealth FAULT bit; not decoded). 0: a frame of no mapped message."""
         entry = self._by_id.get(frame_id)
         if entry is None:
             return 0
         buf = entry.buf
         if not entry.codec.decode_into(data, buf):
-            self.rejected += 1
-            self.rejected_length += 1
-            return 0
-        checker = entry.checker
-        if checker is not None:
-            status = checker.check(data)
-            entry.last_e2e = status
-            if status > ACCEPT_MAX:
-                self.rejected += 1
-                self.rejected_e2e += 1
-                return 0
-        updated = 0
-        values = self.values
+            return WRONG_LENGTH
+        carried = 0
+        sample = self.sample
         for f in entry.feeds:
             i = f.index
             if f.invalid and _flagged(f.invalid, buf):
-                self.faults |= 16 << i
+                carried |= 16 << i
                 continue
-            self.faults &= ~(16 << i)
             v = 0.0
             for p in f.positions:
                 v += buf[p]
             if f.sign >= 0 and buf[f.sign] != 0.0:
                 v = -v
-            values[i] = v * f.factor
-            self.stamps[i] = t
-            updated |= 1 << i
-        return updated
+            sample[i] = v * f.factor
+            carried |= 1 << i
+        return carried
 
-    def stale(self, t: float) -> int:
-        """InputHealth STALE bits (bit i) of inputs with no accepted sample within their timeout."""
-        mask = 0
-        stamps = self.stamps
-        timeouts = self.timeouts
-        for i in range(N_INPUTS):
-            if t - stamps[i] > timeouts[i]:
-                mask |= 1 << i
-        return mask
+    def decode_array(self, frame_id: int, data: Any) -> list[tuple[int, Any, Any]] | None:
+        """`decode` of every row of a payload matrix (numpy uint8, the message's frames, each of
+        the DBC's length): per input the message carries, (its index, its values (SI, float64;
+        a flagged row's is meaningless), which rows its sender flags invalid). None if the
+        message is beyond the array decoder (over 8 bytes, or a signal over 62 bits)."""
+        import numpy as np
 
-    def health(self, t: float) -> int:
-        """The InputHealth word: STALE bits | FAULT bits (sender-flagged samples)."""
-        return self.stale(t) | self.faults
-
-    def e2e_status(self, frame_id: int) -> E2EStatus | None:
-        """Status of the last E2E check of a message (None if not mapped or not protected)."""
-        entry = self._by_id.get(frame_id)
-        if entry is None or entry.checker is None:
+        entry = self._by_id[frame_id]
+        codec = entry.codec
+        if codec.length > 8 or any(s.length > 62 for s in codec.layouts):
             return None
-        return entry.last_e2e
+        buf = _decode_array(np.asarray(data, dtype=np.uint8), codec.layouts, codec.length)
+        out = []
+        for f in entry.feeds:
+            flagged = np.zeros(len(data), dtype=bool)
+            for p, bad_values, tol in f.invalid:
+                x = buf[p]
+                if bad_values:
+                    for b in bad_values:
+                        flagged |= np.abs(x - b) <= tol
+                else:
+                    flagged |= x != 0.0
+            v = np.zeros(len(data))  # 0.0 + first signal, as the per-frame sum (signed zeros)
+            for p in f.positions:
+                v = v + buf[p]
+            if f.sign >= 0:
+                v = np.where(buf[f.sign] != 0.0, -v, v)
+            out.append((f.index, v * f.factor, flagged))
+        return out
+
+
+def _decode_array(data: Any, layouts: Sequence[Any], length: int) -> list[Any]:
+    """The compiled decoder's values (raw·scale + offset, the same float operations) of each
+    signal, over the rows of `data` (uint8, `length` columns)."""
+    import numpy as np
+
+    # int.from_bytes(data, "little" / "big"): the payload, zero-extended to 8 bytes at its
+    # most significant end, viewed as a little- / big-endian uint64
+    little = big = None
+    out = []
+    for s in layouts:
+        if s.big_endian:
+            if big is None:
+                wide = np.zeros((len(data), 8), dtype=np.uint8)
+                wide[:, 8 - length:] = data
+                big = wide.view(">u8")[:, 0].astype(np.uint64)
+            x = big
+        else:
+            if little is None:
+                wide = np.zeros((len(data), 8), dtype=np.uint8)
+                wide[:, :length] = data
+                little = wide.view("<u8")[:, 0].astype(np.uint64)
+            x = little
+        r = (x >> np.uint64(s.shift)) & np.uint64(s.mask)
+        if s.signed:
+            sign = 1 << (s.length - 1)
+            raw = (r.astype(np.int64) ^ sign) - sign
+            v = raw.astype(np.float64) * s.scale
+        else:
+            v = r.astype(np.float64) * s.scale
+        if s.offset != 0.0:
+            v = v + s.offset
+        out.append(v)
+    return out
 
 
 def load_vehicle_dbc(path: Any, strict: bool | None = None) -> Any:

@@ -22,7 +22,8 @@ import pytest
 
 from canest.core.status import InputHealth, Status
 from canest.frames.mapping import InputSpec
-from canest.replay import ReplayResult, load_vehicle_config, replay
+from canest.replay import ReplayResult, replay
+from canest.vehicles import load_vehicle_config
 
 DATA = Path(os.environ.get("CANEST_RAV4_DIR")
             or Path(__file__).resolve().parents[2].parent / "shared" / "data" / "rav4")

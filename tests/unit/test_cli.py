@@ -224,7 +224,7 @@ BO_ 180 SPEED: 8 XXX
 
 @pytest.fixture
 def no_dbc_path(monkeypatch: pytest.MonkeyPatch, tmp_path: Path) -> Path:
-    from canest.replay import DBC_PATH_ENV
+    from canest.vehicles import DBC_PATH_ENV
 
     monkeypatch.delenv(DBC_PATH_ENV, raising=False)
     monkeypatch.chdir(tmp_path)
@@ -271,7 +271,7 @@ def test_run_with_a_vehicle_profile_and_its_dbc_from_the_option_or_the_path(
         caplog: pytest.LogCaptureFixture) -> None:
     import logging
 
-    from canest.replay import DBC_PATH_ENV
+    from canest.vehicles import DBC_PATH_ENV
 
     folder = no_dbc_path / "dbcs"
     folder.mkdir()
@@ -294,7 +294,7 @@ def test_run_finds_a_config_files_vehicle_dbc_in_canest_dbc_path(
     import shutil
 
     from canest.frames import default_dbc_path
-    from canest.replay import DBC_PATH_ENV
+    from canest.vehicles import DBC_PATH_ENV
 
     folder = no_dbc_path / "dbcs"
     folder.mkdir()

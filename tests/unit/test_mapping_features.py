@@ -13,7 +13,9 @@ import cantools
 import pytest
 from cantools.database.can import Database
 
-from canest.config import parse_config
+from canest.checks import InputChecker
+from canest.config import InputChecks, parse_config
+from canest.core.params import Guards
 from canest.core.status import InputHealth
 from canest.errors import ConfigError, DbcError
 from canest.frames.mapping import (
@@ -72,7 +74,19 @@ FOREIGN_INPUTS: dict[str, Any] = {
 }
 
 
+def fed(db: Database, specs: InputSpecs, timeouts: Any = None, check_e2e: bool = True
+        ) -> InputChecker:
+    """The input checker of a mapping, with the range, spike and stuck checks off (the
+    mapping's decoding and the frame-level checks alone)."""
+    inf = math.inf
+    return InputChecker(InputMapper(db, specs, timeouts),
+                        InputChecks(jump=(inf,) * 4, stuck_s=(inf,) * 4),
+                        Guards(ay_max=inf, r_in_max=inf, vx_max=inf, delta_max=inf),
+                        check_e2e=check_e2e)
+
+
 @pytest.fixture(scope="module")
+
 def db() -> Database:
     d = cantools.database.load_string(FOREIGN_DBC, database_format="dbc", strict=True)
     assert isinstance(d, Database)
@@ -92,50 +106,50 @@ def encode(db: Database, name: str, **values: float) -> tuple[int, bytes]:
 
 def test_motorola_signals_with_a_negative_scale_and_g_decode_to_si(db: Database) -> None:
     # GIVEN yaw rate raw = value / −0.01 (big-endian) and a_y in g
-    m = InputMapper(db, specs_from_yaml(FOREIGN_INPUTS))
+    m = fed(db, specs_from_yaml(FOREIGN_INPUTS))
     fid, data = encode(db, "YAW_ACC", YAW_RATE=12.34, ACCEL_Y=-0.25)
     # the raw field holds −1234: the negative scale is what makes the value positive
     assert int.from_bytes(data[0:2], "big", signed=True) == -1234
     # WHEN the frame is fed THEN both inputs update from the one frame, in SI units
     assert m.feed(fid, data, 1.0) == (1 << YAW_RATE) | (1 << AY)
-    assert m.values[YAW_RATE] == pytest.approx(12.34 * DEG, rel=1e-12)
-    assert m.values[AY] == pytest.approx(-0.25 * G0, rel=1e-12)
+    assert m.value[YAW_RATE] == pytest.approx(12.34 * DEG, rel=1e-12)
+    assert m.value[AY] == pytest.approx(-0.25 * G0, rel=1e-12)
 
 
 @pytest.mark.parametrize("angle", [123.4, -123.4, 0.0, -0.1, 3276.7, -3276.7])
 def test_sign_magnitude_steering_is_negative_while_the_sign_bit_is_set(
         db: Database, angle: float) -> None:
-    m = InputMapper(db, specs_from_yaml(FOREIGN_INPUTS))
+    m = fed(db, specs_from_yaml(FOREIGN_INPUTS))
     fid, data = encode(db, "STEER", STEER_MAG=abs(angle), STEER_SIGN=int(angle < 0),
                        STEER_VALID=1)
     assert m.feed(fid, data, 0.0) == 1 << STEER
-    assert m.values[STEER] == pytest.approx(angle * DEG / 15.0, rel=1e-12, abs=1e-15)
+    assert m.value[STEER] == pytest.approx(angle * DEG / 15.0, rel=1e-12, abs=1e-15)
 
 
 def test_a_valid_bit_of_0_invalidates_through_invalid_values(db: Database) -> None:
-    m = InputMapper(db, specs_from_yaml(FOREIGN_INPUTS))
+    m = fed(db, specs_from_yaml(FOREIGN_INPUTS))
     m.feed(*encode(db, "STEER", STEER_MAG=10.0, STEER_SIGN=1, STEER_VALID=1), 0.0)
     assert m.feed(*encode(db, "STEER", STEER_MAG=99.0, STEER_VALID=0), 0.01) == 0
-    assert m.values[STEER] == pytest.approx(-10.0 * DEG / 15.0)
-    assert m.faults == InputHealth.STEER_FAULT and m.stamps[STEER] == 0.0
+    assert m.value[STEER] == pytest.approx(-10.0 * DEG / 15.0)
+    assert m.flagged == InputHealth.STEER_FAULT and m.stamp[STEER] == 0.0
 
 
 @pytest.mark.parametrize(("qualifier", "valid"), [(0, True), (1, True), (2, False), (3, False)])
 def test_a_qualifier_invalidates_only_at_its_listed_values(
         db: Database, qualifier: int, valid: bool) -> None:
-    m = InputMapper(db, specs_from_yaml(FOREIGN_INPUTS))
+    m = fed(db, specs_from_yaml(FOREIGN_INPUTS))
     got = m.feed(*encode(db, "YAW_ACC", YAW_RATE=5.0, YAW_QUALIFIER=qualifier), 0.0)
     assert bool(got & (1 << YAW_RATE)) is valid
-    assert bool(m.faults & InputHealth.YAW_FAULT) is not valid
+    assert bool(m.flagged & InputHealth.YAW_FAULT) is not valid
     assert got & (1 << AY)  # a_y in the same frame has its own flag
 
 
 def test_a_not_available_code_of_the_value_signal_itself_invalidates(db: Database) -> None:
-    m = InputMapper(db, specs_from_yaml(FOREIGN_INPUTS))
+    m = fed(db, specs_from_yaml(FOREIGN_INPUTS))
     assert m.feed(*encode(db, "SPEED", SPEED_KPH=72.0), 0.0) == 1 << VX
-    assert m.values[VX] == pytest.approx(20.0)
+    assert m.value[VX] == pytest.approx(20.0)
     assert m.feed(*encode(db, "SPEED", SPEED_KPH=655.35), 0.01) == 0  # raw 0xFFFF
-    assert m.faults == InputHealth.VX_FAULT and m.values[VX] == pytest.approx(20.0)
+    assert m.flagged == InputHealth.VX_FAULT and m.value[VX] == pytest.approx(20.0)
     assert m.feed(*encode(db, "SPEED", SPEED_KPH=655.34), 0.02) == 1 << VX  # one LSB below
 
 
@@ -146,13 +160,13 @@ def test_a_list_of_fault_bits_invalidates_on_any_and_wheel_speeds_average_in_mph
     inputs = {**FOREIGN_INPUTS, "vx": {"message": "WHEELS", "signal": wheels, "combine": "mean",
                                        "unit": "mph", "invalid_signal": wheels,
                                        "invalid_values": [655.35]}}
-    m = InputMapper(db, specs_from_yaml(inputs))
+    m = fed(db, specs_from_yaml(inputs))
     assert m.feed(*encode(db, "WHEELS", WHL_FL=30.0, WHL_FR=31.0, WHL_RL=29.0, WHL_RR=30.0),
                   0.0) == 1 << VX
-    assert m.values[VX] == pytest.approx(30.0 * 0.44704)
+    assert m.value[VX] == pytest.approx(30.0 * 0.44704)
     assert m.feed(*encode(db, "WHEELS", WHL_FL=30.0, WHL_FR=31.0, WHL_RL=655.35, WHL_RR=30.0),
                   0.01) == 0
-    assert m.faults == InputHealth.VX_FAULT
+    assert m.flagged == InputHealth.VX_FAULT
 
 
 def test_sign_minus_one_flips_and_units_rad_and_m_s_pass_through(db: Database) -> None:
@@ -162,11 +176,11 @@ def test_sign_minus_one_flips_and_units_rad_and_m_s_pass_through(db: Database) -
         vx=InputSpec("SPEED", ("SPEED_KPH",), "m/s"),
         steer=InputSpec("STEER", ("STEER_MAG",), "rad", steering_ratio=1.0),
     )
-    m = InputMapper(db, specs)
+    m = fed(db, specs)
     m.feed(*encode(db, "YAW_ACC", YAW_RATE=0.5, ACCEL_Y=0.125), 0.0)
     m.feed(*encode(db, "SPEED", SPEED_KPH=12.5), 0.0)
     m.feed(*encode(db, "STEER", STEER_MAG=0.3), 0.0)
-    assert m.values == pytest.approx([-0.5, -0.125, 12.5, 0.3])
+    assert m.value == pytest.approx([-0.5, -0.125, 12.5, 0.3])
 
 
 def test_a_list_of_one_invalid_signal_is_the_same_as_the_name() -> None:
@@ -264,4 +278,4 @@ def test_inputs_on_messages_at_83_and_41_hz_are_held_and_never_stale(
     assert healths[0] != 0 and all(h == 0 for h in healths[1:])
     assert svc.counters.steps == pytest.approx(t / 0.01, abs=2)
     assert svc.counters.frames_rejected == 0
-    assert svc.mapper.values[VX] == pytest.approx(15.0)
+    assert svc.inputs.value[VX] == pytest.approx(15.0)

@@ -29,19 +29,15 @@ from canest.core.status import Status
 from canest.frames import default_dbc_path
 from canest.frames.codec import CAN_EFF_FLAG, bus_id
 from canest.frames.mapping import G0
-from canest.replay import (
-    DBC_PATH_ENV,
-    FrameLog,
-    load_vehicle_config,
-    plot_replay,
-    replay,
-    vehicle_names,
-    write_csv,
-)
+from canest.io.logs import FrameLog
+from canest.replay import replay
+from canest.replay.plot import plot_replay
+from canest.replay.table import CsvTrace
 from canest.sim.run import simulate
 from canest.sim.scenarios import get_scenario
 from canest.sim.sensors import NOISE_LEVELS
 from canest.sim.vehicle import VehicleSim
+from canest.vehicles import DBC_PATH_ENV, load_vehicle_config, vehicle_names
 
 FOREIGN_DBC = """VERSION ""
 NS_ :
@@ -157,8 +153,11 @@ def test_outputs_csv_frame_log_and_plot(foreign: dict[str, Any], tmp_path: Path)
     config: Config = foreign["config"]
     out_log = tmp_path / "est.log"
     sink = FrameLog(out_log)
-    res = replay(config, foreign["log"], sink=sink)
+    out_csv = tmp_path / "est.csv"
+    table = CsvTrace(out_csv)
+    res = replay(config, foreign["log"], sink=sink, row_sinks=[table])
     sink.close()
+    table.close()
     # The estimate frames: canest's DBC, the recording's times, counters and CRCs valid
     own = cantools.database.load_file(str(default_dbc_path()), strict=False)
     frames = list(can.LogReader(out_log))
@@ -169,8 +168,7 @@ def test_outputs_csv_frame_log_and_plot(foreign: dict[str, Any], tmp_path: Path)
     states = [own.decode_message(f.arbitration_id, f.data) for f in frames
               if f.arbitration_id == own.get_message_by_name("CANEST_STATE").frame_id]
     assert states[-1]["VY"] == pytest.approx(res.trace.vy[-1], abs=0.0005)
-    # CSV: one row per step, the documented columns
-    out_csv = write_csv(res, tmp_path / "est.csv")
+    # CSV: one row per step, the documented columns, written as the rows were made
     with out_csv.open() as f:
         rows = list(csv.DictReader(f))
     assert len(rows) == len(res.trace)
@@ -324,7 +322,8 @@ def test_the_fast_candump_reader_yields_what_logreader_yields(tmp_path: Path) ->
 
     from candump_text import random_candump
 
-    from canest.replay import CandumpReader, read_log
+    from canest.io.candump import CandumpReader
+    from canest.io.logs import read_log
 
     text = random_candump(5, variants=False)
     plain = tmp_path / "x.log"
@@ -361,7 +360,7 @@ def test_the_foreign_drive_replays_vectorised_with_the_per_frame_results(
         np.testing.assert_array_equal(getattr(fast.trace, col), getattr(exact.trace, col),
                                       err_msg=col, strict=True)
     a, b = fast.summary(), exact.summary()
-    for key in ("wall_s", "speed_x_realtime", "method", "fallback"):
+    for key in ("wall_s", "speed_x_realtime", "method", "fallback", "frames_exact"):
         a.pop(key)
         b.pop(key)
     assert a == b

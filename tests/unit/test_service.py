@@ -230,9 +230,9 @@ def test_every_rejected_frame_is_counted_by_reason_and_the_service_keeps_steppin
 def test_an_out_of_range_sample_is_dropped_and_the_last_good_one_held(fresh):
     svc, car = fresh
     _drive(svc, car, 0.0, 0.5)
-    held = svc.mapper.values[AY]
+    held = svc.inputs.value[AY]
     svc.receive(*car.frame("IMU_ACCEL_Y", -31.0), 0.5)
-    assert svc.mapper.values[AY] == held
+    assert svc.inputs.value[AY] == held
 
 
 def test_a_spike_is_dropped_flagged_and_validity_returns_after_the_hold(fresh):
@@ -268,7 +268,7 @@ def test_a_real_step_is_accepted_after_spike_accept_samples(fresh):
         return frames
 
     _drive(svc, car, 1.0, 1.2, mutate=step)
-    assert svc.mapper.values[2] == pytest.approx(30.0)
+    assert svc.inputs.value[2] == pytest.approx(30.0)
     assert svc.counters.spikes[2] == svc.checks.spike_accept
 
 

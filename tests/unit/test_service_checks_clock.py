@@ -9,11 +9,12 @@ from pathlib import Path
 import pytest
 from test_service import _Car, _drive
 
+from canest.checks import CLOCK_JUMP_FRAMES, CLOCK_JUMP_S
 from canest.config import InputChecks, load_config
 from canest.core import status as st
 from canest.core.status import InputHealth
 from canest.frames.mapping import AY, YAW_RATE
-from canest.service import CLOCK_JUMP_FRAMES, CLOCK_JUMP_S, Service
+from canest.service import Service
 
 
 @pytest.fixture(scope="module")
@@ -145,7 +146,7 @@ def test_a_permanent_jump_back_is_rejected_first_then_accepted_and_the_steps_go_
                 assert c.steps == steps  # no step ran on the rejected stretch
                 nxt = svc.next_step
                 assert nxt is not None and t - jump < nxt <= t - jump + svc.dt + 1e-9
-                assert svc.mapper.health(t - jump) & 0x0F == 0  # the samples are not stale
+                assert svc.inputs.health(t - jump) & 0x0F == 0  # the samples are not stale
         svc.advance(t - jump, lambda i, d: sent.append(i))
         trace.append((t, svc.status, svc.health))
     assert at == pytest.approx(3.0 + CLOCK_JUMP_S, abs=0.011)

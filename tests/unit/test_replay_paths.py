@@ -1,4 +1,4 @@
-"""The vectorised offline replay (`canest.fastreplay`) gives exactly the per-frame replay's results.
+"""The replay's block path (`Service.take_block`) gives exactly the per-frame replay's results.
 
 Every test replays a log both ways (`replay(...)` and `replay(..., exact=True)`) and compares
 every trace column, the output frames and the counters bit for bit. A clean log must take the
@@ -9,6 +9,7 @@ per-frame path (the hand-over: the service's state must be what the frames befor
 from __future__ import annotations
 
 import gzip
+import io
 import math
 from collections.abc import Callable
 from dataclasses import replace
@@ -23,9 +24,10 @@ from canest.cli import main
 from canest.config import Config, load_config
 from canest.core.params import DEG
 from canest.emulator import INPUT_MESSAGES
-from canest.fastreplay import parse_candump, read_candump_arrays
 from canest.frames.codec import Codec, load_dbc
-from canest.replay import EXACT_ENV, CandumpReader, ReplayResult, ReplayTrace, replay
+from canest.io.candump import CandumpBlocks, CandumpLines, CandumpReader, parse_candump
+from canest.io.frames import FrameArrays
+from canest.replay import EXACT_ENV, ReplayResult, ReplayTrace, replay
 from canest.sim.scenarios import get_scenario
 from canest.sim.sensors import NOISE_LEVELS
 from canest.sim.vehicle import VehicleSim
@@ -85,7 +87,7 @@ def assert_same(fast: ReplayResult, exact: ReplayResult) -> None:
         np.testing.assert_array_equal(getattr(fast.trace, col), getattr(exact.trace, col),
                                       err_msg=col, strict=True)
     a, b = fast.summary(), exact.summary()
-    for key in ("log", "wall_s", "speed_x_realtime", "method", "fallback"):
+    for key in ("log", "wall_s", "speed_x_realtime", "method", "fallback", "frames_exact"):
         a.pop(key)
         b.pop(key)
     assert a == b
@@ -244,14 +246,21 @@ def test_the_vectorised_reader_reads_what_the_candump_reader_reads(tmp_path: Pat
         path.write_bytes(gzip.compress(text.encode()))
     else:
         path.write_text(text)
-    reader = CandumpReader(path)
-    want = list(reader)
-    got = read_candump_arrays(path)
-    assert got is not None and len(got) == len(want) and got.skipped == reader.skipped
+    rules = CandumpLines()  # the line rules, line by line, as Python's text mode reads lines
+    with path.open("rb") as f:
+        raw = gzip.decompress(f.read()) if variant == "gz" else f.read()
+    want = list(rules.frames(io.TextIOWrapper(io.BytesIO(raw), encoding="utf-8")))
+    blocks = CandumpBlocks(path, chunk_bytes=4096)  # many blocks
+    parts = list(blocks)
+    assert len(parts) > 5 and blocks.line_blocks < len(parts)  # the parser read most of them
+    got = FrameArrays(np.concatenate([b.t for b in parts]),
+                      np.concatenate([b.ids for b in parts]),
+                      np.concatenate([b.lengths for b in parts]), np.zeros(0))
+    assert len(got) == len(want) and blocks.skipped == rules.skipped
+    assert blocks.lines == rules.line
     assert got.t.tolist() == [w[0] for w in want]  # the same floats, not just close
     assert got.ids.tolist() == [w[1] for w in want]
-    assert [bytes(got.data[k, :n]) for k, n in enumerate(got.lengths.tolist())] == \
-        [w[2] for w in want]
+    assert [b.payload(k) for b in parts for k in range(len(b))] == [w[2] for w in want]
 
 
 @pytest.mark.parametrize("text", [
@@ -299,7 +308,9 @@ def test_a_log_whose_clock_jumps_back_is_stepped_on_the_new_time_line(tmp_path: 
 
 
 def _same(a: Any, b: Any) -> bool:
-    """Equal, NaN equal to NaN, element by element for sequences."""
+    """Equal, NaN equal to NaN, element by element for sequences and dicts."""
+    if isinstance(a, dict):
+        return a.keys() == b.keys() and all(_same(a[k], b[k]) for k in a)
     if isinstance(a, list | tuple):
         return len(a) == len(b) and all(_same(x, y) for x, y in zip(a, b, strict=True))
     if isinstance(a, float) and isinstance(b, float) and a != a and b != b:
@@ -308,12 +319,9 @@ def _same(a: Any, b: Any) -> bool:
 
 
 @pytest.mark.parametrize("fault", ["crc", "spike", "stuck", "flag", "range", "backwards"])
-def test_the_hand_over_leaves_the_service_as_the_per_frame_path_does(
+def test_a_block_leaves_the_service_as_the_per_frame_path_does(
         rows: list[Row], tmp_path: Path, fault: str) -> None:
-    # GIVEN a log with a fault part-way, and its clean first part [0, end)
-    from dataclasses import asdict
-
-    from canest.fastreplay import hand_over, plan
+    # GIVEN a log with a fault part-way, read as one block
     from canest.service import Service
 
     faulty = [dict(r) for r in rows]
@@ -323,53 +331,32 @@ def test_the_hand_over_leaves_the_service_as_the_per_frame_path_does(
         mutate(faulty)
     log = write_log(tmp_path / f"{fault}.log", faulty, _bad_crc if fault == "crc" else None)
     config = config_for("paper", 0.001)
+    blocks = list(CandumpBlocks(log))
+    assert len(blocks) == 1
+    # WHEN one service takes the block as far as it is clean, and another takes those frames
+    # one by one as the replay's per-frame path does
     fast = Service(config)
     fast.phase_lock = False
-    arrays = read_candump_arrays(log)
-    assert arrays is not None
-    p = plan(fast, arrays)
-    assert not isinstance(p, str) and 0 < p.end < len(arrays)
-    # WHEN one service is stepped vectorised and handed over, the other takes those frames one
-    # by one as `canest.replay.replay` does
-    fast.counters.frames_rx += p.frames_rx
-    fast.run_steps(p.times, p.health, p.inputs, lambda i, d: None)
-    hand_over(fast, p)
+    end, why = fast.take_block(blocks[0], lambda i, d: None)
+    assert 0 < end < len(blocks[0]) and why
     slow = Service(config)
     slow.phase_lock = False
     due = -math.inf
-    for t, fid, data, _ in list(CandumpReader(log))[:p.end]:
+    for t, fid, data, _ in list(CandumpReader(log))[:end]:
         if t + 1e-9 >= due:
             slow.advance(t, lambda i, d: None)
             due = slow.next_step if slow.next_step is not None else -math.inf
         if fid in slow.input_ids:
             slow.receive(fid, data, t)
     # THEN everything the per-frame path reads next is the same: every plain value of the
-    # service (also any added later), the mapper's samples, the checkers, the counters
-    def plain(v: Any) -> bool:
-        if isinstance(v, list | tuple):
-            return all(plain(x) for x in v)
-        return isinstance(v, bool | int | float | str)
-
-    names = [k for k, v in vars(slow).items() if plain(v)]
-    assert {"_good", "_lp", "_const_since", "_ref_lo", "_last_rx", "_next_step"} <= set(names)
-    for name in names:
-        assert _same(getattr(fast, name), getattr(slow, name)), name
-    for name in ("values", "stamps", "faults", "rejected", "rejected_length", "rejected_e2e"):
-        assert _same(getattr(fast.mapper, name), getattr(slow.mapper, name)), name
-    for o_fast, o_slow in zip(fast._outputs, slow._outputs, strict=True):
-        assert (o_fast.due, o_fast.counter.value, o_fast.clamped) == \
-            (o_slow.due, o_slow.counter.value, o_slow.clamped)
-        assert _same(o_fast.values, o_slow.values)
-    for fid, entry in slow.mapper._by_id.items():
-        other = fast.mapper._by_id[fid]
-        assert entry.checker.last_counter == other.checker.last_counter
-        assert entry.last_e2e == other.last_e2e
-    a, b = asdict(fast.counters), asdict(slow.counters)
-    a.pop("step_s")
-    b.pop("step_s")
-    assert a == b
-    for name in ("vy", "r", "cf", "cr", "var_cf", "var_cr", "status"):
-        assert _same(getattr(fast.estimator, name), getattr(slow.estimator, name)), name
+    # service (also any added later), its outputs, its input checker, the counters
+    a, b = fast.snapshot(), slow.snapshot()
+    assert {"_good_since", "_next_step", "outputs", "inputs"} <= set(b)
+    assert {"value", "stamp", "_lp", "_const_since", "_ref_lo", "_last_rx", "integrity"} \
+        <= set(b["inputs"])
+    assert a.keys() == b.keys()
+    for name in b:
+        assert _same(a[name], b[name]), name
 
 
 def test_a_message_of_the_wrong_length_throughout_is_left_to_the_per_frame_path(

@@ -1,0 +1,111 @@
+"""Logs of any format python-can knows: read frame by frame (`read_log`), written by suffix
+(`FrameLog`: the estimate frames of a replay).
+
+A candump log (``.log``, ``.log.gz``) is read by `canest.io.candump` (unless python-can's
+Messages are wanted, as for a real-time replay onto a bus); ``.asc``, ``.blf``, ``.trc`` (each
+also ``.gz``) by `can.LogReader`.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import can
+
+from canest.errors import CanestError
+from canest.frames.codec import bus_id
+from canest.io.candump import CandumpReader, is_candump_log
+from canest.io.frames import Frame
+
+
+class MessageFrames:
+    """`can.LogReader` as `Frame` tuples (error and remote frames skipped, counted). Whatever
+    python-can's reader raises (BLFParseError, struct.error, ...) is a ValueError naming the
+    format and the error's type, not its text (which may quote the file)."""
+
+    def __init__(self, reader: Any, kind: str) -> None:
+        self.reader = reader
+        self.kind = kind
+        self.skipped = 0
+
+    def tell(self) -> int | None:
+        """The byte position in the file being read, if it can be found."""
+        import gzip
+        import io
+
+        f = getattr(self.reader, "file", None)
+        for _ in range(4):
+            if isinstance(f, io.TextIOWrapper):
+                f = f.buffer
+            elif isinstance(f, gzip.GzipFile):
+                f = f.fileobj
+            elif isinstance(f, io.BufferedReader | io.FileIO):
+                return f.tell()
+            else:
+                return None
+        return None
+
+    def __iter__(self) -> Iterator[Frame]:
+        messages = iter(self.reader)
+        while True:
+            try:
+                msg = next(messages)
+            except StopIteration:
+                return
+            except Exception as err:  # python-can's readers raise many types
+                raise ValueError(f"expected a {self.kind} log, got one python-can's reader "
+                                 f"cannot read ({type(err).__name__})") from err
+            if msg.is_error_frame or msg.is_remote_frame:
+                self.skipped += 1
+                continue
+            yield msg.timestamp, bus_id(msg.arbitration_id, msg.is_extended_id), msg.data, msg
+
+    def stop(self) -> None:
+        stop = getattr(self.reader, "stop", None)
+        if stop is not None:
+            stop()
+
+
+def read_log(path: str | Path, messages: bool = False) -> CandumpReader | MessageFrames:
+    """The data frames of a log as `Frame` tuples: candump logs with `CandumpReader` (unless
+    `messages`: python-can Messages wanted), any other format with `can.LogReader`. Iterate it
+    once; `.skipped` counts the error and remote frames left out; `.stop()` closes."""
+    path = Path(path)
+    if not messages and is_candump_log(path):
+        return CandumpReader(path)
+    kind = "".join(path.suffixes[-2:]) or "log"
+    try:
+        reader = can.LogReader(path)
+    except (ValueError, OSError):
+        raise
+    except Exception as err:  # e.g. BLFParseError: not the format its suffix says
+        raise ValueError(f"expected a {kind} log, got one python-can's reader cannot read "
+                         f"({type(err).__name__})") from err
+    return MessageFrames(reader, kind)
+
+
+class FrameLog:
+    """A sink writing the estimate frames to a log file by suffix (python-can's `can.Logger`:
+    ``.log`` candump, ``.asc``, ``.blf``, ``.trc``, each also ``.gz``), as they are made; times
+    are absolute (the recording's)."""
+
+    def __init__(self, path: str | Path, t0: float = 0.0, channel: str = "can0") -> None:
+        self.path = Path(path)
+        try:
+            self.path.parent.mkdir(parents=True, exist_ok=True)
+            self.writer = can.Logger(self.path)
+        except OSError as err:
+            raise CanestError(f"cannot write {str(self.path)!r}: {err}") from err
+        self.channel = channel
+        self.frames = 0
+
+    def __call__(self, t: float, frame_id: int, data: bytes) -> None:
+        self.writer.on_message_received(can.Message(
+            timestamp=t, arbitration_id=frame_id, data=data, is_extended_id=False,
+            channel=self.channel, is_rx=False))  # candump's " T": canest transmits these
+        self.frames += 1
+
+    def close(self) -> None:
+        self.writer.stop()
