@@ -127,14 +127,13 @@ class Timeouts:
 class InputChecks:
     """Per-input plausibility beyond the E2E check, indexed YAW_RATE, AY, VX, STEER.
 
-    The YAML section ``checks`` (docs/faults.md); `canest.service.Service` applies them.
+    The YAML section ``checks`` (docs/faults.md); `canest.checks.InputChecker` applies them.
     A *spike* is a change between two accepted samples larger than ``jump[i]·max(1, Δt/10 ms)``:
     the sample is dropped (the last good one is held) and the input's FAULT bit is set; after
     `spike_accept` such samples in a row the new level is taken as real (a step, not a spike).
     A *stuck* input keeps exactly the same value for `stuck_s[i]` while its reference input
     `stuck_ref[i]` moves by more than `stuck_move[i]`: FAULT, the learned stiffness goes back to
-    the last good values and the estimator is held (stepped with non-finite inputs, which its
-    guard holds) until the input moves. Every FAULT bit stays set `fault_hold_s` after its
+    the last good values and the estimator is held (`Estimator.hold`) until the input moves. Every FAULT bit stays set `fault_hold_s` after its
     cause ends; v_y and r are valid again only after `recover_s` of healthy inputs.
     ``math.inf`` (YAML ``null``) in `jump` or `stuck_s`, -1 (``null``) in `stuck_ref`: no check.
     """

@@ -15,12 +15,11 @@ from dataclasses import replace
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from canest.config import Config, load_config
-from canest.core.estimator import estimator_names
-from canest.core.params import Params
 from canest.errors import ConfigError
 
-if TYPE_CHECKING:
+if TYPE_CHECKING:  # (imported where used: `canest --help` loads none of them)
+    from canest.config import Config
+    from canest.core.params import Params
     from canest.sim.plants import PlantSpec
     from canest.sim.sensors import Mounting
 
@@ -146,6 +145,9 @@ def load(args: argparse.Namespace, vehicle_dbc_needed: bool = True) -> Config:
     (a command that reads only canest's own frames) a vehicle DBC that is nowhere to be found
     is not an error: canest's DBC stands in for it.
     """
+    from canest.config import load_config
+    from canest.core.estimator import estimator_names
+
     if hasattr(args, "vehicle_dbc"):
         from canest.frames import default_dbc_path
         from canest.vehicles import load_vehicle_config

@@ -55,7 +55,7 @@ def register(subparsers: Any) -> None:
 
 
 def add_fault_arguments(p: argparse.ArgumentParser) -> None:
-    from canest.frames.mapping import INPUTS
+    from canest.frames.inputs import INPUTS
 
     names = ", ".join(INPUTS)
     g = p.add_argument_group(

@@ -15,7 +15,7 @@ from pathlib import Path
 from typing import Any
 
 from canest.commands._bus import add_plant_arguments, mounting, plant_spec
-from canest.core.estimator import DEFAULT_ESTIMATOR, estimator_names
+from canest.core.estimator import DEFAULT_ESTIMATOR
 from canest.errors import CanestError
 from canest.sim.scenarios import scenario_names
 
@@ -62,7 +62,6 @@ def _positive_float(text: str) -> float:
 
 
 def register(subparsers: Any) -> None:
-    names = estimator_names()
     p = subparsers.add_parser(
         "simulate", help="run an estimator on a simulated scenario and report its accuracy",
         description="Run an estimator on a simulated driving scenario (plant, sensors and\n"
@@ -72,8 +71,7 @@ def register(subparsers: Any) -> None:
                    help="one of: " + ", ".join(scenario_names()))
     p.add_argument("--estimator", default=DEFAULT_ESTIMATOR, metavar="NAME",
                    help="estimator: 'paper' (the paper's scheme with the ERRATA resolutions), "
-                        "'paper-literal' (as printed), 'ekf' (canest's joint EKF); "
-                        f"registered: {', '.join(names) or 'none yet'} "
+                        "'paper-literal' (as printed), 'ekf' (canest's joint EKF) "
                         f"(default: {DEFAULT_ESTIMATOR})")
     p.add_argument("--noise", choices=NOISE_CHOICES, default=DEFAULT_NOISE,
                    help="sensor noise: none; paper (a_y 5e-4 m/s², r 5e-5 rad/s); realistic "

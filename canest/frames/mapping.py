@@ -46,12 +46,10 @@ from typing import Any, Literal
 from canest.core.params import DEG, Vehicle
 from canest.errors import ConfigError, DbcError
 from canest.frames.codec import MessageCodec, did_you_mean, load_dbc
+from canest.frames.inputs import AY, INPUTS, N_INPUTS, STEER, VX, YAW_RATE  # noqa: F401 (here too)
 
 log = logging.getLogger(__name__)
 
-INPUTS: tuple[str, ...] = ("yaw_rate", "ay", "vx", "steer")
-YAW_RATE, AY, VX, STEER = range(4)
-N_INPUTS = len(INPUTS)
 
 G0 = 9.80665  # m/s², standard gravity
 UNITS: dict[str, dict[str, float]] = {

@@ -33,8 +33,9 @@ MAX_LINE_CHARS = 512
 not a frame."""
 MAX_PAYLOAD = 64
 """Bytes: a CAN FD frame's most; a longer payload in a log is not a frame."""
-CHUNK_BYTES = 4 << 20
-"""Bytes of text read per block (a block ends at the last whole line in it)."""
+CHUNK_BYTES = 1 << 20
+"""Bytes of text read per block (a block ends at the last whole line in it): the parse takes
+about 10 times as much memory for a moment, the steps of a block a few MiB."""
 MAX_TEMPLATES = 4  # line shapes tried per line length before the rest go line by line
 MAX_EXACT_INT = 1 << 53  # a timestamp's digits as an integer below this convert exactly
 
@@ -106,7 +107,8 @@ def _parse_lines(raw: bytes, buf: np.ndarray) -> FrameArrays | None:
     odd: list[np.ndarray] = []
     for size in np.flatnonzero(np.bincount(sizes)).tolist():
         rows = np.flatnonzero(sizes == size)
-        lines = buf[starts[rows, None] + np.arange(size)]
+        # (an int32 index per byte: a block is far below 2 GiB)
+        lines = buf[starts[rows, None].astype(np.int32) + np.arange(size, dtype=np.int32)]
         for _ in range(MAX_TEMPLATES):
             done = _parse_shape(lines, bytes(lines[0]))
             if done is None:

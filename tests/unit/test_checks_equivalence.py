@@ -1,0 +1,169 @@
+"""The input checks run over arrays give exactly what they give frame by frame (a property test).
+
+`canest.checks.InputChecker` runs every input check per frame (`feed`, `health`) and over a
+block of frames as arrays (`plan`, `at_steps`, `take`). Hypothesis draws random drives with
+random faults (spikes, stuck inputs, CRC errors, repeated and jumping counters, flagged and
+out-of-range samples, frames out of order, lost, short or doubled, pauses, a clock jumping
+back) and random thresholds of every check, and replays each log both ways, in blocks of a
+random size (so that a block ends anywhere, with any check's state carried over): the trace,
+every estimate frame and every count must be the same, bit for bit.
+"""
+
+from __future__ import annotations
+
+import math
+import random
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from canest.config import Config, InputChecks, load_config
+from canest.emulator import INPUT_MESSAGES
+from canest.frames.codec import Codec, load_dbc
+from canest.replay import ReplayResult, ReplayTrace, replay
+
+SIGNALS = ("YAW_RATE", "ACCEL_Y", "SPEED", "STEER_WHEEL_ANGLE")
+FLAGS = ("YAW_RATE_QF", "ACCEL_Y_QF", "SPEED_QF", "STEER_WHEEL_ANGLE_QF")
+FAULTS = ("spike", "stuck", "crc", "repeat", "jump", "flag", "range", "back", "drop", "gap",
+          "short", "double", "clock")
+T0 = 1_700_000_000.0
+
+
+@pytest.fixture(scope="module")
+def codec() -> Codec:
+    return Codec(load_dbc(load_config().dbc.path), INPUT_MESSAGES)
+
+
+def drive_log(path: Path, codec: Codec, seed: int, cycles: int,
+              faults: list[tuple[str, int, int]]) -> Path:
+    """`cycles` of 10 ms of the four inputs (a weaving drive, quantized by the DBC) as a
+    candump log of canest's E2E-protected input frames, with `faults` (kind, cycle, input)."""
+    rng = random.Random(seed)
+    amp = [rng.uniform(0.0, 20.0), rng.uniform(0.0, 4.0), rng.uniform(5.0, 30.0),
+           rng.uniform(0.0, 90.0)]  # deg/s, m/s², m/s, deg (steering wheel)
+    w = rng.uniform(0.2, 3.0)
+    msgs = [codec[n] for n in INPUT_MESSAGES]
+    at: dict[tuple[int, int], list[str]] = {}
+    for kind, k, j in faults:
+        at.setdefault((k, j), []).append(kind)
+    held: dict[int, tuple[float, int]] = {}  # input -> (value, cycles left) while stuck
+    shift = 0.0
+    lines = []
+    for k in range(cycles):
+        for j in range(4):
+            kinds = at.get((k, j), [])
+            if "gap" in kinds:
+                shift += rng.uniform(1.2, 3.0)
+            if "clock" in kinds:
+                shift -= 100.0
+            t = T0 + k * 0.01 + j * 0.0002 + shift + rng.uniform(0.0, 0.0001)
+            x = 0.01 * k
+            value = (amp[j] * math.sin(w * x + j) if j != 2
+                     else amp[2] + 2.0 * math.sin(0.3 * w * x))
+            if j in held:
+                value, left = held[j]
+                held[j] = (value, left - 1)
+                if left <= 1:
+                    del held[j]
+            if "stuck" in kinds:
+                held[j] = (value, rng.randint(5, 150))
+            if "spike" in kinds:
+                value += rng.choice((-1.0, 1.0)) * (100.0, 18.0, 10.0, 300.0)[j]
+            if "range" in kinds:
+                value = (170.0, 25.0, 95.0, 700.0)[j]
+            if "drop" in kinds:
+                continue
+            c = msgs[j]
+            buf = c.new_buffer()
+            buf[c.index(SIGNALS[j])] = value
+            buf[c.index(FLAGS[j])] = 1.0 if "flag" in kinds else 0.0
+            counter = k % 16
+            if "repeat" in kinds:
+                counter = (k - 1) % 16
+            if "jump" in kinds:
+                counter = (k + 6) % 16
+            data, _ = c.pack(buf, counter)
+            if "crc" in kinds:
+                data = bytes([data[0] ^ 0x5A]) + data[1:]
+            if "short" in kinds:
+                data = data[:6]
+            if "back" in kinds:
+                t -= 0.02
+            line = f"({t:.6f}) vcan0 {c.frame_id:03X}#{data.hex().upper()}\n"
+            lines.append(line)
+            if "double" in kinds:
+                lines.append(line)
+    path.write_text("".join(lines))
+    return path
+
+
+@st.composite
+def thresholds(draw: Any) -> InputChecks:
+    """Every threshold of the input checks, drawn around its default."""
+    d = InputChecks()
+
+    def scaled(x: float, lo: float = -1.0, hi: float = 0.5) -> float:
+        return x * 10.0 ** draw(st.floats(lo, hi))
+
+    return InputChecks(
+        jump=tuple(scaled(j) for j in d.jump),
+        spike_accept=draw(st.integers(1, 4)),
+        stuck_s=(scaled(0.5, -1.3, 0.3), scaled(0.5, -1.3, 0.3), math.inf,
+                 scaled(1.0, -1.5, 0.0)),
+        stuck_ref=d.stuck_ref,
+        stuck_move=(scaled(0.5, -3.0, 0.3), scaled(0.05, -3.0, 0.3), math.inf,
+                    scaled(0.05, -3.0, 0.3)),
+        stuck_ref_tau=scaled(0.1, -1.5, 0.7),
+        fault_hold_s=draw(st.floats(0.0, 1.0)),
+        recover_s=draw(st.floats(0.0, 1.0)),
+        reset_hold_s=draw(st.floats(0.0, 0.5)),
+    )
+
+
+def config_for(dt: float) -> Config:
+    from dataclasses import replace
+
+    c = load_config()
+    return replace(c, estimator=replace(c.estimator, name="paper", dt=dt))
+
+
+def assert_same(fast: ReplayResult, exact: ReplayResult) -> None:
+    for col in ReplayTrace.COLUMNS:
+        np.testing.assert_array_equal(getattr(fast.trace, col), getattr(exact.trace, col),
+                                      err_msg=col, strict=True)
+    a, b = fast.summary(), exact.summary()
+    for key in ("wall_s", "speed_x_realtime", "method", "fallback", "frames_exact"):
+        a.pop(key)
+        b.pop(key)
+    assert a == b
+
+
+@settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.too_slow,
+                                                                  HealthCheck.data_too_large])
+@given(seed=st.integers(0, 2**31), cycles=st.integers(20, 400),
+       faults=st.lists(st.tuples(st.sampled_from(FAULTS), st.integers(0, 399),
+                                 st.integers(0, 3)), max_size=8),
+       checks=thresholds(), dt=st.sampled_from((0.01, 0.005, 0.02)),
+       chunk=st.integers(1000, 40_000))
+def test_a_random_log_replays_the_same_in_blocks_and_frame_by_frame(
+        codec: Codec, tmp_path_factory: pytest.TempPathFactory, seed: int, cycles: int,
+        faults: list[tuple[str, int, int]], checks: InputChecks, dt: float,
+        chunk: int) -> None:
+    # GIVEN a random drive with random faults, and random thresholds of the input checks
+    log = drive_log(tmp_path_factory.mktemp("prop") / "drive.log", codec, seed, cycles,
+                    [f for f in faults if f[1] < cycles])
+    config = config_for(dt)
+    sent: dict[str, list[tuple[float, int, bytes]]] = {"fast": [], "exact": []}
+    # WHEN it is replayed in blocks (the clean parts as arrays) and frame by frame
+    fast = replay(config, log, checks=checks, chunk_bytes=chunk,
+                  sink=lambda t, i, d: sent["fast"].append((t, i, d)))
+    exact = replay(config, log, checks=checks, exact=True,
+                   sink=lambda t, i, d: sent["exact"].append((t, i, d)))
+    # THEN every row, every estimate frame and every count is the same
+    assert exact.method == "exact"
+    assert_same(fast, exact)
+    assert sent["fast"] == sent["exact"]

@@ -1,0 +1,220 @@
+#!/usr/bin/env python3
+"""Replay benchmarks (issue 16 parts 1-3): memory at any log length, glitches, start-up.
+
+    python tools/bench_replay.py [--data ../shared/data/rav4] [--quick] [--only NAME ...]
+
+Every figure is a ratio to a baseline measured in the same run (or a memory figure), printed
+as a Markdown table with the machine and its load:
+
+  startup   `canest --help` and an argument error (`canest replay` without LOG), each as a
+            whole process, against bare `python -c pass` (median of interleaved runs)
+  rav4      `canest replay` of the 60 s RAV4 log as a whole process, against a plain
+            `can.LogReader` loop over the same file (median of interleaved runs)
+  memory    peak RSS of `canest replay LOG --out x.csv --json x.json --plot x.png` of the
+            RAV4 log concatenated 1, 16 and 64 times (each copy shifted by its span), and its
+            replay speed
+  glitch    the RAV4 log concatenated 4 times, and the same with one single-sample steering
+            spike per minute: in-process replay time of the glitched log over the clean one,
+            and the glitched trace against `--exact` (identical or not)
+
+The RAV4 data (not in the repository) is ../shared/data/rav4 beside the clone, or --data.
+"""
+
+from __future__ import annotations
+
+import argparse
+import gzip
+import os
+import platform
+import resource
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+DATA = ROOT.parent / "shared" / "data" / "rav4"
+LOG_NAME = "rav4_2018-08-02_seg40.log.gz"
+DBC_NAME = "toyota_2017.dbc"
+LOGREADER = "import sys, can\nn = 0\nfor m in can.LogReader(sys.argv[1]):\n    n += 1\n"
+
+
+def run(cmd: list[str], quiet: bool = True) -> tuple[float, int, int]:
+    """Wall time (s), peak RSS (KiB) and exit code of a process."""
+    env = dict(os.environ, PYTHONPATH=str(ROOT))
+    t0 = time.perf_counter()
+    p = subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL if quiet else None,
+                         stderr=subprocess.DEVNULL if quiet else None)
+    _, status, usage = os.wait4(p.pid, 0)
+    wall = time.perf_counter() - t0
+    return wall, int(usage.ru_maxrss), os.waitstatus_to_exitcode(status)
+
+
+def median_times(cmds: dict[str, list[str]], n: int) -> dict[str, float]:
+    """Median wall time of each command over n interleaved runs (after one warm-up each)."""
+    for c in cmds.values():
+        run(c)
+    times: dict[str, list[float]] = {k: [] for k in cmds}
+    for _ in range(n):
+        for k, c in cmds.items():
+            times[k].append(run(c)[0])
+    return {k: statistics.median(v) for k, v in times.items()}
+
+
+def replay_cmd(log: Path, dbc: Path, *extra: str) -> list[str]:
+    return [sys.executable, "-m", "canest", "replay", str(log), "--vehicle",
+            "toyota-rav4-2018", "--vehicle-dbc", str(dbc), *extra]
+
+
+def concatenated(src: Path, copies: int, out: Path, glitch_every_s: float = 0.0,
+                 dbc: Path | None = None) -> Path:
+    """The log `copies` times over, each copy shifted by the span (+ 0.1 s); with
+    `glitch_every_s`, one STEER_ANGLE_SENSOR frame per that many seconds gets a +300° spike."""
+    lines = gzip.decompress(src.read_bytes()).decode("ascii").splitlines(keepends=True)
+    t = [float(line[1:line.index(")")]) for line in lines]
+    span = max(t) - min(t) + 0.1
+    spike_at: set[int] = set()
+    steer = None
+    if glitch_every_s:
+        import cantools
+
+        assert dbc is not None
+        db = cantools.database.load_file(str(dbc), strict=False)
+        steer = db.get_message_by_name("STEER_ANGLE_SENSOR")
+        want = f" {steer.frame_id:03X}#"
+        next_t = t[0] + glitch_every_s / 2
+        for k, line in enumerate(lines):
+            if want in line and t[k] >= next_t:
+                spike_at.add(k)
+                next_t += glitch_every_s
+    with gzip.open(out, "wt", encoding="ascii", compresslevel=1) as f:
+        for c in range(copies):
+            shift = c * span
+            chunk = []
+            for k, line in enumerate(lines):
+                rest = line[line.index(")"):]
+                if k in spike_at and steer is not None:
+                    ident, data = rest.split(" ")[-1].strip().split("#")
+                    values = steer.decode(bytes.fromhex(data), decode_choices=False)
+                    values["STEER_ANGLE"] = values["STEER_ANGLE"] + 300.0
+                    payload = steer.encode(values, strict=False).hex().upper()
+                    rest = rest.replace(f"#{data}", f"#{payload}")
+                chunk.append(f"({t[k] + shift:.6f}{rest}")
+            f.write("".join(chunk))
+    return out
+
+
+def machine() -> str:
+    load = os.getloadavg()
+    cpu = platform.processor() or platform.machine()
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                cpu = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    return (f"{cpu}, {os.cpu_count()} cores, Python {platform.python_version()}, load average "
+            f"{load[0]:.2f} / {load[1]:.2f} / {load[2]:.2f} (1 / 5 / 15 min)")
+
+
+def bench_startup(n: int) -> list[str]:
+    py = sys.executable
+    m = median_times({"pass": [py, "-c", "pass"], "help": [py, "-m", "canest", "--help"],
+                      "error": [py, "-m", "canest", "replay"]}, n)
+    return [f"| `canest --help` | {m['help'] / m['pass']:.2f}× | `python -c pass` "
+            f"{m['pass'] * 1e3:.0f} ms | ≤ 3× | {m['help'] * 1e3:.0f} ms |",
+            f"| `canest replay` (no LOG: argument error) | {m['error'] / m['pass']:.2f}× | "
+            f"`python -c pass` | ≤ 3× | {m['error'] * 1e3:.0f} ms |"]
+
+
+def bench_rav4(log: Path, dbc: Path, n: int, tmp: Path) -> list[str]:
+    script = tmp / "logreader.py"
+    script.write_text(LOGREADER)
+    m = median_times({"logreader": [sys.executable, str(script), str(log)],
+                      "replay": replay_cmd(log, dbc)}, n)
+    return [f"| `canest replay` RAV4 60 s, whole process | {m['replay'] / m['logreader']:.2f}× |"
+            f" plain `can.LogReader` loop {m['logreader'] * 1e3:.0f} ms | ≤ 0.8× | "
+            f"{m['replay'] * 1e3:.0f} ms |"]
+
+
+def bench_memory(log: Path, dbc: Path, tmp: Path, copies: list[int]) -> list[str]:
+    rows = []
+    for c in copies:
+        big = log if c == 1 else concatenated(log, c, tmp / f"rav4x{c}.log.gz")
+        wall, rss, code = run(replay_cmd(big, dbc, "--out", str(tmp / "x.csv"), "--json",
+                                         str(tmp / "x.json"), "--plot", str(tmp / "x.png")))
+        assert code == 0, f"replay of {big} failed ({code})"
+        minutes = c * 60.0 / 60.0
+        rows.append(f"| peak RSS, RAV4 × {c} ({minutes:.0f} min, {big.stat().st_size / 2**20:.1f} MiB "
+                    f".gz), CSV + JSON + plot | {rss / 1024:.0f} MiB | — | ≤ 150 MiB | "
+                    f"{wall:.1f} s ({c * 60.0 / wall:.0f}× real time, whole process) |")
+        if c != 1:
+            big.unlink()
+    return rows
+
+
+def bench_glitch(log: Path, dbc: Path, tmp: Path, copies: int) -> list[str]:
+    sys.path.insert(0, str(ROOT))
+    import numpy as np
+
+    from canest.replay import replay
+    from canest.vehicles import load_vehicle_config
+
+    clean = concatenated(log, copies, tmp / "clean.log.gz")
+    glitched = concatenated(log, copies, tmp / "glitched.log.gz", glitch_every_s=60.0, dbc=dbc)
+    config = load_vehicle_config(vehicle="toyota-rav4-2018", vehicle_dbc=dbc)
+    best: dict[str, float] = {}
+    results = {}
+    for _ in range(3):
+        for name, path in (("clean", clean), ("glitched", glitched)):
+            r = replay(config, path)
+            best[name] = min(best.get(name, np.inf), r.wall_s)
+            results[name] = r
+    exact = replay(config, glitched, exact=True)
+    g = results["glitched"]
+    same = all(np.array_equal(getattr(g.trace, col), getattr(exact.trace, col), equal_nan=True)
+               for col in g.trace.COLUMNS)
+    spikes = sum(g.input_checks["spikes"])
+    return [f"| RAV4 × {copies} with a steering spike per minute ({spikes} spikes found), "
+            f"in process | {best['glitched'] / best['clean']:.2f}× | the same log without "
+            f"them {best['clean']:.2f} s | ≤ 1.3× | {g.frames_exact} of {g.frames_read} frames "
+            f"per frame; trace {'identical to' if same else 'DIFFERENT from'} `--exact` |"]
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--data", type=Path, default=DATA, help=f"the RAV4 data (default: {DATA})")
+    ap.add_argument("--quick", action="store_true", help="fewer runs, copies 1 and 16 only")
+    ap.add_argument("--only", nargs="*", default=None,
+                    choices=("startup", "rav4", "memory", "glitch"))
+    args = ap.parse_args()
+    log, dbc = args.data / LOG_NAME, args.data / DBC_NAME
+    if not (log.is_file() and dbc.is_file()):
+        print(f"bench_replay: the RAV4 data is missing from {args.data}", file=sys.stderr)
+        return 2
+    only = set(args.only or ("startup", "rav4", "memory", "glitch"))
+    n = 5 if args.quick else 11
+    print(f"machine: {machine()}")
+    print("| what | measured | baseline (same run) | goal | notes |")
+    print("|---|---|---|---|---|")
+    with tempfile.TemporaryDirectory() as d:
+        tmp = Path(d)
+        if "startup" in only:
+            print("\n".join(bench_startup(n)), flush=True)
+        if "rav4" in only:
+            print("\n".join(bench_rav4(log, dbc, n, tmp)), flush=True)
+        if "memory" in only:
+            print("\n".join(bench_memory(log, dbc, tmp, [1, 16] if args.quick
+                                         else [1, 16, 64])), flush=True)
+        if "glitch" in only:
+            print("\n".join(bench_glitch(log, dbc, tmp, 4)), flush=True)
+    print(f"after: load average {'%.2f / %.2f / %.2f' % os.getloadavg()}; peak RSS of this "
+          f"script {resource.getrusage(resource.RUSAGE_SELF).ru_maxrss >> 10} MiB")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
