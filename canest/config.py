@@ -133,8 +133,9 @@ class InputChecks:
     `spike_accept` such samples in a row the new level is taken as real (a step, not a spike).
     A *stuck* input keeps exactly the same value for `stuck_s[i]` while its reference input
     `stuck_ref[i]` moves by more than `stuck_move[i]`: FAULT, the learned stiffness goes back to
-    the last good values and the estimator is held (`Estimator.hold`) until the input moves. Every FAULT bit stays set `fault_hold_s` after its
-    cause ends; v_y and r are valid again only after `recover_s` of healthy inputs.
+    the last good values and the estimator is held (`Estimator.hold`) until the input moves.
+    Every FAULT bit stays set `fault_hold_s` after its cause ends; v_y and r are valid again
+    only after `recover_s` of healthy inputs.
     ``math.inf`` (YAML ``null``) in `jump` or `stuck_s`, -1 (``null``) in `stuck_ref`: no check.
     """
 

@@ -96,7 +96,7 @@ def concatenated(src: Path, copies: int, out: Path, glitch_every_s: float = 0.0,
             for k, line in enumerate(lines):
                 rest = line[line.index(")"):]
                 if k in spike_at and steer is not None:
-                    ident, data = rest.split(" ")[-1].strip().split("#")
+                    data = rest.split(" ")[-1].strip().split("#")[1]
                     values = steer.decode(bytes.fromhex(data), decode_choices=False)
                     values["STEER_ANGLE"] = values["STEER_ANGLE"] + 300.0
                     payload = steer.encode(values, strict=False).hex().upper()
@@ -147,9 +147,9 @@ def bench_memory(log: Path, dbc: Path, tmp: Path, copies: list[int]) -> list[str
         wall, rss, code = run(replay_cmd(big, dbc, "--out", str(tmp / "x.csv"), "--json",
                                          str(tmp / "x.json"), "--plot", str(tmp / "x.png")))
         assert code == 0, f"replay of {big} failed ({code})"
-        minutes = c * 60.0 / 60.0
-        rows.append(f"| peak RSS, RAV4 × {c} ({minutes:.0f} min, {big.stat().st_size / 2**20:.1f} MiB "
-                    f".gz), CSV + JSON + plot | {rss / 1024:.0f} MiB | — | ≤ 150 MiB | "
+        mib = big.stat().st_size / 2**20
+        rows.append(f"| peak RSS, RAV4 × {c} ({c} min, {mib:.1f} MiB .gz), CSV + JSON + "
+                    f"plot | {rss / 1024:.0f} MiB | — | ≤ 150 MiB | "
                     f"{wall:.1f} s ({c * 60.0 / wall:.0f}× real time, whole process) |")
         if c != 1:
             big.unlink()
@@ -211,7 +211,8 @@ def main() -> int:
                                          else [1, 16, 64])), flush=True)
         if "glitch" in only:
             print("\n".join(bench_glitch(log, dbc, tmp, 4)), flush=True)
-    print(f"after: load average {'%.2f / %.2f / %.2f' % os.getloadavg()}; peak RSS of this "
+    load = " / ".join(f"{x:.2f}" for x in os.getloadavg())
+    print(f"after: load average {load}; peak RSS of this "
           f"script {resource.getrusage(resource.RUSAGE_SELF).ru_maxrss >> 10} MiB")
     return 0
 
