@@ -9,7 +9,6 @@ scenario's front-wheel angle times the vehicle's steering ratio.
 
 from __future__ import annotations
 
-import math
 import threading
 import time
 from collections.abc import Callable
@@ -125,7 +124,3 @@ def run_emulator(emulator: Emulator, bus: can.BusABC, stop: threading.Event, spe
     return failed
 
 
-def default_speed(speed: float) -> float:
-    if not (speed > 0.0 and math.isfinite(speed)):
-        raise ValueError(f"--speed: expected a positive number, got {speed}")
-    return speed

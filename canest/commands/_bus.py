@@ -10,6 +10,7 @@ configuration file's `bus:` section. The configuration: `--config FILE.yaml`, or
 from __future__ import annotations
 
 import argparse
+import math
 import os
 from dataclasses import replace
 from pathlib import Path
@@ -135,6 +136,13 @@ def open_bus(kw: dict[str, Any]) -> Any:
     from canest.bus import open_bus as open_
 
     return open_(kw)
+
+
+def default_speed(speed: float) -> float:
+    """`--speed X`: a positive, finite multiple of real time, else ValueError."""
+    if not (speed > 0.0 and math.isfinite(speed)):
+        raise ValueError(f"--speed: expected a positive number, got {speed}")
+    return speed
 
 
 def load(args: argparse.Namespace, vehicle_dbc_needed: bool = True) -> Config:

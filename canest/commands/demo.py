@@ -13,6 +13,7 @@ from canest.commands._bus import (
     add_bus_arguments,
     add_sim_arguments,
     bus_kwargs,
+    default_speed,
     load,
     mounting,
     plant_spec,
@@ -73,7 +74,6 @@ def register(subparsers: Any) -> None:
 def run(args: argparse.Namespace) -> int:
     from canest.commands.simulate import format_table
     from canest.demo import plot_recording, report_from_recording, run_lockstep, run_realtime
-    from canest.emulator import default_speed
     from canest.errors import CanestError
     from canest.frames.codec import Codec, load_dbc
     from canest.progress import ProgressBar

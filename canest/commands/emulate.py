@@ -109,7 +109,8 @@ def fault_spec(args: argparse.Namespace) -> FaultSpec:
 
 def run(args: argparse.Namespace) -> int:
 
-    from canest.emulator import Emulator, default_speed, run_emulator
+    from canest.commands._bus import default_speed
+    from canest.emulator import Emulator, run_emulator
     from canest.faults import FaultInjector
     from canest.frames.codec import Codec, load_dbc
     from canest.service import install_stop_signals

@@ -9,7 +9,7 @@ from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
-from canest.commands._bus import add_bus_arguments, bus_kwargs, open_bus
+from canest.commands._bus import add_bus_arguments, bus_kwargs, default_speed, open_bus
 
 log = logging.getLogger("canest.replay")
 
@@ -76,7 +76,6 @@ def register(subparsers: Any) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from canest.core.estimator import estimator_names
-    from canest.emulator import default_speed
     from canest.io.logs import FrameLog
     from canest.progress import ProgressBar
     from canest.replay import format_summary, replay

@@ -155,7 +155,7 @@ def replay(config: Config, log_path: str | Path, sink: Sink | None = None,
         input_checks={"spikes": list(c.spikes), "stuck": list(c.stuck)},
         rejected_by=dict(by), bad_time=feed.bad_time, own_dropped=run.own_dropped,
         gaps=c.gaps, gap_s=c.gap_s, method=method, fallback=fallback,
-        frames_exact=exact_frames)
+        frames_exact=exact_frames, blocks_by_line=run.line_blocks)
 
 
 class _Run:
@@ -169,6 +169,7 @@ class _Run:
         self.skipped = 0  # error and remote frames
         self.own_dropped = 0
         self.fallback = ""  # why no frame is tried vectorised ("" if they are)
+        self.line_blocks = 0  # blocks of text the array parser left to the line rules
 
 
 def _candump(feed: FrameFeed, path: Path, vectorise: bool, progress: Progress | None,
@@ -208,6 +209,7 @@ def _candump(feed: FrameFeed, path: Path, vectorise: bool, progress: Progress | 
     finally:
         blocks.close()
         run.skipped = blocks.skipped
+        run.line_blocks = blocks.line_blocks
 
 
 def _other(feed: FrameFeed, path: Path, progress: Progress | None, run: _Run) -> None:

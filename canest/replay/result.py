@@ -43,6 +43,8 @@ class ReplayResult:
     #                        (per frame), or "vectorised+exact" (the clean parts vectorised)
     fallback: str = ""  # why not (all) vectorised ("" if all)
     frames_exact: int = 0  # frames taken per frame (the rest: vectorised)
+    blocks_by_line: int = 0  # blocks of text read by the line rules (lines the array parser
+    #                          leaves: CAN FD, \r, tabs, non-ASCII), then checked as arrays
 
     @property
     def speed(self) -> float:
@@ -69,6 +71,7 @@ class ReplayResult:
             "non_finite": st.non_finite, "bad_time": self.bad_time, "gaps": self.gaps,
             "gap_s": self.gap_s, "own_dropped": self.own_dropped, "method": self.method,
             "fallback": self.fallback, "frames_exact": self.frames_exact,
+            "blocks_by_line": self.blocks_by_line,
         }
 
 
@@ -111,7 +114,9 @@ def format_summary(result: ReplayResult) -> str:
                   for kind, counts in s["input_checks"].items() if any(counts)),
         f"speed      {result.wall_s:.2f} s wall for {s['span_s']:.1f} s of log: "
         f"{result.speed:.0f}× real time, {result.method} path"
-        + (f" ({result.fallback})" if result.fallback else ""),
+        + (f" ({result.fallback})" if result.fallback else "")
+        + (f"; {result.blocks_by_line} blocks of the log read line by line (lines the array "
+           f"parser leaves)" if result.blocks_by_line else ""),
     ]
     if result.own_dropped:
         lines.append(f"own frames {result.own_dropped} frames of canest's own IDs in the log "

@@ -169,3 +169,16 @@ def test_the_toyota_dbc_loads_non_strictly_with_a_warning_when_strict_is_unset(
         db = load_vehicle_dbc(DBC)
     assert db.get_message_by_name("KINEMATICS").frame_id == 0x24
     assert "PCS_HUD" in caplog.text and "strict=False" in caplog.text
+
+
+def test_the_block_path_gives_the_per_frame_results_on_the_real_log(
+        result: ReplayResult) -> None:
+    # Two inputs in one message (KINEMATICS: yaw rate and a_y, each the other's stuck
+    # reference), no E2E, a coarsely quantized yaw rate: the trace is the per-frame one.
+    config = load_vehicle_config(vehicle="toyota-rav4-2018", vehicle_dbc=DBC)
+    exact = replay(config, LOG, exact=True)
+    assert result.method == "vectorised" and exact.method == "exact"
+    for col in result.trace.COLUMNS:
+        np.testing.assert_array_equal(getattr(result.trace, col), getattr(exact.trace, col),
+                                      err_msg=col, strict=True)
+    assert result.input_checks == exact.input_checks
