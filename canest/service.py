@@ -538,7 +538,7 @@ class Service:
         """One step at t (s) with its InputHealth word (`InputChecker.health`, STUCK_NOW and
         STUCK_FOUND besides) and the held samples."""
         est = self.estimator
-        est.frozen = health & HEALTH_BITS != 0
+        est.frozen = (health & HEALTH_BITS) != 0
         sv = self.samples
         sv[0] = v0
         sv[1] = v1

@@ -16,6 +16,9 @@ as a Markdown table with the machine and its load:
   glitch    the RAV4 log concatenated 4 times, and the same with one single-sample steering
             spike per minute: in-process replay time of the glitched log over the clean one,
             and the glitched trace against `--exact` (identical or not)
+  ab        with --ab TREE (another checkout, e.g. /work/main): in-process replay time of the
+            RAV4 log concatenated 16 times on this tree over that tree's (the speed kept?),
+            and each one's peak RSS
 
 The RAV4 data (not in the repository) is ../shared/data/rav4 beside the clone, or --data.
 """
@@ -106,6 +109,35 @@ def concatenated(src: Path, copies: int, out: Path, glitch_every_s: float = 0.0,
     return out
 
 
+AB_SNIPPET = """
+import sys, time, resource
+try:
+    from canest.vehicles import load_vehicle_config
+except ImportError:
+    from canest.replay import load_vehicle_config
+from canest.replay import replay
+config = load_vehicle_config(vehicle="toyota-rav4-2018", vehicle_dbc=sys.argv[2])
+best = min(replay(config, sys.argv[1]).wall_s for _ in range(3))
+print(best, resource.getrusage(resource.RUSAGE_SELF).ru_maxrss)
+"""
+
+
+def bench_ab(log: Path, dbc: Path, tmp: Path, other: Path) -> list[str]:
+    big = concatenated(log, 16, tmp / "rav4x16.log.gz")
+    got = {}
+    for _ in range(2):  # alternating, the better of two (each the best of 3 in process)
+        for name, tree in (("this", ROOT), ("other", other)):
+            out = subprocess.run([sys.executable, "-c", AB_SNIPPET, str(big), str(dbc)],
+                                 env=dict(os.environ, PYTHONPATH=str(tree)), cwd=tmp, check=True,
+                                 capture_output=True, text=True).stdout.split()
+            wall, rss = float(out[0]), int(out[1])
+            old = got.get(name, (float("inf"), 0))
+            got[name] = (min(old[0], wall), max(old[1], rss))
+    (a, ra), (b, rb) = got["this"], got["other"]
+    return [f"| RAV4 × 16 in process, this tree | {a / b:.2f}× | `{other}` {b:.2f} s | ≤ 1× "
+            f"(speed kept) | {a:.2f} s; peak RSS {ra >> 10} MiB here, {rb >> 10} MiB there |"]
+
+
 def machine() -> str:
     load = os.getloadavg()
     cpu = platform.processor() or platform.machine()
@@ -189,7 +221,9 @@ def main() -> int:
     ap.add_argument("--data", type=Path, default=DATA, help=f"the RAV4 data (default: {DATA})")
     ap.add_argument("--quick", action="store_true", help="fewer runs, copies 1 and 16 only")
     ap.add_argument("--only", nargs="*", default=None,
-                    choices=("startup", "rav4", "memory", "glitch"))
+                    choices=("startup", "rav4", "memory", "glitch", "ab"))
+    ap.add_argument("--ab", type=Path, default=None, metavar="TREE",
+                    help="another checkout to compare the replay speed with (e.g. /work/main)")
     args = ap.parse_args()
     log, dbc = args.data / LOG_NAME, args.data / DBC_NAME
     if not (log.is_file() and dbc.is_file()):
@@ -211,6 +245,8 @@ def main() -> int:
                                          else [1, 16, 64])), flush=True)
         if "glitch" in only:
             print("\n".join(bench_glitch(log, dbc, tmp, 4)), flush=True)
+        if args.ab is not None and ("ab" in only or args.only is None):
+            print("\n".join(bench_ab(log, dbc, tmp, args.ab.resolve())), flush=True)
     load = " / ".join(f"{x:.2f}" for x in os.getloadavg())
     print(f"after: load average {load}; peak RSS of this "
           f"script {resource.getrusage(resource.RUSAGE_SELF).ru_maxrss >> 10} MiB")
