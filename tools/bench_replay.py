@@ -172,6 +172,45 @@ def bench_rav4(log: Path, dbc: Path, n: int, tmp: Path) -> list[str]:
             f"{m['replay'] * 1e3:.0f} ms |"]
 
 
+BREAKDOWN = """
+import sys, time
+t = [time.perf_counter()]
+import numpy
+t.append(time.perf_counter())
+import cantools  # (imports python-can)
+t.append(time.perf_counter())
+import yaml
+from canest.cli import build_parser
+from canest.replay import replay
+from canest.service import Service
+from canest.vehicles import load_vehicle_config
+build_parser()
+t.append(time.perf_counter())
+config = load_vehicle_config(vehicle="toyota-rav4-2018", vehicle_dbc=sys.argv[2])
+Service(config)
+t.append(time.perf_counter())
+r = replay(config, sys.argv[1], keep_trace=False)
+t.append(time.perf_counter())
+print(" ".join(f"{(b - a) * 1e3:.0f}" for a, b in zip(t, t[1:])), f"{r.wall_s * 1e3:.0f}")
+"""
+
+
+def bench_breakdown(log: Path, dbc: Path, tmp: Path, n: int) -> list[str]:
+    """Where the whole-process replay goes: in one process, each phase's median over n."""
+    names = ("numpy", "cantools + python-can", "yaml, canest, the parser",
+             "configuration + Service (both DBCs)", "replay()")
+    rows: list[list[float]] = []
+    for _ in range(n):
+        out = subprocess.run([sys.executable, "-c", BREAKDOWN, str(log), str(dbc)], cwd=tmp,
+                             env=dict(os.environ, PYTHONPATH=str(ROOT)), check=True,
+                             capture_output=True, text=True).stdout.split()
+        rows.append([float(x) for x in out[:5]])
+    med = [statistics.median(r[k] for r in rows) for k in range(5)]
+    parts = ", ".join(f"{name} {m:.0f} ms" for name, m in zip(names, med, strict=True))
+    return [f"| (where `canest replay` RAV4 goes, in process) | — | — | — | {parts} (the "
+            f"replay builds its own Service: DBCs once more) |"]
+
+
 def bench_memory(log: Path, dbc: Path, tmp: Path, copies: list[int]) -> list[str]:
     rows = []
     for c in copies:
@@ -240,6 +279,7 @@ def main() -> int:
             print("\n".join(bench_startup(n)), flush=True)
         if "rav4" in only:
             print("\n".join(bench_rav4(log, dbc, n, tmp)), flush=True)
+            print("\n".join(bench_breakdown(log, dbc, tmp, n)), flush=True)
         if "memory" in only:
             print("\n".join(bench_memory(log, dbc, tmp, [1, 16] if args.quick
                                          else [1, 16, 64])), flush=True)

@@ -143,3 +143,39 @@ def test_alive_counter_counts_mod_16_from_its_start() -> None:
     sender, chk = AliveCounter(start=9), Profile2Checker(IDS)
     statuses = [chk.check(frame(sender.next())) for _ in range(40)]
     assert statuses == [E2EStatus.INITIAL] + [E2EStatus.OK] * 39
+
+
+@pytest.mark.parametrize("seed", range(5))
+def test_the_array_check_gives_each_frame_the_per_frame_status(seed: int) -> None:
+    # GIVEN frames of one message with good and bad CRCs, steps of 0..15 in the counter, and
+    # a checker part-way (or fresh)
+    import numpy as np
+
+    rng = random.Random(seed)
+    ids = derive_data_ids(0x0A2)
+    frames = []
+    counter = rng.randrange(16)
+    for _ in range(300):
+        counter = (counter + rng.choice((0, 1, 1, 1, 2, 3, 5, 9))) & 0x0F
+        payload = bytearray(rng.randbytes(8))
+        payload[1] = (payload[1] & 0xF0) | counter
+        payload[0] = profile2_crc(payload, ids[counter])
+        if rng.random() < 0.1:
+            payload[0] ^= 0x21
+        frames.append(bytes(payload))
+    for fresh in (True, False):
+        a, b = Profile2Checker(ids), Profile2Checker(ids)
+        if not fresh:
+            a.check(frames[-1])
+            b.check(frames[-1])
+        before = a.state()
+        rows = np.frombuffer(b"".join(frames), dtype=np.uint8).reshape(-1, 8)
+        # WHEN one checks them over arrays and the other one by one
+        got = a.check_array(rows)
+        want = [b.check(f) for f in frames]
+        # THEN the statuses are the same (the array check changes no state), and so is the
+        # state once the array is taken
+        assert got.tolist() == [int(s) for s in want]
+        assert a.state() == before
+        a.take_array(rows)
+        assert a.state() == b.state() == b.last_counter
