@@ -16,6 +16,10 @@ as a Markdown table with the machine and its load:
   glitch    the RAV4 log concatenated 4 times, and the same with one single-sample steering
             spike per minute: in-process replay time of the glitched log over the clean one,
             and the glitched trace against `--exact` (identical or not)
+  paths     the block path against the per-frame one (`--exact`), in process: the RAV4 log
+            concatenated 4 times, and 60 s of test1 at 1 kHz (canest's four E2E-protected
+            input frames each millisecond, ekf at dt 10 ms and paper at dt 1 ms): is the
+            vectorised path worth keeping?
   ab        with --ab TREE (another checkout, e.g. /work/main): in-process replay time of the
             RAV4 log concatenated 16 times on this tree over that tree's (the speed kept?),
             and each one's peak RSS
@@ -136,6 +140,68 @@ def bench_ab(log: Path, dbc: Path, tmp: Path, other: Path) -> list[str]:
     (a, ra), (b, rb) = got["this"], got["other"]
     return [f"| RAV4 × 16 in process, this tree | {a / b:.2f}× | `{other}` {b:.2f} s | ≤ 1× "
             f"(speed kept) | {a:.2f} s; peak RSS {ra >> 10} MiB here, {rb >> 10} MiB there |"]
+
+
+def khz_log(path: Path, seconds: float = 60.0) -> Path:
+    """test1 with realistic sensors, canest's four input frames every millisecond."""
+    sys.path.insert(0, str(ROOT))
+    from dataclasses import replace
+
+    from canest.config import load_config
+    from canest.core.params import DEG
+    from canest.emulator import INPUT_MESSAGES
+    from canest.frames.codec import Codec, load_dbc
+    from canest.sim.scenarios import get_scenario
+    from canest.sim.sensors import NOISE_LEVELS
+    from canest.sim.vehicle import VehicleSim
+
+    config = load_config()
+    codec = Codec(load_dbc(config.dbc.path), INPUT_MESSAGES)
+    msgs = [codec[n] for n in INPUT_MESSAGES]
+    names = ("YAW_RATE", "ACCEL_Y", "SPEED", "STEER_WHEEL_ANGLE")
+    sc = get_scenario("test1", config.params.vehicle)
+    car = VehicleSim(sc, replace(config.params, sensors=NOISE_LEVELS["realistic"]), 0.001, 0)
+    ratio = config.params.vehicle.steering_ratio / sc.steering_ratio
+    with path.open("w") as f:
+        for k in range(round(seconds / 0.001)):
+            smp = car.sample()
+            for j, v in enumerate((smp.r_meas / DEG, smp.ay_meas, smp.vx_meas,
+                                   smp.steer_meas * ratio / DEG)):
+                c = msgs[j]
+                buf = c.new_buffer()
+                buf[c.index(names[j])] = v
+                data, _ = c.pack(buf, k % 16)
+                f.write(f"({1.7e9 + smp.t:.6f}) vcan0 {c.frame_id:03X}#{data.hex().upper()}\n")
+    return path
+
+
+def bench_paths(log: Path, dbc: Path, tmp: Path) -> list[str]:
+    sys.path.insert(0, str(ROOT))
+    from dataclasses import replace
+
+    from canest.config import load_config
+    from canest.replay import replay
+    from canest.vehicles import load_vehicle_config
+
+    rav4 = concatenated(log, 4, tmp / "rav4x4.log.gz")
+    khz = khz_log(tmp / "test1-1khz.log")
+    base = load_config()
+    cases = [("RAV4 × 4, ekf dt 12 ms", rav4,
+              load_vehicle_config(vehicle="toyota-rav4-2018", vehicle_dbc=dbc)),
+             ("test1 1 kHz 60 s, ekf dt 10 ms", khz, base),
+             ("test1 1 kHz 60 s, paper dt 1 ms", khz,
+              replace(base, estimator=replace(base.estimator, name="paper", dt=0.001)))]
+    rows = []
+    for name, path, config in cases:
+        best = {"block": float("inf"), "exact": float("inf")}
+        for _ in range(3):
+            best["block"] = min(best["block"], replay(config, path, keep_trace=False).wall_s)
+            best["exact"] = min(best["exact"], replay(config, path, exact=True,
+                                                      keep_trace=False).wall_s)
+        rows.append(f"| per-frame path (`--exact`), {name}, in process | "
+                    f"{best['exact'] / best['block']:.2f}× | the block path {best['block']:.2f} s "
+                    f"| — | {best['exact']:.2f} s |")
+    return rows
 
 
 def machine() -> str:
@@ -260,7 +326,7 @@ def main() -> int:
     ap.add_argument("--data", type=Path, default=DATA, help=f"the RAV4 data (default: {DATA})")
     ap.add_argument("--quick", action="store_true", help="fewer runs, copies 1 and 16 only")
     ap.add_argument("--only", nargs="*", default=None,
-                    choices=("startup", "rav4", "memory", "glitch", "ab"))
+                    choices=("startup", "rav4", "memory", "glitch", "paths", "ab"))
     ap.add_argument("--ab", type=Path, default=None, metavar="TREE",
                     help="another checkout to compare the replay speed with (e.g. /work/main)")
     args = ap.parse_args()
@@ -268,7 +334,7 @@ def main() -> int:
     if not (log.is_file() and dbc.is_file()):
         print(f"bench_replay: the RAV4 data is missing from {args.data}", file=sys.stderr)
         return 2
-    only = set(args.only or ("startup", "rav4", "memory", "glitch"))
+    only = set(args.only or ("startup", "rav4", "memory", "glitch", "paths"))
     n = 5 if args.quick else 11
     print(f"machine: {machine()}")
     print("| what | measured | baseline (same run) | goal | notes |")
@@ -285,6 +351,8 @@ def main() -> int:
                                          else [1, 16, 64])), flush=True)
         if "glitch" in only:
             print("\n".join(bench_glitch(log, dbc, tmp, 4)), flush=True)
+        if "paths" in only:
+            print("\n".join(bench_paths(log, dbc, tmp)), flush=True)
         if args.ab is not None and ("ab" in only or args.only is None):
             print("\n".join(bench_ab(log, dbc, tmp, args.ab.resolve())), flush=True)
     load = " / ".join(f"{x:.2f}" for x in os.getloadavg())
