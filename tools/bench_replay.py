@@ -48,9 +48,18 @@ DBC_NAME = "toyota_2017.dbc"
 LOGREADER = "import sys, can\nn = 0\nfor m in can.LogReader(sys.argv[1]):\n    n += 1\n"
 
 
+def env_for(tree: Path = ROOT) -> dict[str, str]:
+    """The environment of a measured process: `tree` first on the path, and byte code cached
+    (as an installed package has it: PYTHONDONTWRITEBYTECODE would compile every module of
+    canest at every start, while python-can's come compiled from its install)."""
+    env = dict(os.environ, PYTHONPATH=str(tree))
+    env.pop("PYTHONDONTWRITEBYTECODE", None)
+    return env
+
+
 def run(cmd: list[str], quiet: bool = True) -> tuple[float, int, int]:
     """Wall time (s), peak RSS (KiB) and exit code of a process."""
-    env = dict(os.environ, PYTHONPATH=str(ROOT))
+    env = env_for()
     t0 = time.perf_counter()
     p = subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL if quiet else None,
                          stderr=subprocess.DEVNULL if quiet else None)
@@ -132,7 +141,7 @@ def bench_ab(log: Path, dbc: Path, tmp: Path, other: Path) -> list[str]:
     for _ in range(2):  # alternating, the better of two (each the best of 3 in process)
         for name, tree in (("this", ROOT), ("other", other)):
             out = subprocess.run([sys.executable, "-c", AB_SNIPPET, str(big), str(dbc)],
-                                 env=dict(os.environ, PYTHONPATH=str(tree)), cwd=tmp, check=True,
+                                 env=env_for(tree), cwd=tmp, check=True,
                                  capture_output=True, text=True).stdout.split()
             wall, rss = float(out[0]), int(out[1])
             old = got.get(name, (float("inf"), 0))
@@ -268,7 +277,7 @@ def bench_breakdown(log: Path, dbc: Path, tmp: Path, n: int) -> list[str]:
     rows: list[list[float]] = []
     for _ in range(n):
         out = subprocess.run([sys.executable, "-c", BREAKDOWN, str(log), str(dbc)], cwd=tmp,
-                             env=dict(os.environ, PYTHONPATH=str(ROOT)), check=True,
+                             env=env_for(), check=True,
                              capture_output=True, text=True).stdout.split()
         rows.append([float(x) for x in out[:5]])
     med = [statistics.median(r[k] for r in rows) for k in range(5)]
