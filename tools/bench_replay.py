@@ -314,7 +314,7 @@ def bench_glitch(log: Path, dbc: Path, tmp: Path, copies: int) -> list[str]:
     config = load_vehicle_config(vehicle="toyota-rav4-2018", vehicle_dbc=dbc)
     best: dict[str, float] = {}
     results = {}
-    for _ in range(3):
+    for _ in range(7):  # alternating; the best of each (the machine is shared)
         for name, path in (("clean", clean), ("glitched", glitched)):
             r = replay(config, path)
             best[name] = min(best.get(name, np.inf), r.wall_s)
