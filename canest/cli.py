@@ -34,7 +34,10 @@ COMMANDS: list[str] = [
 log = logging.getLogger("canest")
 
 
-def build_parser() -> argparse.ArgumentParser:
+def build_parser(command: str | None = "") -> argparse.ArgumentParser:
+    """The `canest` parser. `command` "" (the default): every subcommand in full; a name: that
+    one in full, the others by their one-line help only; None: all by their help only (what
+    `canest --help` shows, without importing what the commands' options need)."""
     parser = argparse.ArgumentParser(
         prog="canest",
         description="Estimate a vehicle's lateral velocity, yaw rate and tire cornering "
@@ -46,7 +49,11 @@ def build_parser() -> argparse.ArgumentParser:
                         help="log more to stderr (-v info, -vv debug); give it before COMMAND")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
     for name in COMMANDS:
-        importlib.import_module(f"canest.commands.{name}").register(sub)
+        module = importlib.import_module(f"canest.commands.{name}")
+        if command == "" or command == name:
+            module.register(sub)
+        else:
+            sub.add_parser(name, help=module.HELP)
     return parser
 
 
@@ -58,9 +65,11 @@ def _setup_logging(verbose: int) -> None:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Run the `canest` command with `argv` (default: sys.argv[1:]); return the exit code."""
-    parser = build_parser()
+    args_in = sys.argv[1:] if argv is None else list(argv)
+    first = next((a for a in args_in if not a.startswith("-")), None)
+    parser = build_parser(first if first in COMMANDS else None)
     try:
-        args = parser.parse_args(argv)
+        args = parser.parse_args(args_in)
     except SystemExit as exit_:  # --help, --version, usage errors (argparse prints them)
         code = exit_.code
         return code if isinstance(code, int) else (0 if code is None else 2)

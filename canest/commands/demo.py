@@ -40,9 +40,13 @@ examples:
 """
 
 
+HELP = "emulator and service against each other; accuracy table and plot"
+"""The one-line help of `canest demo` (`canest --help` lists it)."""
+
+
 def register(subparsers: Any) -> None:
     p = subparsers.add_parser(
-        "demo", help="emulator and service against each other; accuracy table and plot",
+        "demo", help=HELP,
         description="Run the plant-emulator ECU and the estimator service against each other "
                     "on a CAN bus and report the estimates against the truth, both as decoded "
                     "from the bus.",

@@ -30,9 +30,13 @@ if TYPE_CHECKING:
 log = logging.getLogger("canest.emulate")
 
 
+HELP = "the plant-emulator ECU: send a simulated car's sensor frames"
+"""The one-line help of `canest emulate` (`canest --help` lists it)."""
+
+
 def register(subparsers: Any) -> None:
     p = subparsers.add_parser(
-        "emulate", help="the plant-emulator ECU: send a simulated car's sensor frames",
+        "emulate", help=HELP,
         description="Simulate a scenario's vehicle and sensors in real time (or --speed times "
                     "it) and send its yaw rate, a_y, speed and steering-wheel angle frames, with "
                     "alive counters and CRCs, plus the truth frames (true v_y, r, Cf, Cr).",

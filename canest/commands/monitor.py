@@ -30,9 +30,13 @@ examples:
 """
 
 
+HELP = "live view of canest's estimate and status frames on a bus"
+"""The one-line help of `canest monitor` (`canest --help` lists it)."""
+
+
 def register(subparsers: Any) -> None:
     p = subparsers.add_parser(
-        "monitor", help="live view of canest's estimate and status frames on a bus",
+        "monitor", help=HELP,
         description="Decode and show canest's frames on a CAN bus, live.",
         epilog=EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
     add_bus_arguments(p)

@@ -36,11 +36,15 @@ examples:
 """
 
 
+HELP = "replay a recorded CAN log through the estimator; summary, CSV, plot"
+"""The one-line help of `canest replay` (`canest --help` lists it)."""
+
+
 def register(subparsers: Any) -> None:
     from canest.vehicles import vehicle_names
 
     p = subparsers.add_parser(
-        "replay", help="replay a recorded CAN log through the estimator; summary, CSV, plot",
+        "replay", help=HELP,
         description="Feed the frames of a recorded CAN log to the estimator service at their "
                     "recorded times, write the estimates and print a summary.",
         epilog=EPILOG.format(vehicles=", ".join(vehicle_names()) or "none"),

@@ -24,9 +24,13 @@ SUMMARY_S = 60.0
 """s between the service's periodic summary lines."""
 
 
+HELP = "the estimator service: read input frames, send estimate frames"
+"""The one-line help of `canest run` (`canest --help` lists it)."""
+
+
 def register(subparsers: Any) -> None:
     p = subparsers.add_parser(
-        "run", help="the estimator service: read input frames, send estimate frames",
+        "run", help=HELP,
         description="Read yaw rate, a_y, speed and steering frames from a CAN bus, step the "
                     "estimator at its fixed rate and send the estimate and status frames at "
                     "their DBC cycle times. Logs a line at start, a summary every minute and "

@@ -61,9 +61,13 @@ def _positive_float(text: str) -> float:
     return value
 
 
+HELP = "run an estimator on a simulated scenario and report its accuracy"
+"""The one-line help of `canest simulate` (`canest --help` lists it)."""
+
+
 def register(subparsers: Any) -> None:
     p = subparsers.add_parser(
-        "simulate", help="run an estimator on a simulated scenario and report its accuracy",
+        "simulate", help=HELP,
         description="Run an estimator on a simulated driving scenario (plant, sensors and\n"
                     "estimator at a fixed step) and print its accuracy per road segment.",
         epilog=EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
