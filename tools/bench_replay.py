@@ -57,15 +57,33 @@ def env_for(tree: Path = ROOT) -> dict[str, str]:
     return env
 
 
-def run(cmd: list[str], quiet: bool = True) -> tuple[float, int, int]:
-    """Wall time (s), peak RSS (KiB) and exit code of a process."""
-    env = env_for()
+PEAK = ("import os, resource, sys\n"
+        "pid = os.fork()\n"
+        "if not pid:\n"
+        "    os.execv(sys.argv[1], sys.argv[1:])\n"
+        "_, status, usage = os.wait4(pid, 0)\n"
+        "print(usage.ru_maxrss, os.waitstatus_to_exitcode(status), file=sys.stderr)\n")
+"""Run a command from a small process, print its peak RSS (KiB) and exit code: a child forked
+from a big process would count the pages it shares with it at the fork (Linux keeps that peak
+over exec)."""
+
+
+def run(cmd: list[str]) -> float:
+    """Wall time (s) of a process (its output discarded)."""
     t0 = time.perf_counter()
-    p = subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL if quiet else None,
-                         stderr=subprocess.DEVNULL if quiet else None)
-    _, status, usage = os.wait4(p.pid, 0)
+    subprocess.run(cmd, env=env_for(), check=False, stdout=subprocess.DEVNULL,
+                   stderr=subprocess.DEVNULL)
+    return time.perf_counter() - t0
+
+
+def peak(cmd: list[str]) -> tuple[float, int, int]:
+    """Wall time (s; with a small process's start-up), peak RSS (KiB), exit code."""
+    t0 = time.perf_counter()
+    p = subprocess.run([sys.executable, "-c", PEAK, *cmd], env=env_for(), check=False,
+                       stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
     wall = time.perf_counter() - t0
-    return wall, int(usage.ru_maxrss), os.waitstatus_to_exitcode(status)
+    rss, code = p.stderr.split()[-2:]
+    return wall, int(rss), int(code)
 
 
 def median_times(cmds: dict[str, list[str]], n: int) -> dict[str, float]:
@@ -75,7 +93,7 @@ def median_times(cmds: dict[str, list[str]], n: int) -> dict[str, float]:
     times: dict[str, list[float]] = {k: [] for k in cmds}
     for _ in range(n):
         for k, c in cmds.items():
-            times[k].append(run(c)[0])
+            times[k].append(run(c))
     return {k: statistics.median(v) for k, v in times.items()}
 
 
@@ -290,7 +308,7 @@ def bench_memory(log: Path, dbc: Path, tmp: Path, copies: list[int]) -> list[str
     rows = []
     for c in copies:
         big = log if c == 1 else concatenated(log, c, tmp / f"rav4x{c}.log.gz")
-        wall, rss, code = run(replay_cmd(big, dbc, "--out", str(tmp / "x.csv"), "--json",
+        wall, rss, code = peak(replay_cmd(big, dbc, "--out", str(tmp / "x.csv"), "--json",
                                          str(tmp / "x.json"), "--plot", str(tmp / "x.png")))
         assert code == 0, f"replay of {big} failed ({code})"
         mib = big.stat().st_size / 2**20

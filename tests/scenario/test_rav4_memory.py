@@ -43,17 +43,24 @@ def concatenated(copies: int, out: Path) -> Path:
     return out
 
 
+PEAK = (
+    "import resource, subprocess, sys\n"
+    "subprocess.run(sys.argv[1:], check=True, stdout=subprocess.DEVNULL)\n"
+    "print(resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss)\n")
+"""Run a command from a small process and print its peak RSS (KiB): a child forked from this
+big one would count the pages it shares with it at the fork (Linux keeps that peak over exec)."""
+
+
 def peak_rss_mib(log: Path, tmp: Path) -> tuple[float, dict[str, object], int]:
     """Peak RSS (MiB) of `canest replay LOG --out CSV --json JSON`, its summary, CSV rows."""
     cmd = [sys.executable, "-m", "canest", "replay", str(log), "--vehicle", "toyota-rav4-2018",
            "--vehicle-dbc", str(DBC), "--out", str(tmp / "x.csv"), "--json", str(tmp / "x.json")]
     env = dict(os.environ, PYTHONPATH=str(ROOT))
-    p = subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL)
-    _, status, usage = os.wait4(p.pid, 0)
-    assert os.waitstatus_to_exitcode(status) == 0
+    out = subprocess.run([sys.executable, "-c", PEAK, *cmd], env=env, check=True,
+                         capture_output=True, text=True).stdout
     with (tmp / "x.csv").open() as f:
         rows = sum(1 for _ in f) - 1
-    return usage.ru_maxrss / 1024.0, json.loads((tmp / "x.json").read_text()), rows
+    return int(out) / 1024.0, json.loads((tmp / "x.json").read_text()), rows
 
 
 def test_four_times_the_log_takes_no_more_memory_than_the_log(tmp_path: Path) -> None:
