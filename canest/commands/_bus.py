@@ -4,23 +4,23 @@ python-can's conventions: `-i/--interface`, `-c/--channel`, `-b/--bitrate`; wher
 not given, the environment (`CAN_INTERFACE`, `CAN_CHANNEL`, `CAN_BITRATE`), then the
 configuration file's `bus:` section. The configuration: `--config FILE.yaml`, or (commands with
 `add_vehicle_arguments`) `--vehicle NAME`, a packaged profile, with `--vehicle-dbc PATH` or
-`CANEST_DBC_PATH` for the vehicle DBC it names (`canest.replay.load_vehicle_config`).
+`CANEST_DBC_PATH` for the vehicle DBC it names (`canest.vehicles.load_vehicle_config`).
 """
 
 from __future__ import annotations
 
 import argparse
+import math
 import os
 from dataclasses import replace
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from canest.config import Config, load_config
-from canest.core.estimator import estimator_names
-from canest.core.params import Params
 from canest.errors import ConfigError
 
-if TYPE_CHECKING:
+if TYPE_CHECKING:  # (imported where used: `canest --help` loads none of them)
+    from canest.config import Config
+    from canest.core.params import Params
     from canest.sim.plants import PlantSpec
     from canest.sim.sensors import Mounting
 
@@ -43,7 +43,7 @@ def add_bus_arguments(p: argparse.ArgumentParser, default_interface: str | None 
 
 def add_vehicle_arguments(p: argparse.ArgumentParser) -> None:
     """`--vehicle NAME` (a packaged profile instead of --config) and `--vehicle-dbc PATH`."""
-    from canest.replay import DBC_PATH_ENV, vehicle_names
+    from canest.vehicles import DBC_PATH_ENV, vehicle_names
 
     names = ", ".join(vehicle_names()) or "none"
     g = p.add_argument_group("vehicle")
@@ -138,6 +138,13 @@ def open_bus(kw: dict[str, Any]) -> Any:
     return open_(kw)
 
 
+def default_speed(speed: float) -> float:
+    """`--speed X`: a positive, finite multiple of real time, else ValueError."""
+    if not (speed > 0.0 and math.isfinite(speed)):
+        raise ValueError(f"--speed: expected a positive number, got {speed}")
+    return speed
+
+
 def load(args: argparse.Namespace, vehicle_dbc_needed: bool = True) -> Config:
     """The configuration, with `--estimator` (if the command has it) applied.
 
@@ -146,9 +153,12 @@ def load(args: argparse.Namespace, vehicle_dbc_needed: bool = True) -> Config:
     (a command that reads only canest's own frames) a vehicle DBC that is nowhere to be found
     is not an error: canest's DBC stands in for it.
     """
+    from canest.config import load_config
+    from canest.core.estimator import estimator_names
+
     if hasattr(args, "vehicle_dbc"):
         from canest.frames import default_dbc_path
-        from canest.replay import load_vehicle_config
+        from canest.vehicles import load_vehicle_config
 
         try:
             config = load_vehicle_config(args.config, args.vehicle, args.vehicle_dbc)

@@ -13,6 +13,7 @@ from canest.commands._bus import (
     add_bus_arguments,
     add_sim_arguments,
     bus_kwargs,
+    default_speed,
     load,
     mounting,
     plant_spec,
@@ -39,9 +40,13 @@ examples:
 """
 
 
+HELP = "emulator and service against each other; accuracy table and plot"
+"""The one-line help of `canest demo` (`canest --help` lists it)."""
+
+
 def register(subparsers: Any) -> None:
     p = subparsers.add_parser(
-        "demo", help="emulator and service against each other; accuracy table and plot",
+        "demo", help=HELP,
         description="Run the plant-emulator ECU and the estimator service against each other "
                     "on a CAN bus and report the estimates against the truth, both as decoded "
                     "from the bus.",
@@ -73,7 +78,6 @@ def register(subparsers: Any) -> None:
 def run(args: argparse.Namespace) -> int:
     from canest.commands.simulate import format_table
     from canest.demo import plot_recording, report_from_recording, run_lockstep, run_realtime
-    from canest.emulator import default_speed
     from canest.errors import CanestError
     from canest.frames.codec import Codec, load_dbc
     from canest.progress import ProgressBar
@@ -119,7 +123,7 @@ def run(args: argparse.Namespace) -> int:
           f"{extra['e2e_errors']} counter/CRC errors in {len(rec.frames)} recorded frames; "
           f"{res.wall_s:.1f} s wall")
     if args.log is not None:
-        from canest.replay import CandumpWriter
+        from canest.io.candump import CandumpWriter
 
         with CandumpWriter(args.log) as out:
             for t, frame_id, data in rec.frames:

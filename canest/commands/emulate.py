@@ -30,9 +30,13 @@ if TYPE_CHECKING:
 log = logging.getLogger("canest.emulate")
 
 
+HELP = "the plant-emulator ECU: send a simulated car's sensor frames"
+"""The one-line help of `canest emulate` (`canest --help` lists it)."""
+
+
 def register(subparsers: Any) -> None:
     p = subparsers.add_parser(
-        "emulate", help="the plant-emulator ECU: send a simulated car's sensor frames",
+        "emulate", help=HELP,
         description="Simulate a scenario's vehicle and sensors in real time (or --speed times "
                     "it) and send its yaw rate, a_y, speed and steering-wheel angle frames, with "
                     "alive counters and CRCs, plus the truth frames (true v_y, r, Cf, Cr).",
@@ -55,7 +59,7 @@ def register(subparsers: Any) -> None:
 
 
 def add_fault_arguments(p: argparse.ArgumentParser) -> None:
-    from canest.frames.mapping import INPUTS
+    from canest.frames.inputs import INPUTS
 
     names = ", ".join(INPUTS)
     g = p.add_argument_group(
@@ -109,7 +113,8 @@ def fault_spec(args: argparse.Namespace) -> FaultSpec:
 
 def run(args: argparse.Namespace) -> int:
 
-    from canest.emulator import Emulator, default_speed, run_emulator
+    from canest.commands._bus import default_speed
+    from canest.emulator import Emulator, run_emulator
     from canest.faults import FaultInjector
     from canest.frames.codec import Codec, load_dbc
     from canest.service import install_stop_signals
@@ -156,7 +161,7 @@ def run(args: argparse.Namespace) -> int:
 
 def _write_log(emu: Emulator, faults: FaultInjector | None, path: Path) -> int:
     """The emulator's frames, tick by tick at their scenario times, to a candump log."""
-    from canest.replay import CandumpWriter
+    from canest.io.candump import CandumpWriter
 
     with CandumpWriter(path) as out:
         while not emu.done:
