@@ -28,6 +28,7 @@ COMMANDS: list[str] = [
     "simulate",
     "replay",
     "monitor",
+    "fleet",
 ]
 """Subcommand modules under `canest.commands`, in the order `canest --help` lists them."""
 
