@@ -148,6 +148,7 @@ class FleetRun:
     wall_s: float  # from the call to the last row, cluster start included
     start_s: float  # of that, starting or connecting to the cluster
     dashboard: str | None  # the dashboard's link, when one is up
+    map_s: float = 0.0  # of that, from sending the job to the workers to the last row
 
     @property
     def errors(self) -> list[dict[str, Any]]:
@@ -168,7 +169,7 @@ def run_fleet(job: FleetJob, logs: Sequence[str], *, scheduler: str | None = Non
     require(*MODULES)
     import distributed
 
-    _quiet_dask()
+    quiet_dask()
     started = time.perf_counter()
     cluster = None
     try:
@@ -183,10 +184,15 @@ def run_fleet(job: FleetJob, logs: Sequence[str], *, scheduler: str | None = Non
             if n < 1:
                 raise ValueError(f"--workers: expected at least 1, got {n}")
             try:
-                cluster = distributed.LocalCluster(
-                    n_workers=n, threads_per_worker=1, processes=True,
-                    dashboard_address=dashboard_address if _has_bokeh() else None,
-                    silence_logs=logging.ERROR)
+                import dask
+
+                # The workers' statistical profiler samples the running task's stack every
+                # 10 ms (for the dashboard's profile page): a job of replays needs none of it.
+                with dask.config.set({"distributed.worker.profile.enabled": False}):
+                    cluster = distributed.LocalCluster(
+                        n_workers=n, threads_per_worker=1, processes=True,
+                        dashboard_address=dashboard_address if _has_bokeh() else None,
+                        silence_logs=_worker_log_level())
             except OSError as err:  # a port already taken, no room for the workers
                 raise CanestError(f"cannot start a local Dask cluster: {err}") from err
             client = distributed.Client(cluster)
@@ -202,24 +208,27 @@ def run_fleet(job: FleetJob, logs: Sequence[str], *, scheduler: str | None = Non
             start_s = time.perf_counter() - started
             if on_start is not None:
                 on_start(FleetRun([], n_workers, threads, 0.0, start_s, link))
+            mapped = time.perf_counter()
             spec = client.scatter(job, broadcast=True, hash=False)
             futures = client.map(run_task, list(logs), range(len(logs)), job=spec, pure=False)
             if progress:
                 distributed.progress(futures, multi=False)
             distributed.wait(futures)
-            rows = [_row_of(f, name) for f, name in zip(futures, logs, strict=True)]
+            done = [f for f in futures if f.status == "finished"]
+            got = dict(zip((f.key for f in done), client.gather(done), strict=True))  # at once
+            rows = [got[f.key] if f.key in got else _error_of(f, name)
+                    for f, name in zip(futures, logs, strict=True)]
+            map_s = time.perf_counter() - mapped
             client.cancel(futures)
     finally:
         if cluster is not None:
             cluster.close()
-    return FleetRun(rows, n_workers, threads, time.perf_counter() - started, start_s, link)
+    return FleetRun(rows, n_workers, threads, time.perf_counter() - started, start_s, link,
+                    map_s)
 
 
-def _row_of(future: Any, name: str) -> dict[str, Any]:
-    """A finished task's row, or the error row of one that failed in Dask itself."""
-    if future.status == "finished":
-        row: dict[str, Any] = future.result()
-        return row
+def _error_of(future: Any, name: str) -> dict[str, Any]:
+    """The error row of a task that failed in Dask itself (run_task never raises)."""
     try:
         err = future.exception()
     except Exception as exc:  # cancelled: exception() raises it
@@ -230,12 +239,20 @@ def _row_of(future: Any, name: str) -> dict[str, Any]:
     return error_row(name, err if err is not None else f"task {future.status}")
 
 
-def _quiet_dask() -> None:
+def quiet_dask() -> None:
     """Dask's own INFO lines (cluster start and stop, closed connections at shut-down) only
     with ``canest -vv``; its errors always."""
     if logging.getLogger().getEffectiveLevel() > logging.DEBUG:
         for name in ("distributed", "bokeh", "tornado"):
             logging.getLogger(name).setLevel(logging.ERROR)
+
+
+def _worker_log_level() -> int:
+    """The local workers' own log lines: only with ``canest -vv`` (their shut-down races, a
+    heartbeat to a scheduler already gone, are logged as errors; a task's failure is its
+    row's error anyway)."""
+    return logging.INFO if logging.getLogger().getEffectiveLevel() <= logging.DEBUG \
+        else logging.CRITICAL
 
 
 def cores() -> int:

@@ -234,3 +234,24 @@ def test_distance_skips_pauses(log: Path) -> None:
     assert b["gaps"] == 1 and b["duration_s"] == pytest.approx(a["duration_s"] + 100.0)
     assert b["distance_m"] == pytest.approx(a["distance_m"], rel=0.01)
     assert math.isclose(a["distance_m"], 80 / 3.6 * 10.0, rel_tol=0.01)  # 80 km/h, 10 s
+
+
+class FakeFuture:
+    def __init__(self, status: str, err: BaseException | None) -> None:
+        self.status, self.err = status, err
+
+    def exception(self) -> BaseException | None:
+        if self.status == "cancelled":
+            raise self.err or RuntimeError("cancelled")
+        return self.err
+
+
+def test_a_task_that_dask_lost_is_an_error_row() -> None:
+    from distributed.scheduler import KilledWorker
+
+    row = job._error_of(FakeFuture("error", KilledWorker("k", "w", 3)), "/a/car/x.log")
+    assert row["log"] == "/a/car/x.log" and "worker died" in row["error"]
+    from concurrent.futures import CancelledError
+
+    row = job._error_of(FakeFuture("cancelled", CancelledError("k")), "/a/car/y.log")
+    assert row["error"].startswith("CancelledError")
