@@ -11,7 +11,9 @@
    their sum is what one core needs for the fleet.
 3. For each worker count: the whole job (`canest.fleet.job.run_fleet` on a LocalCluster of N
    single-threaded worker processes; cluster start and shut-down included) and its map alone
-   (the job less the cluster's start and stop); throughput in logs/s.
+   (the job less the cluster's start and stop); throughput in logs/s; and the CPU seconds of
+   every process of the job (client, scheduler, nannies, workers) against those of the single
+   replays: a figure that other load on the machine barely moves, unlike the wall times.
 4. The scheduler's cost per task: 2000 empty tasks through the same kind of cluster (one worker).
 5. Sizing figures: replay speed (× real time) and log bytes per hour, of the emulator's logs and,
    if it is there, the real RAV4 log (../shared/data/rav4: a real powertrain bus's traffic);
@@ -81,13 +83,25 @@ def make_logs(folder: Path, n: int, duration: float) -> list[str]:
         return pool.map(_write, jobs)
 
 
-def single_replays(config: Any, logs: list[str]) -> list[float]:
+def cpu_s() -> float:
+    """CPU seconds of this process (the client, and a local cluster's scheduler: it runs in
+    the client's process) and of its descendants that have ended (the nannies and workers of
+    a closed local cluster)."""
+    import resource
+
+    kids = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return time.process_time() + kids.ru_utime + kids.ru_stime
+
+
+def single_replays(config: Any, logs: list[str]) -> tuple[list[float], float]:
+    """Wall time of each log's replay alone, and their CPU time in all."""
     out = []
+    c0 = cpu_s()
     for log in logs:
         t0 = time.perf_counter()
         replay(config, log)
         out.append(time.perf_counter() - t0)
-    return out
+    return out, cpu_s() - c0
 
 
 def noop(i: int) -> int:
@@ -204,9 +218,12 @@ def main() -> int:
             for what in r["order"]:
                 r["load_before_" + str(what)] = os.getloadavg()[0]
                 if what == "single":
-                    r["single_replays_s"] = sum(single_replays(config, logs))
+                    walls, cpu = single_replays(config, logs)
+                    r["single_replays_s"], r["single_replays_cpu_s"] = sum(walls), cpu
                     continue
+                c0 = cpu_s()
                 res = run_fleet(job, logs, workers=int(what), dashboard_address=None)
+                cpu = cpu_s() - c0
                 assert not res.errors, res.errors[:3]
                 t0 = time.perf_counter()
                 write_summary(res.rows, str(folder / f"summary-{what}.parquet"))
@@ -214,10 +231,13 @@ def main() -> int:
                                  "map_s": res.map_s, "write_s": time.perf_counter() - t0,
                                  "tasks_replay_s": sum(x["replay_s"] for x in res.rows),
                                  "tasks_s": sum(x["task_s"] for x in res.rows),
-                                 "workers": res.workers}
+                                 "cpu_s": cpu, "workers": res.workers}
             if "w1" in r:
                 r["overhead_vs_single"] = r["w1"]["wall_s"] / r["single_replays_s"] - 1.0
                 r["map_overhead_vs_single"] = r["w1"]["map_s"] / r["single_replays_s"] - 1.0
+                for n in counts:
+                    r[f"w{n}"]["cpu_overhead_vs_single"] = (r[f"w{n}"]["cpu_s"]
+                                                            / r["single_replays_cpu_s"] - 1.0)
                 for n in counts:
                     r[f"w{n}"]["speedup_vs_w1"] = r["w1"]["wall_s"] / r[f"w{n}"]["wall_s"]
                     r[f"w{n}"]["map_speedup_vs_w1"] = r["w1"]["map_s"] / r[f"w{n}"]["map_s"]
@@ -228,6 +248,8 @@ def main() -> int:
         base_s = med(r["single_replays_s"] for r in runs)
         span = args.logs * args.duration
         summary: dict[str, Any] = {"single_replays_s": base_s,
+                                   "single_replays_cpu_s": med(r["single_replays_cpu_s"]
+                                                               for r in runs),
                                    "x_realtime_single": span / base_s,
                                    "core_s_per_log_hour": 3600.0 * base_s / span,
                                    "log_mb_per_hour": out["log_bytes"] / span * 3600 / 1e6}
@@ -242,7 +264,7 @@ def main() -> int:
                 "wall_s": wall, "start_s": med(r[f"w{n}"]["start_s"] for r in runs),
                 "map_s": mapped, "logs_per_s": args.logs / wall,
                 "logs_per_s_map": args.logs / mapped}
-            for key in ("speedup_vs_w1", "map_speedup_vs_w1"):
+            for key in ("speedup_vs_w1", "map_speedup_vs_w1", "cpu_overhead_vs_single"):
                 if key in runs[0][f"w{n}"]:
                     vals = [r[f"w{n}"][key] for r in runs]
                     summary[f"w{n}"][key] = med(vals)
