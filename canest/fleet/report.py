@@ -1,8 +1,11 @@
 """`canest fleet report SUMMARY`: the fleet's figures and its outliers, from a summary table.
 
-What is compared, per log: the final C_f, C_r (where valid at the end of the log) and K_us
-(where both are). Per car: the median of its logs' values. An outlier is a value whose robust
-z-score over the fleet exceeds Z (default 3.5, Iglewicz and Hoaglin's cut-off):
+What is compared, per log: the median C_f, C_r over the log's steps where the estimator flags
+them valid, and the K_us of those two medians (where the log has both). Per car: the median of
+its logs' values. (The final values are in the summary too, but a drive that ends on a long
+straight ends with the stiffness no longer valid: the medians use every validated stretch.)
+An outlier is a value whose robust z-score over the fleet exceeds Z (default 3.5, Iglewicz and
+Hoaglin's cut-off):
 
     z = (x − median) / (1.4826·MAD),   MAD = median |x − median|
 
@@ -63,18 +66,20 @@ def robust_z(values: Sequence[float] | np.ndarray) -> np.ndarray:
     return (x - med) / scale
 
 
+VALUE_COLUMNS = {"cf": "cf_median", "cr": "cr_median", "k_us": "k_us_median_deg_per_g"}
+STD_COLUMNS = {"cf": "cf_median_std", "cr": "cr_median_std"}
+
+
 def log_values(row: dict[str, Any]) -> dict[str, float]:
-    """A replayed log's comparable values: C_f, C_r where valid at its end, K_us where both."""
+    """A replayed log's comparable values (VALUE_COLUMNS): the medians over its valid steps,
+    those it has."""
     out: dict[str, float] = {}
     if row.get("error"):
         return out
-    for q in ("cf", "cr"):
-        v = row.get(f"{q}_final")
-        if row.get(f"{q}_final_valid") and v is not None and math.isfinite(v):
+    for q, column in VALUE_COLUMNS.items():
+        v = row.get(column)
+        if v is not None and math.isfinite(v):
             out[q] = float(v)
-    k = row.get("k_us_deg_per_g")
-    if "cf" in out and "cr" in out and k is not None and math.isfinite(k):
-        out["k_us"] = float(k)
     return out
 
 
@@ -194,7 +199,8 @@ def _figure(size: tuple[float, float]) -> Any:
 
 
 def plot_over_time(report: FleetReport, path: Path) -> Path:
-    """C_f and C_r of each car (its logs' final values, valid ones) over the logs' start."""
+    """C_f and C_r of each car (its logs' medians over their valid steps) over the logs'
+    start times."""
     from canest.plot import save_figure
 
     fig = _figure((12, 8))
@@ -205,7 +211,7 @@ def plot_over_time(report: FleetReport, path: Path) -> Path:
     for ax, q in zip(axes, ("cf", "cr"), strict=True):
         label, unit = QUANTITIES[q]
         for car in sorted(report.cars):
-            pts = sorted((r["start"], log_values(r)[q], r.get(f"{q}_final_std") or 0.0)
+            pts = sorted((r["start"], log_values(r)[q], r.get(STD_COLUMNS[q]) or 0.0)
                          for r in report.cars[car] if r.get("start") is not None
                          and q in log_values(r))
             if not pts:
@@ -224,7 +230,8 @@ def plot_over_time(report: FleetReport, path: Path) -> Path:
         if med is not None:
             ax.axhline(med, color="k", lw=0.8, ls="--", label=f"fleet median {med:.4g}")
         ax.set_ylabel(f"{label} [{unit}]")
-        ax.set_title(f"{label} per car over time (final value of each log, ±1σ"
+        ax.set_title(f"{label} per car over time (each log's median over its valid steps, "
+                     f"± its median σ"
                      + ("; grey: cars that are not outliers" if many else "") + ")")
         ax.grid(True, color="0.9")
         handles, _ = ax.get_legend_handles_labels()
@@ -266,11 +273,11 @@ def plot_k_us(report: FleetReport, path: Path) -> Path:
             ax.axvline(med, color=colour, ls="--", lw=1.0, label=f"median per {level} "
                                                                 f"{med:.3g}")
     else:
-        ax.text(0.5, 0.5, "no log with valid C_f and C_r at its end", ha="center",
+        ax.text(0.5, 0.5, "no log with valid C_f and C_r", ha="center",
                 transform=ax.transAxes)
     ax.set_xlabel("understeer gradient K_us [deg/g]")
     ax.set_ylabel("count")
-    ax.set_title("K_us of the fleet (from each log's final C_f, C_r)")
+    ax.set_title("K_us of the fleet (from each log's median C_f, C_r over its valid steps)")
     ax.grid(True, color="0.9")
     if logs.size:
         ax.legend(loc="best", fontsize=8)

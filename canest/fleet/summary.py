@@ -61,6 +61,7 @@ COLUMNS: dict[str, str] = {
     "cr_median_std": "float",
     "cr_valid_share": "float",
     "k_us_deg_per_g": "float",  # understeer gradient of the final C_f, C_r (`_k_us`)
+    "k_us_median_deg_per_g": "float",  # the same of the median C_f, C_r (null if either is)
     "k_us_source": "str",  # K_US_SOURCE
     "frames_read": "int",
     "frames_mapped": "int",  # frames of the four inputs' messages
@@ -138,9 +139,11 @@ def _row(config: Config, result: ReplayResult, name: str, car: str) -> dict[str,
         if valid.any():
             row[f"{axle}_median"] = _num(np.median(x[valid]))
             row[f"{axle}_median_std"] = _num(np.median(sd[valid]))
-    if row["cf_final"] is not None and row["cr_final"] is not None:
-        row["k_us_deg_per_g"] = _k_us(config, row["cf_final"], row["cr_final"])
-        row["k_us_source"] = K_US_SOURCE
+    for key, axle in (("k_us_deg_per_g", "final"), ("k_us_median_deg_per_g", "median")):
+        cf, cr = row[f"cf_{axle}"], row[f"cr_{axle}"]
+        if cf is not None and cr is not None:
+            row[key] = _k_us(config, cf, cr)
+            row["k_us_source"] = K_US_SOURCE
     return row
 
 

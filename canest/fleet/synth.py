@@ -3,7 +3,8 @@
 Each car of the model (the configuration's vehicle) has its own load (mass and yaw inertia
 scaled together) and may have its own tires (C_f, C_r of every road scaled: worn or
 under-inflated ones); its logs are drives of the packaged scenarios on their roads
-(`SCENARIOS`: lane changes and the Test#2 circle on a dry road, step steers on a wet one), each
+(`SCENARIOS`: Test#1's sine over snow, wet and dry roads, lane changes and the Test#2 circle on
+a dry road), each
 with its own sensor-noise seed and start time, written as the emulator's frames by
 `canest emulate --log` would write them. A log may have corrupted CRCs (`bad_crc`).
 """
@@ -15,8 +16,9 @@ from pathlib import Path
 
 from canest.config import Config
 
-SCENARIOS = ("lane-change", "step-steer", "test2")
-"""The drives a car's logs cycle through: roads dry, wet, dry."""
+SCENARIOS = ("test1", "lane-change", "test2")
+"""The drives a car's logs cycle through: the paper's Test#1 (snow, wet, then dry road; cut
+short, less of each), lane changes and the Test#2 circle on a dry road."""
 DAY_S = 86400.0
 EPOCH = 1.7e9  # s, the first log's start (2023-11-14 UTC)
 

@@ -12,7 +12,7 @@ import io
 import math
 from collections.abc import Sequence
 from datetime import datetime
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import numpy as np
 
@@ -20,12 +20,9 @@ from canest.errors import CanestError
 from canest.fleet import require
 from canest.fleet.files import open_input, open_output
 from canest.fleet.summary import COLUMNS
+from canest.replay import ReplayTrace
 
-if TYPE_CHECKING:
-    from canest.replay import ReplayTrace
-
-TRACE_COLUMNS = ("t", "timestamp", "vy", "r", "cf", "cr", "cf_std", "cr_std", "status",
-                 "health", "yaw_rate", "ay", "vx", "delta")
+TRACE_COLUMNS = ("t", "timestamp", *(c for c in ReplayTrace.COLUMNS if c != "t"))
 """A trace's columns: `canest.replay.ReplayTrace`'s, with ``timestamp`` (the recording's time,
 s) after ``t`` (s since the log's first frame); units as there."""
 

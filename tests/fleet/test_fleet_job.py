@@ -1,9 +1,9 @@
 """`canest fleet` end to end on a real Dask LocalCluster of 2 worker processes (issue 17).
 
-GIVEN a fleet of 24 short logs made here by the emulator (8 cars of one model, each with its
-own load, driving lane changes and the Test#2 circle on a dry road and step steers on a wet
-one; car-05 with worn front tires, C_f × 0.6; one log with corrupted CRCs) and 4 corrupt logs
-(a truncated gzip, a junk line mid-log, an empty file, a .blf of junk),
+GIVEN a fleet of 24 one-minute logs made here by the emulator (8 cars of one model, each with
+its own load, driving Test#1's sine over snow, wet and dry roads, lane changes and the Test#2
+circle on a dry road; car-05 with worn front tires, C_f × 0.6; one log with corrupted CRCs) and
+4 corrupt logs (a truncated gzip, a junk line mid-log, an empty file, a .blf of junk),
 WHEN `canest fleet "ROOT/*/*" --workers 2 --traces DIR` runs and `canest fleet report` on it,
 THEN every summary row matches `canest replay` of the same log (its JSON and its CSV trace),
 the corrupt logs are error rows (and the job still succeeds), and the planted car is the one
@@ -11,7 +11,7 @@ outlier of K_us and C_f.
 
 A second job connects to an existing cluster (--scheduler) with a packaged vehicle profile
 and the real RAV4 log named by a file:// URL; its row matches `canest replay` too.
-About 40 s on 2 cores.
+About a minute on 2 cores.
 """
 
 from __future__ import annotations
@@ -22,6 +22,7 @@ import gzip
 import io
 import json
 import math
+import multiprocessing
 import os
 from pathlib import Path
 from typing import Any
@@ -37,7 +38,7 @@ from canest.fleet.table import read_summary, read_trace
 from canest.service import REJECT_REASONS
 
 PLANTED = "car-05"
-CARS, LOGS_PER_CAR, DURATION = 8, 3, 30.0
+CARS, LOGS_PER_CAR, DURATION = 8, 3, 60.0
 CORRUPT = ("car-01/truncated.log.gz", "car-02/junk-line.log", "car-03/empty.log",
            "car-04/junk.blf")
 
@@ -59,7 +60,7 @@ def fleet_plan() -> list[SynthLog]:
     logs = plan(CARS, LOGS_PER_CAR, DURATION, seed=17, tires={5: (0.6, 1.0)})
     # one drive with 2 % corrupted CRCs: rejected frames, counted by reason, not an error
     k = next(i for i, log in enumerate(logs) if log.car == "car-02" and log.scenario ==
-             "step-steer")
+             "lane-change")
     logs[k] = SynthLog(**{**logs[k].__dict__, "bad_crc": 0.02})
     return logs
 
@@ -77,20 +78,37 @@ def write_corrupt(root: Path, good: Path) -> None:
     (root / CORRUPT[3]).write_bytes(bytes(range(256)) * 8)
 
 
+def _write_and_replay(args: tuple[SynthLog, Path]) -> None:
+    """The log, and `canest replay LOG --json LOG.json --out LOG.csv` of it beside it."""
+    log, path = args
+    write_log(load_config(), log, path)
+    code, _ = run_cli(["replay", str(path), "--json", f"{path}.json", "--out", f"{path}.csv"])
+    assert code == 0
+
+
 @pytest.fixture(scope="module")
 def fleet(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
-    root = tmp_path_factory.mktemp("fleet")
+    work = tmp_path_factory.mktemp("fleet")
+    root = work / "logs"
     config = load_config()
     logs = fleet_plan()
     for log in logs:
-        (root / log.car).mkdir(exist_ok=True)
-        write_log(config, log, root / log.path)
+        (root / log.car).mkdir(parents=True, exist_ok=True)
+    # on both cores; forked before any Dask thread exists in this process
+    with multiprocessing.get_context("fork").Pool(2) as pool:
+        pool.map(_write_and_replay, [(log, root / log.path) for log in logs])
+    refs = work / "refs"  # out of the fleet's glob
+    for log in logs:
+        (refs / log.car).mkdir(parents=True, exist_ok=True)
+        for suffix in (".json", ".csv"):
+            (root / (log.path + suffix)).rename(refs / (log.path + suffix))
     write_corrupt(root, root / logs[0].path)
-    summary = root.parent / "summary.parquet"
-    traces = root.parent / "traces"
+    summary = work / "summary.parquet"
+    traces = work / "traces"
     code, out = run_cli(["fleet", f"{root}/*/*", "--workers", "2", "--out", str(summary),
                          "--traces", str(traces), "--dashboard", "none", "--no-progress"])
-    return {"root": root, "logs": logs, "config": config, "code": code, "out": out,
+    return {"root": root, "refs": refs, "logs": logs, "config": config, "code": code,
+            "out": out,
             "rows": {Path(r["log"]).relative_to(root).as_posix(): r
                      for r in read_summary(str(summary))},
             "summary": summary}
@@ -119,15 +137,13 @@ def test_corrupt_logs_are_error_rows(fleet: dict[str, Any], tmp_path: Path) -> N
     assert all(not r["error"] for r in good), [r["error"] for r in good if r["error"]]
 
 
-def test_every_row_matches_canest_replay(fleet: dict[str, Any], tmp_path: Path) -> None:
+def test_every_row_matches_canest_replay(fleet: dict[str, Any]) -> None:
+    """Against `canest replay LOG --json --out`, run on each log in the fixture."""
     rows = fleet["rows"]
     params = fleet["config"].params
     for log in fleet["logs"]:
-        path = fleet["root"] / log.path
         row = rows[log.path]
-        j, c = tmp_path / "r.json", tmp_path / "r.csv"
-        code, _ = run_cli(["replay", str(path), "--json", str(j), "--out", str(c)])
-        assert code == 0
+        j, c = fleet["refs"] / f"{log.path}.json", fleet["refs"] / f"{log.path}.csv"
         assert_row_matches(row, json.loads(j.read_text()), read_csv(c), params)
         trace = read_trace(row["trace"])
         assert_trace_matches(trace, read_csv(c))
@@ -185,6 +201,13 @@ def assert_row_matches(row: dict[str, Any], js: dict[str, Any], tr: dict[str, np
     lf, lr = params.vehicle.lf, params.vehicle.lr
     k = params.nominal.m0 / (lf + lr) * (lr / caf - lf / car)
     assert row["k_us_deg_per_g"] == pytest.approx(k * 9.80665 * 180.0 / math.pi, **rel)
+    if row["cf_median"] is None or row["cr_median"] is None:
+        assert row["k_us_median_deg_per_g"] is None
+    else:
+        caf, car = 2.0 * row["cf_median"] / DEG, 2.0 * row["cr_median"] / DEG
+        k = params.nominal.m0 / (lf + lr) * (lr / caf - lf / car)
+        assert row["k_us_median_deg_per_g"] == pytest.approx(k * 9.80665 * 180.0 / math.pi,
+                                                             rel=1e-9)
 
 
 def assert_trace_matches(trace: dict[str, np.ndarray], tr: dict[str, np.ndarray]) -> None:
