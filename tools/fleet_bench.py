@@ -48,7 +48,8 @@ from canest.config import load_config  # noqa: E402
 from canest.fleet.job import FleetJob, quiet_dask, run_fleet  # noqa: E402
 from canest.fleet.synth import SynthLog, plan, write_log  # noqa: E402
 from canest.fleet.table import write_summary  # noqa: E402
-from canest.replay import load_vehicle_config, replay  # noqa: E402
+from canest.replay import replay  # noqa: E402
+from canest.vehicles import load_vehicle_config  # noqa: E402
 
 RAV4 = ROOT.parent / "shared" / "data" / "rav4"
 NOOP_TASKS = 2000

@@ -53,9 +53,13 @@ examples:
 """
 
 
+HELP = "replay many logs on Dask (one summary row per log); 'fleet report'"
+"""The one-line help of `canest fleet` (`canest --help` lists it)."""
+
+
 def register(subparsers: Any) -> None:
     p = subparsers.add_parser(
-        "fleet", help="replay many logs on Dask (one summary row per log); 'fleet report'",
+        "fleet", help=HELP,
         description="Replay many recorded logs through the estimator on Dask distributed and "
                     "write one summary row per log; 'canest fleet report SUMMARY' draws the "
                     "fleet's figures and lists its outliers.",

@@ -67,7 +67,7 @@ def write_log(config: Config, log: SynthLog, path: str | Path) -> Path:
     from canest.emulator import Emulator
     from canest.faults import FaultInjector, FaultSpec
     from canest.frames.codec import Codec, load_dbc
-    from canest.replay import CandumpWriter
+    from canest.io.candump import CandumpWriter
     from canest.sim.scenarios import get_scenario
     from canest.sim.sensors import NOISE_LEVELS
 
