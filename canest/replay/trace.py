@@ -22,10 +22,11 @@ from canest.service import Service
 
 Sink = Callable[[float, int, bytes], None]  # (t s, frame id, payload) of each estimate frame
 
-COLUMNS = ("t", "vy", "r", "cf", "cr", "cf_std", "cr_std", "status", "health", "yaw_rate",
-           "ay", "vx", "delta")
+COLUMNS = ("t", "vy", "r", "cf", "cr", "cf_std", "cr_std", "vy_std", "r_std", "mu", "mu_std",
+           "status", "health", "yaw_rate", "ay", "vx", "delta")
 """A row: t (s; absolute in the blocks sinks get, since the first frame in `ReplayTrace`), the
-estimates, the status and input-health words, the inputs the step used."""
+estimates and their σ (NaN where the estimator gives none), the status and input-health words,
+the inputs the step used."""
 ROW_BLOCK = 4096
 """Rows buffered before the row sinks get them."""
 PLOT_ROWS = 20_000
@@ -55,6 +56,10 @@ class ReplayTrace:
     cr: np.ndarray
     cf_std: np.ndarray  # N/deg
     cr_std: np.ndarray
+    vy_std: np.ndarray  # m/s (NaN: the estimator gives none)
+    r_std: np.ndarray  # rad/s
+    mu: np.ndarray  # -, the road's peak friction coefficient (NaN: not estimated)
+    mu_std: np.ndarray  # -
     status: np.ndarray  # int, Status word as sent (masked by the input health)
     health: np.ndarray  # int, InputHealth word
     yaw_rate: np.ndarray  # rad/s, the mapped input (latest sample)
@@ -78,6 +83,11 @@ class ReplayTrace:
         cols["status"] = cols["status"].astype(np.int64)
         cols["health"] = cols["health"].astype(np.int64)
         return cls(**cols)
+
+
+def _std(var: float) -> float:
+    """σ of a variance; NaN where there is none (NaN or negative)."""
+    return math.sqrt(var) if var >= 0.0 else math.nan
 
 
 class Recorder:
@@ -105,6 +115,7 @@ class Recorder:
                 t, est.vy, est.r, est.cf, est.cr,
                 math.sqrt(est.var_cf) if est.var_cf > 0.0 else 0.0,
                 math.sqrt(est.var_cr) if est.var_cr > 0.0 else 0.0,
+                _std(est.var_vy), _std(est.var_r), est.mu, _std(est.var_mu),
                 svc.status, svc.health, v[0], v[1], v[2], v[3]))
             if len(self.rows) >= ROW_BLOCK:
                 self.flush()
