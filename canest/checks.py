@@ -18,21 +18,26 @@ would. The per-frame path then takes the frame at `end`; the block path may star
 `quiet()`. Tests replay random logs with random faults and thresholds both ways and compare
 every step (tests/unit/test_checks_equivalence.py).
 
-A message's integrity check (AUTOSAR E2E profile 2 today: `canest.frames.e2e.Profile2Checker`)
-plugs in through `Integrity`: `check` per frame, `check_array` and `take_array` over arrays.
+A message's integrity check plugs in through `Integrity`: `check` per frame, `check_array` and
+`take_array` over arrays. AUTOSAR E2E profile 2 declared in the DBC is
+`canest.frames.e2e.Profile2Checker`; the schemes a configuration gives per message
+(``integrity:``: vendor checksums, AUTOSAR profiles 1, 2, 5, counters) are
+`canest.frames.integrity.MessageIntegrity` (`build_integrity`).
 """
 
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from enum import IntEnum
 from typing import TYPE_CHECKING, Any, Protocol
 
 from canest.config import InputChecks
 from canest.core.params import Guards
+from canest.errors import ConfigError
 from canest.frames.e2e import ACCEPT_MAX, DEFAULT_MAX_DELTA, E2EStatus
+from canest.frames.integrity import IntegritySpec, build
 from canest.frames.mapping import INPUTS, N_INPUTS, InputMapper
 
 if TYPE_CHECKING:
@@ -98,7 +103,7 @@ _SET_BITS = tuple(tuple(i for i in range(N_INPUTS) if m >> i & 1) for m in range
 """The input indices whose bits are set, per bit mask."""
 _E2E_REJECT = {E2EStatus.CRC_ERROR: Reject.CRC, E2EStatus.REPEATED: Reject.REPEATED,
                E2EStatus.WRONG_SEQUENCE: Reject.WRONG_SEQUENCE}
-_E2E_WHY = {E2EStatus.CRC_ERROR: "an E2E CRC error",
+_E2E_WHY = {E2EStatus.CRC_ERROR: "a bad checksum or CRC",
             E2EStatus.REPEATED: "a repeated or jumping alive counter",
             E2EStatus.WRONG_SEQUENCE: "a repeated or jumping alive counter"}
 
@@ -121,6 +126,48 @@ class Integrity(Protocol):
         ...
 
 
+def build_integrity(mapper: InputMapper, specs: Mapping[str, IntegritySpec] | None = None,
+                    require: bool = False, check_e2e: bool = True,
+                    max_delta: int = DEFAULT_MAX_DELTA
+                    ) -> tuple[dict[int, Integrity], dict[int, str]]:
+    """The integrity check of each mapped message (bus ID -> check) and what protects each
+    (bus ID -> "none", "AUTOSAR E2E profile 2 (DBC) + ...", "Toyota checksum", ...): the
+    configuration's (``integrity.MESSAGE``) where it gives one, else the DBC's E2E profile 2
+    attributes (unless not `check_e2e`). ConfigError for a message the inputs do not map, and,
+    if `require` (``dbc.require_protection``), for a mapped message left unprotected."""
+    from canest.frames.codec import did_you_mean
+
+    specs = specs or {}
+    by_name = {c.name: (fid, c) for fid, c in mapper.codecs.items()}
+    for name in specs:
+        if name not in by_name:
+            raise ConfigError(f"integrity.{name}",
+                              f"expected a message the inputs map ({', '.join(by_name)}), got "
+                              f"{name!r}{did_you_mean(name, by_name)}")
+    checks: dict[int, Integrity] = {}
+    what: dict[int, str] = {}
+    for name, (fid, codec) in by_name.items():
+        spec = specs.get(name)
+        if spec is not None:
+            m = build(spec, codec.message, f"integrity.{name}")
+            checks[fid] = m
+            what[fid] = m.describe()
+        elif codec.e2e is not None and check_e2e:
+            checks[fid] = codec.checker(max_delta)
+            what[fid] = "AUTOSAR E2E profile 2 (DBC) + 4-bit alive counter"
+        else:
+            what[fid] = "none"
+    if require:
+        bare = [c.name for fid, c in mapper.codecs.items() if fid not in checks]
+        if bare:
+            raise ConfigError(f"integrity.{bare[0]}",
+                              f"expected a check of every mapped message (dbc.require_protection"
+                              f" is true), got none for {', '.join(bare)}: give each its kind "
+                              f"(e.g. integrity: {{{bare[0]}: {{kind: counter}}}}) or set "
+                              f"dbc.require_protection: false")
+    return checks, what
+
+
 @dataclass
 class Samples:
     """One input's samples in a block's clean part: frame indices, times (s), values (SI)."""
@@ -139,6 +186,7 @@ class BlockPlan:
     end: int
     why: str = ""
     mapped: int = 0  # frames of mapped messages in [0, end)
+    mapped_by_id: dict[int, int] = field(default_factory=dict)  # of each message, [0, end)
     samples: list[Samples | None] = field(default_factory=lambda: [None] * N_INPUTS)
     payloads: dict[int, np.ndarray] = field(default_factory=dict)  # per protected ID, [0, end)
     last_t: float = -math.inf  # the last mapped frame's time in [0, end)
@@ -173,7 +221,9 @@ class InputChecker:
     """
 
     def __init__(self, mapper: InputMapper, checks: InputChecks, guards: Guards,
-                 check_e2e: bool = True, max_delta: int = DEFAULT_MAX_DELTA) -> None:
+                 check_e2e: bool = True, max_delta: int = DEFAULT_MAX_DELTA,
+                 integrity: Mapping[str, IntegritySpec] | None = None,
+                 require_protection: bool = False) -> None:
         self.mapper = mapper
         self.checks = ch = checks
         self.timeouts = mapper.timeouts
@@ -184,11 +234,9 @@ class InputChecker:
                               for i in range(N_INPUTS))
         self._stuck_inputs = tuple(i for i in range(N_INPUTS)
                                    if ch.stuck_ref[i] >= 0 and math.isfinite(ch.stuck_s[i]))
-        self._integrity: dict[int, Integrity] = {}
-        if check_e2e:
-            for fid, codec in mapper.codecs.items():
-                if codec.e2e is not None:
-                    self._integrity[fid] = codec.checker(max_delta)
+        self._integrity, self.protection = build_integrity(
+            mapper, integrity, require_protection, check_e2e, max_delta)
+        """`protection[bus ID]`: what checks each mapped message ("none" if nothing)."""
         # --- state (all allocated here; `feed` and `health` allocate nothing)
         self.value = [math.nan] * N_INPUTS  # held sample per input, SI
         self.stamp = [-math.inf] * N_INPUTS  # its time, s
@@ -457,9 +505,11 @@ class InputChecker:
                 m = int(np.searchsorted(si.frames, end))
                 samples[i] = None if not m else Samples(
                     si.frames[:m], si.t[:m], si.v[:m], None if si.lp is None else si.lp[:m])
+        by_id: dict[int, int] = {}
         for fid, sel in sels.items():
             m = int(np.searchsorted(sel, end))
             mapped += m
+            by_id[fid] = m
             if m:
                 last_t = max(last_t, float(t[sel[m - 1]]))
             if fid in payloads:
@@ -467,8 +517,8 @@ class InputChecker:
         for fid in list(payloads):
             if fid not in sels:
                 del payloads[fid]
-        return BlockPlan(end=end, why=cut.why, mapped=mapped, samples=samples,
-                         payloads=payloads, last_t=last_t)
+        return BlockPlan(end=end, why=cut.why, mapped=mapped, mapped_by_id=by_id,
+                         samples=samples, payloads=payloads, last_t=last_t)
 
     def _sample_problems(self, i: int, frames: np.ndarray, t: np.ndarray, v: np.ndarray,
                          cut: _Cut) -> None:

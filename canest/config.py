@@ -14,7 +14,13 @@ Sections (all optional; a missing key takes its default):
                vehicle DBC: true (errors are errors), false, or unset (null, the default):
                strictly if it loads so, else non-strictly with a logged warning naming the
                problem. Relative paths resolve against the YAML file's folder; the files
-               must exist.
+               must exist. require_protection: true refuses to start while a mapped message
+               has no integrity check (default false)
+    integrity  per mapped message (by its DBC name): kind (a scheme of
+               `canest.frames.integrity.SCHEMES`: counter, toyota, honda, subaru, xor,
+               hyundai_crc8, hyundai_nibble, hyundai_sum, vw_mqb, autosar_p1, autosar_p2,
+               autosar_p5), checksum_signal, counter_signal (false: none), data_id (a number
+               or a list of 16), max_delta; see docs/vehicles.md
     estimator  name: paper | paper-literal | ekf (default ekf); dt: s, fixed step (default 0.01;
                0.0005 to 0.1); and any other scalar field of `canest.core.params.Params`
                (dt and the vehicle and nominal parameters: within `canest.core.params.LIMITS`)
@@ -62,6 +68,8 @@ from canest.core.params import LIMITS, Params
 from canest.errors import ConfigError
 from canest.frames import default_dbc_path
 from canest.frames.codec import did_you_mean
+from canest.frames.e2e import DEFAULT_MAX_DELTA
+from canest.frames.integrity import SCHEMES, IntegritySpec
 from canest.frames.mapping import (
     AY,
     COMBINE,
@@ -94,6 +102,7 @@ class DbcConfig:
     path: Path = field(default_factory=default_dbc_path)  # canest's DBC (output frames)
     vehicle: Path = field(default_factory=default_dbc_path)  # the DBC of the input frames
     strict: bool | None = None  # vehicle DBC strict loading; None: strict, else fall back
+    require_protection: bool = False  # refuse to start while a mapped message has no check
 
 
 @dataclass(frozen=True)
@@ -170,6 +179,7 @@ class Config:
     timeouts: Timeouts = field(default_factory=Timeouts)
     state: StateConfig = field(default_factory=StateConfig)
     checks: InputChecks = field(default_factory=InputChecks)
+    integrity: dict[str, IntegritySpec] = field(default_factory=dict)  # by message name
     source: Path | None = None  # the YAML file read, None if built in code
 
 
@@ -269,7 +279,7 @@ def parse_config(data: Any, base_dir: Path | None = None, source: Path | None = 
     _check_keys(
         top,
         ("bus", "dbc", "estimator", "inputs", "outputs", "timeouts", "state", "checks",
-         *params_sections),
+         "integrity", *params_sections),
         "",
     )
     estimator, scalars = _estimator(top.get("estimator"))
@@ -291,6 +301,7 @@ def parse_config(data: Any, base_dir: Path | None = None, source: Path | None = 
         timeouts=_timeouts(top.get("timeouts")),
         state=_state(top.get("state"), base),
         checks=_checks(top.get("checks")),
+        integrity=_integrity(top.get("integrity")),
         source=source,
     )
 
@@ -331,11 +342,43 @@ def _bus(data: Any) -> BusConfig:
 
 def _dbc(data: Any, base: Path) -> DbcConfig:
     d = _mapping(data, "dbc")
-    _check_keys(d, ("path", "vehicle", "strict"), "dbc")
+    _check_keys(d, ("path", "vehicle", "strict", "require_protection"), "dbc")
     path = _existing_file(d["path"], "dbc.path", base) if "path" in d else default_dbc_path()
     vehicle = _existing_file(d["vehicle"], "dbc.vehicle", base) if "vehicle" in d else path
     strict = _optional(d.get("strict"), "dbc.strict", _boolean)
-    return DbcConfig(path=path, vehicle=vehicle, strict=strict)
+    require = _boolean(d.get("require_protection", False), "dbc.require_protection")
+    return DbcConfig(path=path, vehicle=vehicle, strict=strict, require_protection=require)
+
+
+_INTEGRITY_KEYS = ("kind", "checksum_signal", "counter_signal", "data_id", "max_delta")
+
+
+def _integrity(data: Any) -> dict[str, IntegritySpec]:
+    """The ``integrity`` section: message name -> its check (`IntegritySpec`). Whether the
+    message is mapped and has the signals is checked where the DBC is loaded
+    (`canest.checks.build_integrity`)."""
+    d = _mapping(data, "integrity")
+    out: dict[str, IntegritySpec] = {}
+    for name, spec in d.items():
+        key = f"integrity.{name}"
+        m = _mapping(spec, key)
+        _check_keys(m, _INTEGRITY_KEYS, key)
+        if "kind" not in m:
+            raise ConfigError(f"{key}.kind", f"missing; expected one of {', '.join(SCHEMES)}")
+        kind = _choice(m["kind"], f"{key}.kind", tuple(SCHEMES))
+        checksum = _optional(m.get("checksum_signal"), f"{key}.checksum_signal", _string)
+        counter = m.get("counter_signal")
+        if counter is False:
+            counter = ""
+        elif counter is not None:
+            counter = _string(counter, f"{key}.counter_signal")
+        raw = m.get("data_id")
+        items = [] if raw is None else raw if isinstance(raw, list) else [raw]
+        ids = tuple(_integer(v, f"{key}.data_id" + (f"[{i}]" if isinstance(raw, list) else ""))
+                    for i, v in enumerate(items))
+        delta = _integer(m.get("max_delta", DEFAULT_MAX_DELTA), f"{key}.max_delta")
+        out[name] = IntegritySpec(kind, checksum, counter, ids, delta)
+    return out
 
 
 def _inputs(data: Any, default_ratio: float) -> InputSpecs:

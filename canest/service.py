@@ -143,6 +143,9 @@ class Counters:
     state_saves: int = 0  # learned state written
     state_save_errors: int = 0  # learned state writes that failed
     clock_jumps: int = 0  # times the frames' clock jumped back for good and was re-anchored
+    by_message: dict[int, dict[str, int]] = field(default_factory=dict)
+    """Per mapped message (bus ID): its frames "accepted" and rejected by reason (each frame
+    counted once: accepted plus the reasons add up to the message's frames received)."""
 
 
 class _Output:
@@ -251,9 +254,18 @@ class Service:
         self.estimator_id = _enum_value(self.codec[out.status], "ESTIMATOR",
                                         self.estimator.name)
         ch = self.checks = checks if checks is not None else config.checks
-        self.inputs = InputChecker(self.mapper, ch, params.guards)
+        try:
+            self.inputs = InputChecker(self.mapper, ch, params.guards,
+                                       integrity=config.integrity,
+                                       require_protection=config.dbc.require_protection)
+        except ConfigError as err:
+            src = str(config.source) if config.source is not None else None
+            raise ConfigError(err.key, err.detail, src) from None
         # spikes and stuck: the checker's own counts (it alone writes them), shown here too
         self.counters = Counters(spikes=self.inputs.spikes, stuck=self.inputs.stuck)
+        self._by_message = self.counters.by_message
+        for fid in self.mapper.codecs:
+            self._by_message[fid] = {"accepted": 0, **dict.fromkeys(REJECT_REASONS, 0)}
         self.samples = [math.nan] * N_INPUTS  # the inputs the last step used (SI)
         self.health = 0  # InputHealth word of the last step
         self.status = 0  # Status word as sent (estimator's, masked by input health)
@@ -316,9 +328,13 @@ class Service:
             got = self.inputs.feed(frame_id, data, t)
         reason = got >> REASON_SHIFT & 0x0F
         if reason:
-            self._reject(REASON_NAMES[reason])
+            name = REASON_NAMES[reason]
+            self._reject(name)
+            self._by_message[frame_id][name] += 1
             if reason not in _SAMPLE_REASONS:
                 return  # the whole frame (else one of its samples)
+        else:
+            self._by_message[frame_id]["accepted"] += 1
         t = self.inputs.last_time  # (a frame just before the last one is taken at its time)
         if (frame_id == self._phase_id and self.phase_lock and self._next_step is not None
                 and self._phase_mark != self._steps_run):
@@ -337,6 +353,8 @@ class Service:
         counted (remote), whatever bytes it carries; canest answers no requests."""
         if frame_id in self.output_ids or frame_id in self.input_ids:
             self._reject("remote")
+            if frame_id in self._by_message:
+                self._by_message[frame_id]["remote"] += 1
 
     def _reanchor(self, t: float) -> None:
         """Move the service's time line so that its present is t (s, the new clock).
@@ -444,6 +462,8 @@ class Service:
             values, health = self.inputs.at_steps(p, at, before)
             self.run_steps(steps, health, values, send)
         self.counters.frames_rx += p.mapped
+        for fid, m in p.mapped_by_id.items():
+            self._by_message[fid]["accepted"] += m
         self.inputs.take(p)
         return p.end, p.why
 

@@ -45,6 +45,8 @@ class ReplayResult:
     frames_exact: int = 0  # frames taken per frame (the rest: vectorised)
     blocks_by_line: int = 0  # blocks of text read by the line rules (lines the array parser
     #                          leaves: CAN FD, \r, tabs, non-ASCII), then checked as arrays
+    messages: list[dict[str, Any]] = field(default_factory=list)  # per mapped message: name,
+    #   id, protection, frames, accepted, rejected by reason (`canest.replay.message_report`)
 
     @property
     def speed(self) -> float:
@@ -71,7 +73,7 @@ class ReplayResult:
             "non_finite": st.non_finite, "bad_time": self.bad_time, "gaps": self.gaps,
             "gap_s": self.gap_s, "own_dropped": self.own_dropped, "method": self.method,
             "fallback": self.fallback, "frames_exact": self.frames_exact,
-            "blocks_by_line": self.blocks_by_line,
+            "blocks_by_line": self.blocks_by_line, "messages": self.messages,
         }
 
 
@@ -92,10 +94,7 @@ def format_summary(result: ReplayResult) -> str:
         + (f" ({s['frames_skipped']} error/remote frames skipped)" if s["frames_skipped"]
            else ""),
         f"mapped     {s['frames_mapped']} frames ({ids or 'none'}); {s['frames_rejected']} "
-        f"rejected ({s['rejected_length']} wrong length, {s['rejected_e2e']} E2E"
-        + "".join(f", {n} {k.replace('_', ' ')}" for k, n in s["rejected_by"].items()
-                  if k in ("bad_time", "time_backwards", "spoofed"))
-        + ")"
+        f"rejected ({rejected_text(s['rejected_by'])})"
         + (f"; {s['bad_time']} frames with a time stamp that is no finite number within "
            f"±{MAX_TIME_S:g} s skipped" if s["bad_time"] else "")
         + (f"; {s['gaps']} pauses of over {GAP_S:g} s in the log ({s['gap_s']:.1f} s): the "
@@ -118,10 +117,28 @@ def format_summary(result: ReplayResult) -> str:
         + (f"; {result.blocks_by_line} blocks of the log read line by line (lines the array "
            f"parser leaves)" if result.blocks_by_line else ""),
     ]
+    for m in result.messages:
+        lines.append(f"message    {m['message']} ({m['id']:#x}): {m['protection']}; "
+                     f"{m['accepted']} accepted, "
+                     f"{sum(m['rejected'].values())} rejected ({rejected_text(m['rejected'])})")
     if result.own_dropped:
         lines.append(f"own frames {result.own_dropped} frames of canest's own IDs in the log "
                      f"not sent again (--keep-own-frames sends them)")
     return "\n".join(lines)
+
+
+REASON_TEXT = {"dlc": "wrong length", "crc": "bad checksum/CRC",
+               "repeated": "repeated counter", "wrong_sequence": "counter jumped"}
+
+
+def rejected_text(by: dict[str, int]) -> str:
+    """Every reason with a count, so that the parts add up to the total: "0 wrong length,
+    0 bad checksum/CRC, 3 out of range"."""
+    always = ("dlc", "crc")
+    parts = [f"{by.get(k, 0)} {REASON_TEXT[k]}" for k in always]
+    parts += [f"{n} {REASON_TEXT.get(k, k.replace('_', ' '))}" for k, n in by.items()
+              if n and k not in always]
+    return ", ".join(parts)
 
 
 def _percent(x: float) -> str:

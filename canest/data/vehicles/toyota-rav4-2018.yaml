@@ -59,5 +59,13 @@ inputs:
     sign: 1                 # positive left
     steering_ratio: 16.88
 
+integrity:                  # Toyota's byte sum in the last byte (opendbc toyota_checksum): every
+  #                         # mapped message carries one (KINEMATICS and STEER_ANGLE_SENSOR too,
+  #                         # though this DBC names no CHECKSUM signal there); no alive counters
+  KINEMATICS: {kind: toyota}
+  STEER_ANGLE_SENSOR: {kind: toyota}
+  SPEED: {kind: toyota}     # its CHECKSUM signal: the last byte
+  # (WHEEL_SPEEDS, if mapped instead of SPEED, carries none: leave it out)
+
 timeouts:                   # the DBC gives no cycle times: 0.1 s each by default
   vx: 0.15                  # SPEED is the slowest (24 ms, gaps up to 40 ms)
