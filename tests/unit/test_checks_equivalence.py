@@ -24,6 +24,7 @@ from hypothesis import strategies as st
 from canest.config import Config, InputChecks, load_config
 from canest.emulator import INPUT_MESSAGES
 from canest.frames.codec import Codec, load_dbc
+from canest.frames.integrity import SCHEMES, IntegritySpec, MessageIntegrity, build
 from canest.replay import ReplayResult, ReplayTrace, replay
 
 SIGNALS = ("YAW_RATE", "ACCEL_Y", "SPEED", "STEER_WHEEL_ANGLE")
@@ -39,9 +40,12 @@ def codec() -> Codec:
 
 
 def drive_log(path: Path, codec: Codec, seed: int, cycles: int,
-              faults: list[tuple[str, int, int]]) -> Path:
+              faults: list[tuple[str, int, int]],
+              protect: list[MessageIntegrity] | None = None) -> Path:
     """`cycles` of 10 ms of the four inputs (a weaving drive, quantized by the DBC) as a
-    candump log of canest's E2E-protected input frames, with `faults` (kind, cycle, input)."""
+    candump log of canest's E2E-protected input frames, with `faults` (kind, cycle, input);
+    with `protect` (per input), each frame's checksum and counter are those checks' instead
+    (the configured schemes, `integrity:`)."""
     rng = random.Random(seed)
     amp = [rng.uniform(0.0, 20.0), rng.uniform(0.0, 4.0), rng.uniform(5.0, 30.0),
            rng.uniform(0.0, 90.0)]  # deg/s, m/s², m/s, deg (steering wheel)
@@ -81,14 +85,19 @@ def drive_log(path: Path, codec: Codec, seed: int, cycles: int,
             buf = c.new_buffer()
             buf[c.index(SIGNALS[j])] = value
             buf[c.index(FLAGS[j])] = 1.0 if "flag" in kinds else 0.0
-            counter = k % 16
+            counter = k
             if "repeat" in kinds:
-                counter = (k - 1) % 16
+                counter = k - 1
             if "jump" in kinds:
-                counter = (k + 6) % 16
-            data, _ = c.pack(buf, counter)
+                counter = k + 6
+            if protect is None:
+                data, _ = c.pack(buf, counter % 16)
+            else:
+                data = protect[j].protect(c.encode(buf)[0], counter)
             if "crc" in kinds:
                 data = bytes([data[0] ^ 0x5A]) + data[1:]
+            if "p5crc" in kinds:
+                data = data[:7] + bytes([data[7] ^ 0x5A])
             if "short" in kinds:
                 data = data[:6]
             if "back" in kinds:
@@ -167,3 +176,94 @@ def test_a_random_log_replays_the_same_in_blocks_and_frame_by_frame(
     assert exact.method == "exact"
     assert_same(fast, exact)
     assert sent["fast"] == sent["exact"]
+
+
+# --- the configured integrity schemes (`integrity:`), both ways -----------------------------------
+
+KINDS = tuple(k for k in SCHEMES if k != "autosar_p5")  # (p5: a 16-bit CRC; its own unit test)
+
+
+def spec_for(kind: str, rng: random.Random) -> IntegritySpec:
+    """A check of one of canest's input messages by `kind`: the checksum in CRC (byte 0), the
+    counter in COUNTER."""
+    s = SCHEMES[kind]
+    ids = (tuple(rng.randrange(256) for _ in range(16)) if s.data_ids == 16
+           else (rng.randrange(1 << s.id_bits),) if s.data_ids else ())
+    return IntegritySpec(kind, None if s.frame is None else "CRC", "COUNTER", ids)
+
+
+def protected(codec: Codec, kinds: list[str], seed: int
+              ) -> tuple[dict[str, IntegritySpec], list[MessageIntegrity]]:
+    rng = random.Random(seed)
+    specs = {n: spec_for(k, rng) for n, k in zip(INPUT_MESSAGES, kinds, strict=True)}
+    senders = [build(specs[n], codec[n].message, n) for n in INPUT_MESSAGES]
+    return specs, senders
+
+
+@settings(max_examples=15, deadline=None, suppress_health_check=[HealthCheck.too_slow,
+                                                                  HealthCheck.data_too_large])
+@given(seed=st.integers(0, 2**31), cycles=st.integers(20, 300),
+       kinds=st.lists(st.sampled_from(KINDS), min_size=4, max_size=4),
+       faults=st.lists(st.tuples(st.sampled_from(("crc", "repeat", "jump", "drop", "short",
+                                                  "double", "spike")),
+                                 st.integers(0, 299), st.integers(0, 3)), max_size=8),
+       chunk=st.integers(1000, 40_000))
+def test_configured_schemes_replay_the_same_in_blocks_and_frame_by_frame(
+        codec: Codec, tmp_path_factory: pytest.TempPathFactory, seed: int, cycles: int,
+        kinds: list[str], faults: list[tuple[str, int, int]], chunk: int) -> None:
+    # GIVEN a drive whose four messages carry configured schemes, with faults
+    specs, senders = protected(codec, kinds, seed)
+    log = drive_log(tmp_path_factory.mktemp("schemes") / "drive.log", codec, seed, cycles,
+                    [f for f in faults if f[1] < cycles], senders)
+    from dataclasses import replace
+
+    config = replace(config_for(0.01), integrity=specs)
+    # WHEN it is replayed both ways, THEN everything is the same
+    fast = replay(config, log, chunk_bytes=chunk)
+    exact = replay(config, log, exact=True)
+    assert_same(fast, exact)
+
+
+@pytest.mark.parametrize("kind", sorted(SCHEMES))
+def test_a_corrupted_frame_of_each_scheme_is_rejected_and_counted(
+        codec: Codec, tmp_path: Path, kind: str) -> None:
+    # GIVEN 2 s of a drive protected by `kind` (on every message), one frame of the yaw rate
+    # message with a flipped byte (kind counter: a repeated counter)
+    from dataclasses import replace
+
+    n = "IMU_YAW_RATE"
+    rng = random.Random(kind)
+    config = config_for(0.01)
+    if kind == "autosar_p5":  # a 16-bit CRC: in bytes 6-7 (free in canest's input messages),
+        # its 8-bit counter in byte 5, declared in a copy of the DBC
+        text = config.dbc.path.read_text()
+        for fid in (160, 161, 162, 163):
+            head = f"BO_ {fid} "
+            at = text.index("\n", text.index(head)) + 1
+            text = (text[:at] + ' SG_ P5_CRC : 48|16@1+ (1,0) [0|65535] "" CANEST\n'
+                    ' SG_ P5_COUNTER : 40|8@1+ (1,0) [0|255] "" CANEST\n' + text[at:])
+        dbc = tmp_path / "canest-p5.dbc"
+        dbc.write_text(text)
+        config = replace(config, dbc=replace(config.dbc, path=dbc, vehicle=dbc))
+        codec = Codec(load_dbc(dbc), INPUT_MESSAGES)
+        specs = {m: IntegritySpec(kind, "P5_CRC", "P5_COUNTER", (0x1234,))
+                 for m in INPUT_MESSAGES}
+    else:
+        specs = {m: spec_for(kind, rng) for m in INPUT_MESSAGES}
+    senders = [build(specs[m], codec[m].message, m) for m in INPUT_MESSAGES]
+    fault = "repeat" if kind == "counter" else "crc"
+    if kind == "autosar_p5":
+        fault = "p5crc"
+    log = drive_log(tmp_path / "drive.log", codec, 5, 200, [(fault, 100, 0)], senders)
+    config = replace(config, integrity=specs)
+    # WHEN it is replayed, THEN that one frame is rejected, for that reason, and counted on
+    # its message; the rest is accepted
+    result = replay(config, log)
+    reason = "repeated" if kind == "counter" else "crc"
+    assert result.rejected_by[reason] == 1
+    assert result.frames_rejected == 1
+    msg = {m["message"]: m for m in result.messages}
+    assert msg[n]["rejected"] == {reason: 1}
+    assert msg[n]["accepted"] == 199
+    assert all(m["accepted"] == 200 for k, m in msg.items() if k != n)
+    assert SCHEMES[kind].title in msg[n]["protection"] or kind == "counter"
