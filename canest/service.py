@@ -64,6 +64,7 @@ from canest.frames.codec import (
     load_dbc,
 )
 from canest.frames.e2e import AliveCounter
+from canest.frames.integrity import IntegritySpec
 from canest.frames.mapping import INPUTS, N_INPUTS, InputMapper, load_vehicle_dbc
 from canest.io.frames import CAN_ERR_FLAG, FrameArrays
 
@@ -227,6 +228,21 @@ def check_outputs(config: Config, own_db: Any, input_ids: dict[int, str]) -> Non
                               f"the ID of outputs.{kind} {name}")
 
 
+def _mapped_integrity(config: Config, db: Any, mapper: InputMapper
+                      ) -> dict[str, IntegritySpec]:
+    """`config.integrity` for the messages the inputs map: a message of the DBC the inputs do
+    not map (a profile's check of a message an input was moved off) is left out; a name that is
+    no message of the DBC is a ConfigError (a typo would leave a message unchecked)."""
+    names = {m.name for m in db.messages}
+    mapped = {c.name for c in mapper.codecs.values()}
+    for name in config.integrity:
+        if name not in names:
+            raise ConfigError(f"integrity.{name}",
+                              f"expected a message of {Path(config.dbc.vehicle).name}, got "
+                              f"{name!r}{did_you_mean(name, mapped)}")
+    return {k: v for k, v in config.integrity.items() if k in mapped}
+
+
 class Service:
     """The estimator service, independent of where frames come from and go to."""
 
@@ -256,7 +272,8 @@ class Service:
         ch = self.checks = checks if checks is not None else config.checks
         try:
             self.inputs = InputChecker(self.mapper, ch, params.guards,
-                                       integrity=config.integrity,
+                                       integrity=_mapped_integrity(config, vehicle_db,
+                                                                   self.mapper),
                                        require_protection=config.dbc.require_protection)
         except ConfigError as err:
             src = str(config.source) if config.source is not None else None

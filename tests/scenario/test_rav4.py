@@ -55,11 +55,43 @@ def test_every_frame_is_read_and_none_of_the_mapped_ones_is_rejected(
         result: ReplayResult) -> None:
     # 53,800 frames; the mapping reads KINEMATICS (0x24), STEER_ANGLE_SENSOR (0x25) at ~89 Hz
     # and SPEED (0xB4) at ~42 Hz. Every frame has its DBC length (the conversion padded them)
-    # and the DBC declares no E2E protection: nothing is malformed, nothing is rejected.
+    # and its Toyota checksum right (the profile checks all three): nothing is rejected.
     assert result.frames_read == 53_800 and result.frames_skipped == 0
     assert result.mapped_by_id == {0x24: 4974, 0x25: 4974, 0xB4: 2487}
     assert result.frames_rejected == 0
     assert result.span_s == pytest.approx(60.0, abs=0.1)
+    assert [(m["message"], m["protection"], m["accepted"], m["rejected"])
+            for m in result.messages] == [
+        ("KINEMATICS", "Toyota checksum", 4974, {}),
+        ("STEER_ANGLE_SENSOR", "Toyota checksum", 4974, {}),
+        ("SPEED", "Toyota checksum", 2487, {})]
+
+
+def test_a_flipped_byte_in_a_mapped_frame_fails_its_toyota_checksum(tmp_path: Path) -> None:
+    # GIVEN the log's first 20 s with one byte flipped in each of three mapped frames (one per
+    # message) and one in an unmapped frame
+    import gzip
+
+    lines = gzip.open(LOG, "rt").read().splitlines()[:18_000]
+    flipped = {"024": 0, "025": 0, "0B4": 0, "260": 0}
+    for k, line in enumerate(lines):
+        head, _, frame = line.rpartition(" ")
+        fid, _, data = frame.partition("#")
+        if fid in flipped and not flipped[fid] and k > 5000:
+            b = bytearray.fromhex(data)
+            b[2] ^= 0x10
+            lines[k] = f"{head} {fid}#{b.hex().upper()}"
+            flipped[fid] = 1
+    assert all(flipped.values())
+    log = tmp_path / "flipped.log"
+    log.write_text("\n".join(lines) + "\n")
+    # WHEN it is replayed with the profile
+    config = load_vehicle_config(vehicle="toyota-rav4-2018", vehicle_dbc=DBC)
+    res = replay(config, log)
+    # THEN exactly the three mapped ones are rejected, each on its message, as bad checksums
+    assert res.frames_rejected == 3 and res.rejected_by["crc"] == 3
+    assert all(m["rejected"] == {"crc": 1} for m in res.messages)
+    assert all(m["accepted"] + 1 == m["frames"] for m in res.messages)
 
 
 def test_inputs_are_never_stale_and_nothing_goes_non_finite(result: ReplayResult) -> None:

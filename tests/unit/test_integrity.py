@@ -14,6 +14,7 @@ bytes, then the payload but the CRC byte, no final XOR. Toyota: frames of the RA
 from __future__ import annotations
 
 import random
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -22,7 +23,7 @@ from cantools.autosar.end_to_end import compute_profile2_crc, compute_profile5_c
 from crccheck.crc import Crc8Base
 
 from canest.frames.e2e import E2EStatus
-from canest.frames.integrity import SCHEMES, Field, MessageIntegrity, byte_field
+from canest.frames.integrity import SCHEMES, Field, IntegritySpec, MessageIntegrity, byte_field
 
 
 def checker(kind: str, fid: int, n: int = 8, ids: tuple[int, ...] = (), ext: bool = False,
@@ -220,3 +221,65 @@ def test_every_scheme_over_arrays_gives_the_per_frame_statuses(kind: str) -> Non
     assert got == want
     assert arrays.state() == per_frame.state()
     assert sum(w == E2EStatus.CRC_ERROR for w in want) > 10 or s.frame is None
+
+
+# --- the configuration: one-line errors naming the key; dbc.require_protection -------------------
+
+def service_error(tmp_path: Path, text: str) -> str:
+    from canest.config import load_config
+    from canest.errors import ConfigError
+    from canest.service import Service
+
+    p = tmp_path / "car.yaml"
+    p.write_text(text)
+    with pytest.raises(ConfigError) as err:
+        Service(load_config(p))
+    assert "\n" not in str(err.value)
+    return str(err.value)
+
+
+@pytest.mark.parametrize(("text", "key", "says"), [
+    ("integrity: {IMU_YAW_RATE: {kind: crc32}}", "integrity.IMU_YAW_RATE.kind",
+     "expected one of counter, toyota"),
+    ("integrity: {IMU_YAW_RATE: {checksum_signal: CRC}}", "integrity.IMU_YAW_RATE.kind",
+     "missing"),
+    ("integrity: {IMU_YAW_RATE: {kind: toyota, cheksum_signal: CRC}}",
+     "integrity.IMU_YAW_RATE.cheksum_signal", "did you mean 'checksum_signal'"),
+    ("integrity: {IMU_YAW_RATE: {kind: autosar_p2, data_id: [1, 2]}}",
+     "integrity.IMU_YAW_RATE.data_id", "expected one data ID or a list of 16"),
+    ("integrity: {IMU_YAW_RATE: {kind: toyota, checksum_signal: CKSUM}}",
+     "integrity.IMU_YAW_RATE.checksum_signal", "expected a signal of message IMU_YAW_RATE"),
+    ("integrity: {IMU_YAW_RAT: {kind: toyota}}", "integrity.IMU_YAW_RAT",
+     "did you mean 'IMU_YAW_RATE'"),
+    ("integrity: {IMU_YAW_RATE: {kind: autosar_p1, data_id: 70000}}",
+     "integrity.IMU_YAW_RATE.data_id", "expected data IDs from 0 to 65535"),
+])
+def test_a_wrong_integrity_entry_names_its_key(tmp_path: Path, text: str, key: str,
+                                               says: str) -> None:
+    msg = service_error(tmp_path, text)
+    assert f"config key {key!r}" in msg and says in msg
+
+
+def test_require_protection_refuses_a_mapped_message_without_a_check(tmp_path: Path) -> None:
+    from canest.checks import build_integrity
+    from canest.config import load_config
+    from canest.errors import ConfigError
+    from canest.service import Service
+
+    # GIVEN canest's own input messages, which carry E2E profile 2 in the DBC: it starts
+    p = tmp_path / "ok.yaml"
+    p.write_text("dbc: {require_protection: true}\n")
+    svc = Service(load_config(p))
+    assert set(svc.inputs.protection.values()) == {
+        "AUTOSAR E2E profile 2 (DBC) + 4-bit alive counter"}
+    # WHEN the same messages have no check (the DBC's E2E not used), THEN it is refused,
+    # naming a message, the key and what to set
+    with pytest.raises(ConfigError) as err:
+        build_integrity(svc.mapper, {}, require=True, check_e2e=False)
+    assert err.value.key == "integrity.IMU_YAW_RATE"
+    assert "dbc.require_protection" in str(err.value) and "kind: counter" in str(err.value)
+    # AND a configured check of each makes it start again
+    both = {n: IntegritySpec("counter") for n in ("IMU_YAW_RATE", "IMU_ACCEL_Y",
+                                                  "VEHICLE_SPEED", "STEERING_ANGLE")}
+    checks, what = build_integrity(svc.mapper, both, require=True, check_e2e=False)
+    assert len(checks) == 4 and set(what.values()) == {"4-bit alive counter"}

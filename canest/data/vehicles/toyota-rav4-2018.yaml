@@ -65,7 +65,8 @@ integrity:                  # Toyota's byte sum in the last byte (opendbc toyota
   KINEMATICS: {kind: toyota}
   STEER_ANGLE_SENSOR: {kind: toyota}
   SPEED: {kind: toyota}     # its CHECKSUM signal: the last byte
-  # (WHEEL_SPEEDS, if mapped instead of SPEED, carries none: leave it out)
+  # (WHEEL_SPEEDS, if mapped instead of SPEED, carries none; a check of an unmapped message
+  # is left out)
 
 timeouts:                   # the DBC gives no cycle times: 0.1 s each by default
   vx: 0.15                  # SPEED is the slowest (24 ms, gaps up to 40 ms)
