@@ -9,30 +9,32 @@ equals the checksum field. The counter (any bit field of the message) then goes 
 receiver's sequence check of `canest.frames.e2e` (repeated, some lost, jumped), modulo 2^bits
 (15 for AUTOSAR profile 1, whose counter runs 0..14).
 
-    scheme          checksum                                              reference
-    counter         none (the alive counter only)
-    toyota          (len + Σ ID bytes + Σ payload bytes but the last) & 0xFF,   opendbc can/common.cc
-                    in the last byte                                     toyota_checksum
-    honda           (8 − Σ ID nibbles − Σ payload nibbles, + 3 if extended)    opendbc honda_checksum
-                    & 0xF, in the last byte's low nibble
-    subaru          (Σ ID bytes + Σ payload bytes but byte 0) & 0xFF, in byte 0  opendbc subaru_checksum
-    xor             XOR of the payload bytes but the checksum's                 opendbc xor_checksum
-    hyundai_crc8    CRC-8 poly 0x1D, register init 0x22, xor-out 0xDF (crcmod    opendbc car/hyundai/
-                    mkCrcFun(0x11D, initCrc=0xFD, xorOut=0xDF)) over the         hyundaican.py
-                    payload bytes but the checksum's
-    hyundai_nibble  (16 − Σ payload nibbles mod 16) mod 16, the checksum      opendbc safety/modes/
-                    nibble zeroed                                         hyundai.h
-    hyundai_sum     Σ payload bytes & 0xFF, the checksum byte zeroed       hyundaican.py (LKAS11)
-    vw_mqb          AUTOSAR profile 2 with opendbc's per-message "magic bytes" as opendbc volkswagen_
-                    data IDs (CRC8H2F over bytes 1.., then DataID[counter]); mqb_checksum
-                    the CRC signal is CHECKSUM
-    autosar_p1      CRC-8 SAE J1850 poly 0x1D, init 0x00, no xor-out, over    AUTOSAR E2E P01
-                    DataID low, high byte, then the payload but the CRC byte;  (DataIDMode BOTH)
-                    counter 0..14 in byte 1's low nibble
-    autosar_p2      CRC8H2F over bytes 1.., then DataID[counter]           `canest.frames.e2e`
-    autosar_p5      CRC-16/CCITT-FALSE over bytes 2.., then DataID low, high   AUTOSAR E2E P05,
-                    byte; CRC little-endian in bytes 0-1, counter byte 2      cantools compute_
-                                                                         profile5_crc
+    scheme          checksum (reference)
+    counter         none: the alive counter only
+    toyota          (len + Σ ID bytes + Σ payload bytes but the last) & 0xFF, in the last
+                    byte (opendbc can/common.cc toyota_checksum)
+    honda           (8 − Σ ID nibbles − Σ payload nibbles, + 3 if extended) & 0xF, in the
+                    last byte's low nibble (opendbc honda_checksum)
+    subaru          (Σ ID bytes + Σ payload bytes but byte 0) & 0xFF, in byte 0 (opendbc
+                    subaru_checksum)
+    xor             XOR of the payload bytes but the checksum's (opendbc xor_checksum)
+    hyundai_crc8    CRC-8 poly 0x1D, register init 0x22, xor-out 0xDF over the payload bytes
+                    but the checksum's (opendbc car/hyundai/hyundaican.py: crcmod
+                    mkCrcFun(0x11D, initCrc=0xFD, xorOut=0xDF), whose initCrc is the register
+                    XOR the xor-out)
+    hyundai_nibble  (16 − Σ payload nibbles mod 16) mod 16, the checksum nibble zeroed
+                    (opendbc safety/modes/hyundai.h)
+    hyundai_sum     Σ payload bytes & 0xFF, the checksum byte zeroed (hyundaican.py, LKAS11)
+    vw_mqb          AUTOSAR profile 2 with opendbc's per-message "magic bytes" as data IDs:
+                    CRC8H2F over bytes 1.., then DataID[counter]; opendbc names the CRC
+                    signal CHECKSUM (opendbc volkswagen_mqb_checksum)
+    autosar_p1      CRC-8 SAE J1850 (poly 0x1D) started at 0x00, no xor-out, over the data
+                    ID's low and high byte, then the payload but the CRC byte; counter 0..14
+                    in byte 1's low nibble (AUTOSAR E2E P01, DataIDMode BOTH)
+    autosar_p2      CRC8H2F over bytes 1.., then DataID[counter] (`canest.frames.e2e`)
+    autosar_p5      CRC-16/CCITT-FALSE over bytes 2.., then the data ID's low, high byte;
+                    the CRC little-endian in bytes 0-1, the counter byte 2 (AUTOSAR E2E P05,
+                    cantools compute_profile5_crc)
 
 Each scheme's default fields (where the message has no signal of the configured or default
 name) are its reference's: Toyota's checksum the last byte, the AUTOSAR CRC byte 0 and the
@@ -510,25 +512,24 @@ class MessageIntegrity:
 
     def protect(self, data: bytes | bytearray, counter: int | None = None) -> bytes:
         """`data` with the counter set (if given and the message has one), then the checksum."""
-        n = self.length
-        order = "big"
         buf = bytes(data)
         if counter is not None and self.counter is not None:
-            f = self.counter
-            order = "big" if f.big_endian else "little"
-            x = int.from_bytes(buf, order) & ~(f.mask << f.shift) | (counter % self.modulo) \
-                << f.shift
-            buf = x.to_bytes(n, order)
+            buf = _put(buf, self.counter, counter % self.modulo)
         fn = self.scheme.frame
         if fn is None or self.checksum is None:
             return buf
         c = self.counter.get(buf) if self.counter is not None else 0
         masked = bytes(a & k for a, k in zip(buf, self._keep_mask, strict=True))
         value = fn(self.frame_id, self.extended, masked, self._kept, c, self.data_ids)
-        f = self.checksum
-        order = "big" if f.big_endian else "little"
-        x = int.from_bytes(buf, order) & ~(f.mask << f.shift) | (value & f.mask) << f.shift
-        return x.to_bytes(n, order)
+        return _put(buf, self.checksum, value)
+
+
+def _put(data: bytes, f: Field, value: int) -> bytes:
+    """`data` with field f set to value."""
+    big = f.big_endian
+    x = int.from_bytes(data, "big" if big else "little") & ~(f.mask << f.shift) \
+        | (value & f.mask) << f.shift
+    return x.to_bytes(len(data), "big" if big else "little")
 
 
 # --- from the configuration -------------------------------------------------------------------

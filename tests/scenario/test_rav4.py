@@ -72,7 +72,8 @@ def test_a_flipped_byte_in_a_mapped_frame_fails_its_toyota_checksum(tmp_path: Pa
     # message) and one in an unmapped frame
     import gzip
 
-    lines = gzip.open(LOG, "rt").read().splitlines()[:18_000]
+    with gzip.open(LOG, "rt") as f:
+        lines = f.read().splitlines()[:18_000]
     flipped = {"024": 0, "025": 0, "0B4": 0, "260": 0}
     for k, line in enumerate(lines):
         head, _, frame = line.rpartition(" ")
