@@ -108,6 +108,9 @@ def run(args: argparse.Namespace) -> int:
             log.warning("cannot run at real-time priority %d: %s; running at normal priority",
                         args.rt_priority, why)
     service = Service(config)
+    for fid, codec in sorted(service.mapper.codecs.items()):
+        log.info("input message %s (%#x): protected by %s", codec.name, fid,
+                 service.inputs.protection.get(fid, "none"))
     store = StateStore(config) if config.state.path is not None else None
     if store is not None:
         learned = store.load()
@@ -161,6 +164,13 @@ def run(args: argparse.Namespace) -> int:
                  "%d, error frames %d, bus reopens %d, clock jumps %d", rejected, c.spikes,
                  c.stuck, c.estimator_resets, c.rx_errors, c.error_frames, c.bus_reopens,
                  c.clock_jumps)
+    from canest.replay import message_report
+    from canest.replay.result import rejected_text
+
+    for m in message_report(service):
+        log.info("message %s (%#x): %s; %d accepted, %d rejected (%s)", m["message"], m["id"],
+                 m["protection"], m["accepted"], sum(m["rejected"].values()),
+                 rejected_text(m["rejected"]))
     if store is not None:
         log.info("learned state saved %d times to %s (%d failures)", store.saves, store.path,
                  store.errors)
