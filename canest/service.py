@@ -541,6 +541,19 @@ class Service:
         self._steps_run += len(times)
         return len(times)
 
+    def message_report(self) -> list[dict[str, Any]]:
+        """Per mapped message: its name, bus ID, what protects it, and its frames accepted and
+        rejected by reason (accepted + the reasons = its frames)."""
+        out = []
+        for fid, codec in sorted(self.mapper.codecs.items()):
+            counts = self.counters.by_message.get(fid, {})
+            rejected = {k: n for k, n in counts.items() if k != "accepted" and n}
+            out.append({"message": codec.name, "id": fid,
+                        "protection": self.inputs.protection.get(fid, "none"),
+                        "frames": sum(counts.values()), "accepted": counts.get("accepted", 0),
+                        "rejected": rejected})
+        return out
+
     @property
     def next_step(self) -> float | None:
         return self._next_step

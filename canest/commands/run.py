@@ -164,10 +164,9 @@ def run(args: argparse.Namespace) -> int:
                  "%d, error frames %d, bus reopens %d, clock jumps %d", rejected, c.spikes,
                  c.stuck, c.estimator_resets, c.rx_errors, c.error_frames, c.bus_reopens,
                  c.clock_jumps)
-    from canest.replay import message_report
     from canest.replay.result import rejected_text
 
-    for m in message_report(service):
+    for m in service.message_report():
         log.info("message %s (%#x): %s; %d accepted, %d rejected (%s)", m["message"], m["id"],
                  m["protection"], m["accepted"], sum(m["rejected"].values()),
                  rejected_text(m["rejected"]))

@@ -156,21 +156,8 @@ def replay(config: Config, log_path: str | Path, sink: Sink | None = None,
         rejected_by=dict(by), bad_time=feed.bad_time, own_dropped=run.own_dropped,
         gaps=c.gaps, gap_s=c.gap_s, method=method, fallback=fallback,
         frames_exact=exact_frames, blocks_by_line=run.line_blocks,
-        messages=message_report(svc))
+        messages=svc.message_report())
 
-
-def message_report(svc: Service) -> list[dict[str, Any]]:
-    """Per mapped message: its name, bus ID, what protects it, and its frames accepted and
-    rejected by reason (accepted + the reasons = its frames)."""
-    out = []
-    for fid, codec in sorted(svc.mapper.codecs.items()):
-        counts = svc.counters.by_message.get(fid, {})
-        rejected = {k: n for k, n in counts.items() if k != "accepted" and n}
-        out.append({"message": codec.name, "id": fid,
-                    "protection": svc.inputs.protection.get(fid, "none"),
-                    "frames": sum(counts.values()), "accepted": counts.get("accepted", 0),
-                    "rejected": rejected})
-    return out
 
 
 class _Run:
