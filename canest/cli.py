@@ -27,6 +27,7 @@ COMMANDS: list[str] = [
     "emulate",
     "simulate",
     "replay",
+    "check",
     "monitor",
     "fleet",
 ]

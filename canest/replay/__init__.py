@@ -144,8 +144,9 @@ def replay(config: Config, log_path: str | Path, sink: Sink | None = None,
     if not fallback and exact_frames:
         fallback = (f"{run.why} (frame {run.why_at}): per frame for {exact_frames} of "
                     f"{feed.read} frames, {run.stops} times")
+    trace = keeper.trace(feed.t0)
     return ReplayResult(
-        path=path, trace=keeper.trace(feed.t0), t0=feed.t0, span_s=feed.t_last - feed.t0,
+        path=path, trace=trace, t0=feed.t0, span_s=feed.t_last - feed.t0,
         wall_s=wall, stats=stats, trace_stride=keeper.stride, frames_read=feed.read,
         frames_skipped=run.skipped, frames_mapped=c.frames_rx,
         frames_rejected=c.frames_rejected, rejected_length=by["dlc"],
@@ -156,7 +157,15 @@ def replay(config: Config, log_path: str | Path, sink: Sink | None = None,
         rejected_by=dict(by), bad_time=feed.bad_time, own_dropped=run.own_dropped,
         gaps=c.gaps, gap_s=c.gap_s, method=method, fallback=fallback,
         frames_exact=exact_frames, blocks_by_line=run.line_blocks,
-        messages=svc.message_report())
+        messages=svc.message_report(), mapping_findings=_mapping_findings(config, trace))
+
+
+def _mapping_findings(config: Config, trace: ReplayTrace) -> list[str]:
+    """What the mapping check (`canest.mapcheck`) finds in the inputs the steps used: a sign
+    or unit that looks wrong (the summary then points to `canest check`)."""
+    from canest.mapcheck import check_trace
+
+    return [f.text() for f in check_trace(config, trace).findings]
 
 
 

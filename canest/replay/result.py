@@ -45,6 +45,7 @@ class ReplayResult:
     frames_exact: int = 0  # frames taken per frame (the rest: vectorised)
     blocks_by_line: int = 0  # blocks of text read by the line rules (lines the array parser
     #                          leaves: CAN FD, \r, tabs, non-ASCII), then checked as arrays
+    mapping_findings: list[str] = field(default_factory=list)  # `canest.mapcheck` on the trace
     messages: list[dict[str, Any]] = field(default_factory=list)  # per mapped message: name,
     #   id, protection, frames, accepted, rejected by reason (`canest.replay.message_report`)
 
@@ -74,6 +75,7 @@ class ReplayResult:
             "gap_s": self.gap_s, "own_dropped": self.own_dropped, "method": self.method,
             "fallback": self.fallback, "frames_exact": self.frames_exact,
             "blocks_by_line": self.blocks_by_line, "messages": self.messages,
+            "mapping_findings": self.mapping_findings,
         }
 
 
@@ -121,6 +123,11 @@ def format_summary(result: ReplayResult) -> str:
         lines.append(f"message    {m['message']} ({m['id']:#x}): {m['protection']}; "
                      f"{m['accepted']} accepted, "
                      f"{sum(m['rejected'].values())} rejected ({rejected_text(m['rejected'])})")
+    if result.mapping_findings:
+        lines.append(f"mapping    the inputs look mis-mapped ({result.mapping_findings[0]}"
+                     + (f"; {len(result.mapping_findings) - 1} more" if
+                        len(result.mapping_findings) > 1 else "")
+                     + f"): run `canest check {result.path.name} --config ...`")
     if result.own_dropped:
         lines.append(f"own frames {result.own_dropped} frames of canest's own IDs in the log "
                      f"not sent again (--keep-own-frames sends them)")

@@ -1,0 +1,334 @@
+"""The mapping check (`canest check LOG --config …`): does a configuration's mapping of a car's
+signals give the four inputs the estimator expects, in its units and signs? Tested against a
+recording before the estimates are trusted; each finding names the key to change and the value
+to try.
+
+The log's mapped frames are decoded as the service decodes them (`InputMapper`), the four inputs
+held on a 20 Hz grid and smoothed over 0.5 s, and these relations tested where the car moves
+(V_x > 5 m/s):
+
+    a_y ≈ V_x·r                  kinematics of a car in a steady turn (v̇_y small): the slope
+                                 k of a_y on V_x·r is 1; k < 0 is a sign swapped (a_y's, or
+                                 the yaw rate's if the steering says so), |k| ≈ 1/57.3 or
+                                 57.3 a yaw rate in the other angle unit, ≈ 9.81^±1 a_y in g,
+                                 ≈ 3.6^±1 V_x in km/h
+    r ~ δ                        positive left both: r correlates positively with the steering
+    δ_f ≈ L·r/V_x + K·a_y        the kinematic steering angle plus the understeer term: the
+                                 slope c of the mapped front-wheel angle on the right-hand
+                                 side is the true over the configured steering ratio (K is
+                                 fitted where the speeds vary enough, else 2 deg/g)
+    frame rates                  each message's median period against its DBC cycle time, and
+                                 its longest gap against the input's timeout
+    stuck signals                an input that never changes over the log
+
+`check_inputs` runs on arrays (the replay's trace too: `canest replay` prints a pointer to
+`canest check` when the same signs show); `check_log` reads a log first.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from canest.config import Config
+from canest.frames.mapping import INPUTS, N_INPUTS, UNITS, InputMapper, load_vehicle_dbc
+
+GRID_S = 0.05
+"""s, the grid the inputs are compared on."""
+SMOOTH_S = 0.5
+"""s, the moving average over which they are smoothed (sensor noise; the relations are slow)."""
+MOVING = 2.0
+"""m/s: the relations are tested only above this speed."""
+TURNING = 0.2
+"""m/s²: |V_x·r| (or |a_y|) above which a sample counts as in a turn."""
+MIN_TURN_S = 2.0
+"""s of turning needed before the a_y and steering relations are judged."""
+MIN_CORR = 0.5
+"""The correlation a relation needs before its slope is judged."""
+SLOPE_OK = 1.6
+"""a_y / (V_x·r) within [1/SLOPE_OK, SLOPE_OK]: no finding (a sensor ahead of the CG, v̇_y)."""
+FACTOR_TOL = 1.45
+"""A slope within this factor of 57.3, 9.81 or 3.6 (or their inverses) is that unit mistake."""
+RATIO_OK = 1.5
+"""Estimated over configured steering ratio within [1/RATIO_OK, RATIO_OK]: no finding."""
+K_TYPICAL = 2.0 * math.pi / 180.0 / 9.80665
+"""rad/(m/s²): a passenger car's understeer gradient, 2 deg/g, where the log cannot tell."""
+RATE_TOL = 1.5
+"""A message's median period off its DBC cycle time by more than this factor is a finding."""
+
+DEG = math.pi / 180.0
+UNIT_FACTORS = (("yaw_rate", 180.0 / math.pi), ("ay", 9.80665), ("vx", 3.6))
+
+
+@dataclass
+class Finding:
+    """One thing the check found: what, the key to change and the value to try."""
+
+    what: str
+    key: str
+    value: str
+
+    def text(self) -> str:
+        return f"{self.what}: try {self.key}: {self.value}"
+
+
+@dataclass
+class CheckReport:
+    findings: list[Finding] = field(default_factory=list)
+    notes: list[str] = field(default_factory=list)  # what was measured, what could not be
+    stats: dict[str, Any] = field(default_factory=dict)
+
+    def summary(self) -> dict[str, Any]:
+        return {"findings": [vars(f) for f in self.findings], "notes": self.notes,
+                "stats": self.stats}
+
+
+def _grid(t: np.ndarray, v: np.ndarray, grid: np.ndarray) -> np.ndarray:
+    """The zero-order hold of samples (t, v) at the grid's times (NaN before the first)."""
+    k = np.searchsorted(t, grid, side="right") - 1
+    out = v[np.maximum(k, 0)].astype(float)
+    out[k < 0] = np.nan
+    return out
+
+
+def _smooth(x: np.ndarray, n: int) -> np.ndarray:
+    if n <= 1 or len(x) < n:
+        return x
+    return np.convolve(x, np.ones(n) / n, mode="same")
+
+
+def _fit(x: np.ndarray, y: np.ndarray) -> tuple[float, float]:
+    """The slope of y on x with an intercept (biases aside), and their correlation."""
+    xc, yc = x - x.mean(), y - y.mean()
+    sxx, syy = float(xc @ xc), float(yc @ yc)
+    if sxx <= 0.0 or syy <= 0.0:
+        return math.nan, 0.0
+    sxy = float(xc @ yc)
+    return sxy / sxx, sxy / math.sqrt(sxx * syy)
+
+
+def _near(k: float, factor: float) -> bool:
+    return abs(math.log(abs(k)) - math.log(factor)) < math.log(FACTOR_TOL)
+
+
+def _other_unit(name: str, current: str, factor: float) -> str | None:
+    """The unit of input `name` whose SI factor is the current one's times `factor` (within
+    FACTOR_TOL): what the signal really is in."""
+    f = UNITS[name][current]
+    for unit, g in UNITS[name].items():
+        if unit != current and _near(g / f, factor):
+            return unit
+    return None
+
+
+def check_inputs(config: Config, t: list[np.ndarray], v: list[np.ndarray]) -> CheckReport:
+    """The relations of the module docstring on each input's samples: `t[i]`, `v[i]` (s, SI
+    as mapped by `config`), in time order."""
+    rep = CheckReport()
+    specs = config.inputs.as_tuple()
+    for i, name in enumerate(INPUTS):
+        if len(v[i]) >= 20 and float(np.nanmax(v[i]) - np.nanmin(v[i])) == 0.0:
+            spec = specs[i]
+            rep.findings.append(Finding(
+                f"{name} never changes over the log ({len(v[i])} samples of "
+                f"{spec.message}.{'+'.join(spec.signals)} at {float(v[i][0]):.4g} SI): a signal "
+                f"this car does not fill, or the wrong one", f"inputs.{name}.signal",
+                f"another signal of {spec.message} (or another message)"))
+    if any(len(x) < 2 for x in t):
+        missing = [n for n, x in zip(INPUTS, t, strict=True) if len(x) < 2]
+        rep.notes.append(f"no samples of {', '.join(missing)}: nothing to compare")
+        return rep
+    t0 = max(float(x[0]) for x in t)
+    t1 = min(float(x[-1]) for x in t)
+    if t1 - t0 < 5.0:
+        rep.notes.append(f"{t1 - t0:.1f} s with all four inputs: too short to compare")
+        return rep
+    grid = np.arange(t0, t1, GRID_S)
+    n = max(1, round(SMOOTH_S / GRID_S))
+    r, ay, vx, delta = (_smooth(_grid(t[i], v[i], grid), n) for i in range(N_INPUTS))
+    ok = np.isfinite(r) & np.isfinite(ay) & np.isfinite(vx) & np.isfinite(delta)
+    moving = ok & (vx > MOVING)
+    rep.stats["moving_s"] = float(moving.sum() * GRID_S)
+    p99 = float(np.percentile(np.abs(vx[ok]), 99)) if ok.any() else 0.0
+    rep.stats["vx_p99"] = p99
+    if p99 > 70.0 and config.inputs.vx.unit != "km/h":
+        rep.findings.append(Finding(f"V_x reaches {p99:.0f} m/s ({p99 * 3.6:.0f} km/h): a "
+                                    f"speed in km/h read as {config.inputs.vx.unit}?",
+                                    "inputs.vx.unit", "km/h"))
+    vr = vx * r
+    turn = moving & ((np.abs(vr) > TURNING) | (np.abs(ay) > TURNING))
+    rep.stats["turning_s"] = float(turn.sum() * GRID_S)
+    if turn.sum() * GRID_S < MIN_TURN_S:
+        rep.notes.append(f"{rep.stats['turning_s']:.1f} s in turns above {MOVING:g} m/s: too "
+                         f"little to test a_y ≈ V_x·r and the steering")
+        return rep
+    k, rho = _fit(vr[turn], ay[turn])
+    rep.stats["ay_per_vx_r"] = k
+    rep.stats["ay_vx_r_corr"] = rho
+    kr, rho_r = _fit(delta[turn], r[turn])
+    rep.stats["r_steer_corr"] = rho_r
+    yaw_sign_wrong = False
+    steer_sign_wrong = False
+    if abs(rho) >= MIN_CORR and math.isfinite(k):
+        if k < 0:
+            if rho_r < -MIN_CORR:  # the yaw rate disagrees with both: it is the yaw rate
+                yaw_sign_wrong = True
+            else:
+                rep.findings.append(Finding(
+                    f"a_y ≈ {k:.2f}·V_x·r: a_y has the opposite sign (positive left expected)",
+                    "inputs.ay.sign", f"{-config.inputs.ay.sign:g}"))
+        mag = abs(k)
+        if not 1.0 / SLOPE_OK <= mag <= SLOPE_OK:
+            rep.findings.extend(_unit_findings(config, mag))
+    if rho_r < -MIN_CORR and not yaw_sign_wrong:
+        steer_sign_wrong = True
+        rep.findings.append(Finding(
+            f"the yaw rate falls as the steering angle grows (correlation {rho_r:.2f}): the "
+            f"steering has the opposite sign (positive left expected)", "inputs.steer.sign",
+            f"{-config.inputs.steer.sign:g}"))
+    if yaw_sign_wrong:
+        rep.findings.append(Finding(
+            f"the yaw rate has the opposite sign (a_y ≈ {k:.2f}·V_x·r and correlation with "
+            f"the steering {rho_r:.2f}; positive left expected)", "inputs.yaw_rate.sign",
+            f"{-config.inputs.yaw_rate.sign:g}"))
+    if not steer_sign_wrong and not yaw_sign_wrong and rho >= MIN_CORR \
+            and rho_r >= MIN_CORR and 1.0 / SLOPE_OK <= k <= SLOPE_OK:
+        _ratio(config, rep, r, ay, vx, delta, turn & (np.abs(ay) < 4.0))
+    return rep
+
+
+def _unit_findings(config: Config, mag: float) -> list[Finding]:
+    """|a_y / (V_x·r)| far from 1: which input's unit (by its factor), and the unit to try."""
+    out = []
+    for name, factor in UNIT_FACTORS:
+        for power in (1, -1):
+            if not _near(mag, factor ** power):
+                continue
+            # a_y too large by f: a_y's unit factor is f too large; r or V_x too large by f
+            # make a_y / (V_x·r) small by f
+            too_large = (power == 1) == (name == "ay")
+            current = getattr(config.inputs, name).unit
+            unit = _other_unit(name, current, 1.0 / factor if too_large else factor)
+            what = (f"a_y ≈ {mag:.3g}·V_x·r: {name} reads {factor:.3g}× too "
+                    f"{'large' if too_large else 'small'}")
+            if unit is not None:
+                out.append(Finding(f"{what} (a signal in {unit} given as {current})",
+                                   f"inputs.{name}.unit", unit))
+            else:
+                out.append(Finding(f"{what}, and no other unit of {name} fits",
+                                   f"inputs.{name}.unit", "(check the DBC's scale)"))
+    if not out:
+        out.append(Finding(f"a_y ≈ {mag:.3g}·V_x·r, no unit mistake explains it: a wrong signal "
+                           f"or scale", "inputs.ay.signal", "(check each input's signal)"))
+    return out
+
+
+def _ratio(config: Config, rep: CheckReport, r: np.ndarray, ay: np.ndarray, vx: np.ndarray,
+           delta: np.ndarray, sel: np.ndarray) -> None:
+    """The steering ratio from δ_f ≈ L·r/V_x + K·a_y (module docstring)."""
+    p = config.params
+    wheelbase = p.vehicle.lf + p.vehicle.lr
+    if sel.sum() * GRID_S < MIN_TURN_S:
+        return
+    kin = wheelbase * r[sel] / vx[sel]
+    a = ay[sel]
+    d = delta[sel]
+    k_us = K_TYPICAL
+    spread = float(np.percentile(vx[sel], 90) / max(np.percentile(vx[sel], 10), 1e-9))
+    if spread > 1.5:  # the speeds tell kinematics and understeer apart: fit both
+        x = np.column_stack([kin - kin.mean(), a - a.mean()])
+        coef, *_ = np.linalg.lstsq(x, d - d.mean(), rcond=None)
+        if coef[0] > 0 and 0.0 <= coef[1] / coef[0] <= 0.01:
+            k_us = float(coef[1] / coef[0])
+    c, rho = _fit(kin + k_us * a, d)
+    ratio = config.inputs.steer.steering_ratio
+    rep.stats["steering_ratio_estimate"] = c * ratio if math.isfinite(c) else math.nan
+    rep.stats["understeer_used"] = k_us
+    if rho < MIN_CORR or not c > 0.0:
+        rep.notes.append(f"steering ratio: no estimate (correlation {rho:.2f})")
+        return
+    est = c * ratio
+    rep.notes.append(f"steering ratio ≈ {est:.1f} from the kinematics (configured {ratio:g}; "
+                     f"understeer {k_us / DEG * 9.80665:.1f} deg/g)")
+    if not 1.0 / RATIO_OK <= c <= RATIO_OK:
+        rep.findings.append(Finding(
+            f"the steering and the yaw rate agree for a steering ratio of {est:.1f}, not "
+            f"{ratio:g}", "inputs.steer.steering_ratio", f"{est:.1f}"))
+
+
+def check_log(config: Config, path: str | Path) -> CheckReport:
+    """Read a log's mapped frames (decoded as the service does) and check them: the input
+    relations (`check_inputs`), the frame rates against the DBC's cycle times and the
+    inputs' timeouts."""
+    from canest.io.logs import read_log
+
+    db = load_vehicle_dbc(config.dbc.vehicle, config.dbc.strict)
+    mapper = InputMapper(db, config.inputs, config.timeouts.as_tuple())
+    ts: list[list[float]] = [[] for _ in range(N_INPUTS)]
+    vs: list[list[float]] = [[] for _ in range(N_INPUTS)]
+    times: dict[int, list[float]] = {fid: [] for fid in mapper.codecs}
+    sample = mapper.sample
+    reader: Any = read_log(path)
+    try:
+        for t, fid, data, _ in reader:
+            if fid not in times:
+                continue
+            times[fid].append(t)
+            carried = mapper.decode(fid, data)
+            if carried <= 0:
+                continue
+            for i in range(N_INPUTS):
+                if carried >> i & 1:
+                    ts[i].append(t)
+                    vs[i].append(sample[i])
+    finally:
+        reader.stop()
+    t_arr = [np.asarray(x) for x in ts]
+    v_arr = [np.asarray(x) for x in vs]
+    rep = check_inputs(config, t_arr, v_arr)
+    _rates(config, mapper, times, rep)
+    return rep
+
+
+def _rates(config: Config, mapper: InputMapper, times: dict[int, list[float]],
+           rep: CheckReport) -> None:
+    """Each mapped message's frame period against its DBC cycle time and its inputs' timeouts."""
+    specs = config.inputs.as_tuple()
+    for fid, codec in mapper.codecs.items():
+        t = np.asarray(times[fid])
+        inputs = [INPUTS[i] for i in range(N_INPUTS) if specs[i].message == codec.name]
+        if len(t) < 10:
+            rep.findings.append(Finding(f"{codec.name} ({fid:#x}): {len(t)} frames in the log",
+                                        f"inputs.{inputs[0]}.message",
+                                        "a message this bus carries"))
+            continue
+        gaps = np.diff(t)
+        period = float(np.median(gaps))
+        longest = float(np.percentile(gaps, 99.9))
+        rep.stats[f"period_ms.{codec.name}"] = period * 1e3
+        cycle = codec.cycle_time_s
+        if cycle and not 1.0 / RATE_TOL <= period / cycle <= RATE_TOL:
+            rep.findings.append(Finding(
+                f"{codec.name} comes every {period * 1e3:.1f} ms, its DBC cycle time is "
+                f"{cycle * 1e3:g} ms (the timeouts are 5 cycles)", f"timeouts.{inputs[0]}",
+                f"{5 * period:.3g}"))
+        for name in inputs:
+            timeout = mapper.timeouts[INPUTS.index(name)]
+            if longest > timeout:
+                rep.findings.append(Finding(
+                    f"{codec.name}: gaps of {longest * 1e3:.0f} ms (99.9th percentile) exceed "
+                    f"the {name} timeout of {timeout * 1e3:g} ms: the input goes stale",
+                    f"timeouts.{name}", f"{1.5 * longest:.3g}"))
+
+
+def check_trace(config: Config, trace: Any) -> CheckReport:
+    """`check_inputs` on a replay's trace (the inputs the steps used, held)."""
+    t = np.asarray(trace.t)
+    cols = [np.asarray(getattr(trace, c)) for c in ("yaw_rate", "ay", "vx", "delta")]
+    keep = [np.isfinite(c) for c in cols]
+    return check_inputs(config, [t[k] for k in keep], [c[k] for c, k in zip(cols, keep,
+                                                                         strict=True)])
