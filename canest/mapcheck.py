@@ -169,7 +169,7 @@ def check_inputs(config: Config, t: list[np.ndarray], v: list[np.ndarray]) -> Ch
     k, rho = _fit(vr[turn], ay[turn])
     rep.stats["ay_per_vx_r"] = k
     rep.stats["ay_vx_r_corr"] = rho
-    kr, rho_r = _fit(delta[turn], r[turn])
+    _, rho_r = _fit(delta[turn], r[turn])
     rep.stats["r_steer_corr"] = rho_r
     yaw_sign_wrong = False
     steer_sign_wrong = False

@@ -215,3 +215,19 @@ def test_the_block_path_gives_the_per_frame_results_on_the_real_log(
         np.testing.assert_array_equal(getattr(result.trace, col), getattr(exact.trace, col),
                                       err_msg=col, strict=True)
     assert result.input_checks == exact.input_checks
+
+
+def test_the_mapping_check_is_quiet_on_the_profile_and_finds_km_h_read_as_m_s() -> None:
+    # GIVEN the packaged profile on its real log: `canest check` finds nothing
+    from canest.mapcheck import check_log
+
+    config = load_vehicle_config(vehicle="toyota-rav4-2018", vehicle_dbc=DBC)
+    report = check_log(config, LOG)
+    assert report.findings == []
+    assert report.stats["ay_per_vx_r"] > 0.7  # a_y ≈ V_x·r was tested (8 s of turns)
+    assert 12.0 < report.stats["steering_ratio_estimate"] < 22.0
+    # WHEN SPEED (km/h) is declared m/s, THEN the check says so, naming the key and value
+    wrong = replace(config, inputs=replace(config.inputs,
+                                           vx=replace(config.inputs.vx, unit="m/s")))
+    found = {f.key: f.value for f in check_log(wrong, LOG).findings}
+    assert found == {"inputs.vx.unit": "km/h"}
