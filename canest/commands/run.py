@@ -108,9 +108,6 @@ def run(args: argparse.Namespace) -> int:
             log.warning("cannot run at real-time priority %d: %s; running at normal priority",
                         args.rt_priority, why)
     service = Service(config)
-    for fid, codec in sorted(service.mapper.codecs.items()):
-        log.info("input message %s (%#x): protected by %s", codec.name, fid,
-                 service.inputs.protection.get(fid, "none"))
     store = StateStore(config) if config.state.path is not None else None
     if store is not None:
         learned = store.load()
@@ -122,7 +119,8 @@ def run(args: argparse.Namespace) -> int:
     bus = open_bus(kw)
     log.info("running %s at dt %g s on %s %s; inputs %s; outputs %s", service.estimator.name,
              service.dt, kw["interface"], kw["channel"],
-             ", ".join(f"{i:#x}" for i in sorted(service.input_ids)),
+             ", ".join(f"{i:#x} ({service.inputs.protection.get(i, 'none')})"
+                       for i in sorted(service.input_ids)),
              ", ".join(f"{i:#x}" for i in sorted(service.output_ids)))
     c = service.counters
 
@@ -154,6 +152,12 @@ def run(args: argparse.Namespace) -> int:
             last.shutdown()  # (a bus the loop replaced was shut down by the loop)
         if store is not None:
             save()  # on SIGTERM/SIGINT (stop set) and at the end of --duration
+    from canest.replay.result import rejected_text
+
+    log.info("input messages: %s", "; ".join(
+        f"{m['message']} ({m['id']:#x}) {m['protection']}: {m['accepted']} accepted, "
+        f"{sum(m['rejected'].values())} rejected ({rejected_text(m['rejected'])})"
+        for m in service.message_report()))
     log.info("stopped: %d steps, %d frames received, %d rejected, %d sent, %d send errors, "
              "%d overruns", c.steps, c.frames_rx, c.frames_rejected, c.frames_tx, c.tx_errors,
              c.overruns)
@@ -164,12 +168,6 @@ def run(args: argparse.Namespace) -> int:
                  "%d, error frames %d, bus reopens %d, clock jumps %d", rejected, c.spikes,
                  c.stuck, c.estimator_resets, c.rx_errors, c.error_frames, c.bus_reopens,
                  c.clock_jumps)
-    from canest.replay.result import rejected_text
-
-    for m in service.message_report():
-        log.info("message %s (%#x): %s; %d accepted, %d rejected (%s)", m["message"], m["id"],
-                 m["protection"], m["accepted"], sum(m["rejected"].values()),
-                 rejected_text(m["rejected"]))
     if store is not None:
         log.info("learned state saved %d times to %s (%d failures)", store.saves, store.path,
                  store.errors)
