@@ -117,11 +117,12 @@ def run(args: argparse.Namespace) -> int:
     stop = threading.Event()
     install_stop_signals(stop)
     bus = open_bus(kw)
-    log.info("running %s at dt %g s on %s %s; inputs %s; outputs %s", service.estimator.name,
-             service.dt, kw["interface"], kw["channel"],
-             ", ".join(f"{i:#x} ({service.inputs.protection.get(i, 'none')})"
-                       for i in sorted(service.input_ids)),
-             ", ".join(f"{i:#x}" for i in sorted(service.output_ids)))
+    log.info("running %s at dt %g s on %s %s; inputs %s; outputs %s; input protection: %s",
+             service.estimator.name, service.dt, kw["interface"], kw["channel"],
+             ", ".join(f"{i:#x}" for i in sorted(service.input_ids)),
+             ", ".join(f"{i:#x}" for i in sorted(service.output_ids)),
+             ", ".join(f"{i:#x} {service.inputs.protection.get(i, 'none')}"
+                       for i in sorted(service.input_ids)))
     c = service.counters
 
     def save(now: float | None = None) -> None:

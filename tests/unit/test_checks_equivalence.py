@@ -6,7 +6,10 @@ random faults (spikes, stuck inputs, CRC errors, repeated and jumping counters, 
 out-of-range samples, frames out of order, lost, short or doubled, pauses, a clock jumping
 back) and random thresholds of every check, and replays each log both ways, in blocks of a
 random size (so that a block ends anywhere, with any check's state carried over): the trace,
-every estimate frame and every count must be the same, bit for bit.
+every estimate frame and every count must be the same, bit for bit. The same holds for the
+schemes a configuration gives per message (`integrity:`, canest/frames/integrity.py): drives
+whose messages carry random schemes, with faults, replayed both ways; and a corrupted frame of
+each scheme is rejected and counted on its message.
 """
 
 from __future__ import annotations
