@@ -403,6 +403,7 @@ class MessageIntegrity:
         else:
             self._keep_mask = b"\xff" * length
             self._kept = tuple(range(length))
+        self._keep_int = int.from_bytes(self._keep_mask, "little")  # the mask, as one integer
         self._last = -1
 
     def describe(self) -> str:
@@ -420,7 +421,8 @@ class MessageIntegrity:
         fn = self.scheme.frame
         if fn is None or self.checksum is None:
             return True
-        masked = bytes(a & k for a, k in zip(data, self._keep_mask, strict=True))
+        n = self.length
+        masked = (int.from_bytes(data, "little") & self._keep_int).to_bytes(n, "little")
         want = fn(self.frame_id, self.extended, masked, self._kept, counter, self.data_ids)
         return want == self.checksum.get(data)
 
@@ -519,7 +521,7 @@ class MessageIntegrity:
         if fn is None or self.checksum is None:
             return buf
         c = self.counter.get(buf) if self.counter is not None else 0
-        masked = bytes(a & k for a, k in zip(buf, self._keep_mask, strict=True))
+        masked = (int.from_bytes(buf, "little") & self._keep_int).to_bytes(len(buf), "little")
         value = fn(self.frame_id, self.extended, masked, self._kept, c, self.data_ids)
         return _put(buf, self.checksum, value)
 
