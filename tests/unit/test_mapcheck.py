@@ -209,3 +209,25 @@ def test_foreign_frames_with_a_bad_crc_or_a_stale_one_are_all_rejected(drive: Pa
     assert esp["accepted"] + spoiled == esp["frames"]
     assert result.frames_rejected == sum(result.rejected_by.values()) == spoiled
     assert not math.isnan(result.stats.ranges()["r"][0])
+
+
+def test_a_message_slower_than_its_cycle_time_and_a_constant_signal_are_found(
+        drive: Path, tmp_path: Path) -> None:
+    # GIVEN the drive with every other STEERING_ANGLE frame gone (20 ms, the DBC says 10 ms)
+    lines = drive.read_text().splitlines()
+    kept, n = [], 0
+    for line in lines:
+        if " 0A3#" in line:
+            n += 1
+            if n % 2:
+                continue
+        kept.append(line)
+    slow = tmp_path / "slow.log"
+    slow.write_text("\n".join(kept) + "\n")
+    found = keys(check_log(load_config(), slow).findings)
+    assert list(found) == ["timeouts.steer"]
+    assert float(found["timeouts.steer"]) == pytest.approx(0.1, rel=0.05)  # 5 × 20 ms
+    # AND a_y mapped onto a signal that never changes (its quality flag)
+    flag = with_inputs(load_config(), ay={"signals": ("ACCEL_Y_QF",), "invalid_signal": None})
+    found = keys(check_log(flag, drive).findings)
+    assert "inputs.ay.signal" in found
