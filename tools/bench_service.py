@@ -28,8 +28,9 @@
         Steps per second with the phase lock on when the inputs come at each rate (a
         simulated clock, no bus): the phase lock's starvation under fast yaw-rate frames.
 
-    bench_service.py ticker --period S --out FILE.json
-        The jitter baseline: a bare periodic sleep loop's wake-up lateness, until SIGTERM.
+    bench_service.py ticker --period S --out FILE.json [--fifo PRIO]
+        The jitter baseline: a bare periodic sleep loop's wake-up lateness, until SIGTERM
+        (with --fifo under SCHED_FIFO, the floor of a service run so).
 
 Nothing here changes the service: the probes wrap its methods from outside.
 """
@@ -420,6 +421,8 @@ def ticker(args: argparse.Namespace) -> int:
     # A plain flag: Event.set() in a signal handler can deadlock against Event.wait() in the
     # same (main) thread when the signal lands while wait() holds the condition's lock.
     signal.signal(signal.SIGTERM, lambda *_: stopped.append(1))
+    if args.fifo:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(args.fifo))
     clock = time.monotonic
     period = args.period
     late: list[tuple[float, float]] = []
@@ -495,6 +498,8 @@ def main(argv: list[str] | None = None) -> int:
     k = sub.add_parser("ticker")
     k.add_argument("--period", type=float, default=0.01)
     k.add_argument("--out", type=Path, required=True)
+    k.add_argument("--fifo", type=int, default=0, metavar="PRIO",
+                   help="run with SCHED_FIFO priority PRIO (root), as the service beside it")
     k.set_defaults(func=ticker)
     q = sub.add_parser("phaselock")
     q.add_argument("--log", type=Path, required=True)
