@@ -2,7 +2,7 @@
 """fleet_bench - `canest fleet` on Dask: scaling with workers, the job's overhead (issue 17).
 
     python tools/fleet_bench.py [--logs 50] [--duration 180] [--workers 1,2] [--repeat 1]
-                                [--json FILE] [--keep DIR]
+                                [--json FILE] [--keep DIR] [--hour] [--no-sizing]
 
 1. Makes --logs emulator logs (`canest.fleet.synth`: cars of one model, lane changes, step
    steers and the Test#2 circle, --duration s each) in a temporary folder (or --keep DIR).
@@ -188,6 +188,8 @@ def main() -> int:
     ap.add_argument("--json", type=Path, default=None)
     ap.add_argument("--keep", type=Path, default=None, help="make (or reuse) the logs here")
     ap.add_argument("--hour", action="store_true", help="also a one-hour log's task")
+    ap.add_argument("--no-sizing", action="store_true",
+                    help="skip the scheduler's cost per task and the RAV4 sizing (steps 4, 5)")
     args = ap.parse_args()
     counts = [int(x) for x in args.workers.split(",")]
     out: dict[str, Any] = {"command": " ".join(["python", *sys.argv]),
@@ -270,8 +272,9 @@ def main() -> int:
                     vals = [r[f"w{n}"][key] for r in runs]
                     summary[f"w{n}"][key] = med(vals)
                     summary[f"w{n}"][key + "_range"] = [min(vals), max(vals)]
-        summary["scheduler"] = scheduler_cost()
-        summary["rav4"] = rav4_sizing()
+        if not args.no_sizing:
+            summary["scheduler"] = scheduler_cost()
+            summary["rav4"] = rav4_sizing()
         if args.hour:
             summary["hour"] = hour_log()
         out["summary"] = summary
