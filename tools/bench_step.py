@@ -212,7 +212,8 @@ def bench(estimator: str, dt: float, repeats: int, seconds: float) -> dict[str, 
         "estimator": estimator, "dt_s": dt, "steps": n, "repeats": repeats,
         "us_per_step": mean_us, "kf_us_per_step": kf_us, "ratio_to_kf": mean_us / kf_us,
         "x_real_time_step_only": dt * 1e6 / mean_us,
-        "p50_us": p50, "p99_us": p99, "max_us": max(est) / 1e3, "p99_over_p50": p99 / p50,
+        "p50_us": p50, "p90_us": pct(est, 90) / 1e3, "p99_us": p99, "max_us": max(est) / 1e3,
+        "p99_over_p50": p99 / p50,
         "kf_p50_us": k50, "kf_p99_us": k99, "kf_p99_over_p50": k99 / k50,
         "wall_us_per_step": statistics.median(walls["est"]) / 1e3,
         "wall_kf_us_per_step": statistics.median(walls["kf"]) / 1e3,
@@ -232,7 +233,8 @@ def run(estimator: str, dts: Sequence[float], repeats: int, seconds: float
               f"plain KF {r['kf_us_per_step']:.2f} µs: {r['ratio_to_kf']:.2f}× (wall time of whole "
               f"runs: {r['wall_ratio_to_kf']:.2f}×, {r['wall_ratio_range'][0]:.2f}–"
               f"{r['wall_ratio_range'][1]:.2f}); per step p50 "
-              f"{r['p50_us']:.2f}, p99 {r['p99_us']:.2f} µs ({r['p99_over_p50']:.1f}×; KF "
+              f"{r['p50_us']:.2f}, p90 {r['p90_us']:.2f}, p99 {r['p99_us']:.2f} µs "
+              f"({r['p99_over_p50']:.1f}×; KF "
               f"{r['kf_p99_over_p50']:.1f}×); step alone {r['x_real_time_step_only']:.0f}× "
               f"real time; load {r['load_average'][0]:.2f}", file=sys.stderr, flush=True)
     return rows
