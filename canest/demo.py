@@ -30,7 +30,9 @@ from canest.core.params import Params
 from canest.emulator import Emulator, run_emulator
 from canest.frames.codec import Codec, load_dbc
 from canest.frames.e2e import E2EStatus
-from canest.service import BusSender, Service, run_live
+from canest.live import Sender, run_live
+from canest.live.pycan import PythonCanSink
+from canest.service import Service
 from canest.sim import metrics
 from canest.sim.plants import PlantSpec
 from canest.sim.scenarios import Scenario
@@ -131,7 +133,7 @@ def run_lockstep(config: Config, scenario: Scenario, sim_params: Params, seed: i
     """Emulator, service and recorder on one in-process `virtual` bus, tick by tick."""
     codec = Codec(load_dbc(config.dbc.path))
     emu = Emulator(codec, scenario, sim_params, seed, plant=plant, mounting=mounting)
-    svc = Service(config)
+    svc = Service.from_config(config)
     svc.phase_lock = False  # lock-step: the step already comes right after the samples
     rec = BusRecording()
     kw: dict[str, Any] = {"interface": "virtual", "channel": channel,
@@ -139,7 +141,7 @@ def run_lockstep(config: Config, scenario: Scenario, sim_params: Params, seed: i
     ticks = emu.car.n if duration is None else min(emu.car.n, round(duration / emu.dt))
     start = time.perf_counter()
     with can.Bus(**kw) as ecu_bus, can.Bus(**kw) as svc_bus, can.Bus(**kw) as rec_bus:
-        send = BusSender(svc_bus, svc.counters)
+        send = Sender(svc.counters, PythonCanSink(svc_bus))
         for k in range(ticks):
             t, frames = emu.tick()
             for frame_id, data in frames:
@@ -167,7 +169,7 @@ def run_realtime(config: Config, scenario: Scenario, sim_params: Params, seed: i
     emu = Emulator(codec, scenario, sim_params, seed, plant=plant, mounting=mounting)
     if duration is not None:
         emu.car.n = min(emu.car.n, round(duration / emu.dt))
-    svc = Service(config)
+    svc = Service.from_config(config)
     rec = BusRecording()
     stop = threading.Event()
     run_for = emu.duration / speed

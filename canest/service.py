@@ -8,35 +8,27 @@
 runs every step due up to time t and hands the output frames that fell due to `send`;
 `take_block(frames, send)` does both over a block of recorded frames as arrays, as far as they
 are clean (the offline replay, `canest.replay`). The input checks and the samples they hold
-are `canest.checks.InputChecker`'s (`Service.inputs`). The live loop (`run_live`) feeds it
-from a python-can bus and a monotonic clock; the demo drives it in lock-step with the emulator
+are `canest.checks.InputChecker`'s (`Service.inputs`). The DBCs come in compiled
+(`Service.from_config` loads them). The live loop (`canest.live.LiveLoop`) feeds it from a
+bus and a monotonic clock; the demo drives it in lock-step with the emulator
 on a virtual bus; a log replay drives it from recorded times.
 
 Nothing in the loop raises (docs/faults.md): a bad frame is rejected and counted by reason
 (`Counters.rejected_by`, the status frame's REJECT_REASON), an implausible, spiking or stuck
 input sets its FAULT bit and holds or freezes the estimator, v_y and r are valid again only
 after `InputChecks.recover_s` of healthy inputs, a non-finite estimate is reset to the last
-good learned stiffness (RESET), and `run_live` survives a failing or vanished bus.
+good learned stiffness (RESET), and the live loop survives a failing or vanished bus.
 """
 
 from __future__ import annotations
 
-import errno
 import logging
 import math
-import select
-import signal
-import socket
-import struct
-import threading
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
-
-import can
-from can.typechecking import CanFilter
 
 from canest.checks import (
     CLOCK_JUMP,
@@ -55,8 +47,6 @@ from canest.core.estimator import Estimator, Learned, make_estimator
 from canest.core.status import InputHealth, Status
 from canest.errors import ConfigError, DbcError
 from canest.frames.codec import (
-    CAN_EFF_FLAG,
-    CAN_EFF_MASK,
     Codec,
     MessageCodec,
     bus_id,
@@ -66,7 +56,7 @@ from canest.frames.codec import (
 from canest.frames.e2e import AliveCounter
 from canest.frames.integrity import IntegritySpec
 from canest.frames.mapping import INPUTS, N_INPUTS, InputMapper, load_vehicle_dbc
-from canest.io.frames import CAN_ERR_FLAG, FrameArrays
+from canest.io.frames import FrameArrays
 
 log = logging.getLogger(__name__)
 
@@ -178,6 +168,24 @@ and `InputHealth` bits and ESTIMATOR, FRAMES_REJECTED, NIS_AY, REJECT_REASON
 (`Service._status_filler`), VY_VALID and ESTIMATOR among them."""
 _STATUS_OTHER = ("ESTIMATOR", "FRAMES_REJECTED", "NIS_AY", "REJECT_REASON")
 OUTPUT_KINDS = ("state", "stiffness", "grip", "status")
+CAN_SFF_MASK = 0x7FF
+
+
+@dataclass(frozen=True)
+class Dbcs:
+    """The service's compiled DBCs: the vehicle's (its inputs) and canest's own (its outputs;
+    the same database when the configuration names one file for both)."""
+
+    vehicle: Any
+    own: Any
+
+
+def load_dbcs(config: Config) -> Dbcs:
+    """Read and compile the DBCs `config.dbc` names (DbcError, one line, if one is bad)."""
+    vehicle = load_vehicle_dbc(config.dbc.vehicle, config.dbc.strict)
+    own = vehicle if config.dbc.vehicle == config.dbc.path else load_dbc(config.dbc.path,
+                                                                          strict=True)
+    return Dbcs(vehicle, own)
 
 
 def check_outputs(config: Config, own_db: Any, input_ids: dict[int, str]) -> None:
@@ -244,14 +252,19 @@ def _mapped_integrity(config: Config, db: Any, mapper: InputMapper
 
 
 class Service:
-    """The estimator service, independent of where frames come from and go to."""
+    """The estimator service, independent of where frames come from and go to (no I/O:
+    `dbcs` are the compiled DBCs; `from_config` reads them)."""
 
-    def __init__(self, config: Config, estimator: Estimator | None = None,
+    @classmethod
+    def from_config(cls, config: Config, estimator: Estimator | None = None,
+                    checks: InputChecks | None = None) -> Service:
+        """The service of `config`, its DBCs read from the files it names."""
+        return cls(config, load_dbcs(config), estimator, checks)
+
+    def __init__(self, config: Config, dbcs: Dbcs, estimator: Estimator | None = None,
                  checks: InputChecks | None = None) -> None:
         self.config = config
-        vehicle_db = load_vehicle_dbc(config.dbc.vehicle, config.dbc.strict)
-        own_db = (vehicle_db if config.dbc.vehicle == config.dbc.path
-                  else load_dbc(config.dbc.path, strict=True))
+        vehicle_db, own_db = dbcs.vehicle, dbcs.own
         params = replace(config.params, dt=config.estimator.dt)
         self.dt = params.dt
         self.estimator = estimator or make_estimator(config.estimator.name, params)
@@ -771,462 +784,3 @@ def _enum_value(codec: MessageCodec, signal_name: str, choice: str) -> int:
         if str(name) == choice:
             return int(value)
     raise DbcError(f"message {codec.name}: signal {signal_name} has no value named {choice!r}")
-
-
-# --- the live loop ------------------------------------------------------------------------------
-
-
-class BusSender:
-    """`send` for a python-can bus: never raises; counts failures and logs once per episode.
-
-    `bus` may be None (the interface is being reopened): every frame counts as failed. `gone`
-    is set when a send says the interface no longer exists (ENODEV, ENXIO): reopen it. On a
-    SocketCAN bus the frame goes straight to its raw socket (one non-blocking `send` of a
-    header prebuilt per ID + the data); other buses get a `can.Message` through `bus.send`.
-    """
-
-    def __init__(self, bus: can.BusABC | None, counters: Counters) -> None:
-        self.counters = counters
-        self.gone = False
-        self._failing = False
-        self._headers: dict[tuple[int, int], bytes] = {}
-        self.bus = bus
-
-    @property
-    def bus(self) -> can.BusABC | None:
-        return self._bus
-
-    @bus.setter
-    def bus(self, bus: can.BusABC | None) -> None:
-        self._bus = bus
-        self._sock = can_socket(bus)
-
-    def __call__(self, frame_id: int, data: bytes) -> None:
-        bus = self._bus
-        if bus is None:
-            self.counters.tx_errors += 1
-            return
-        sock = self._sock
-        try:
-            if sock is not None:
-                n = len(data)
-                key = (frame_id, n)
-                header = self._headers.get(key)
-                if header is None:
-                    if n > 8 or frame_id > 0x7FF:
-                        raise ValueError(f"not a classic standard CAN frame: {frame_id:#x}/{n}")
-                    header = self._headers[key] = _CAN_HEADER.pack(frame_id, n)
-                sock.send(header + data + _PAD[n], socket.MSG_DONTWAIT)
-            else:
-                msg = can.Message(arbitration_id=frame_id, data=data, is_extended_id=False)
-                bus.send(msg, timeout=0.0)
-        except (can.CanError, OSError, ValueError) as err:
-            self.counters.tx_errors += 1
-            if _errno(err) in GONE_ERRNOS:
-                self.gone = True
-            if not self._failing:
-                self._failing = True
-                log.warning("send failed (%s); counting further failures silently", err)
-            return
-        if self._failing:
-            self._failing = False
-            log.info("sending works again after %d failed frames", self.counters.tx_errors)
-
-
-_CAN_HEADER = struct.Struct("=IB3x")
-"""struct can_frame's header: can_id, len (DLC), padding; the data follow at offset 8."""
-_PAD = tuple(bytes(8 - n) for n in range(9))
-_CAN_TIMESPEC = struct.Struct("@ll")
-"""The SO_TIMESTAMPNS control message: struct timespec (seconds, nanoseconds)."""
-_ANC_SIZE = socket.CMSG_SPACE(_CAN_TIMESPEC.size) if hasattr(socket, "CMSG_SPACE") else 0
-_CAN_MTU_FD = 72
-"""Bytes read per frame: a CAN FD frame if the bus has FD on, else the kernel gives 16."""
-CAN_RTR_FLAG = 0x40000000
-CAN_SFF_MASK = 0x7FF
-RX_BATCH = 16
-"""Frames drained between two clock reads in the fast path (sooner if a frame's kernel time
-stamp says a step fell due meanwhile)."""
-OFFSET_REFRESH_S = 1.0
-"""s between two measurements of the wall-to-monotonic clock offset that maps the kernel's
-receive time stamps (a wall clock step shifts them for at most this long; they are clamped
-to [previous frame, now] meanwhile)."""
-
-
-def can_socket(bus: can.BusABC | None) -> socket.socket | None:
-    """The raw AF_CAN socket of a python-can SocketCAN bus, or None (any other bus)."""
-    sock = getattr(bus, "socket", None)
-    af_can = getattr(socket, "AF_CAN", None)
-    if (not isinstance(sock, socket.socket) or af_can is None or sock.family != af_can
-            or sock.type != socket.SOCK_RAW):
-        return None
-    return sock
-
-
-GONE_ERRNOS = frozenset({errno.ENODEV, errno.ENXIO, errno.EBADF})
-"""errno values meaning the socket's interface is gone (or the socket closed): reopen it."""
-REOPEN_AFTER_S = 1.0
-"""Receive failing for this long (any error) makes the loop close and reopen the bus."""
-BACKOFF_S = (0.1, 0.2, 0.5, 1.0, 2.0)
-"""Waits between attempts to reopen the bus (the last one repeats)."""
-DRAIN_LIMIT = 256
-"""Frames taken from the socket at most before the loop looks at its step schedule again."""
-CAN_ERR_BUSOFF = 0x40
-"""SocketCAN error class bit (in the error frame's ID): the controller went bus-off."""
-CAN_ERR_RESTARTED = 0x100
-"""SocketCAN error class bit: the controller restarted after bus-off (the kernel's restart-ms
-or `ip link set canX type can restart`)."""
-BUSOFF_REOPEN_S = (1.0, 2.0, 5.0, 10.0, 30.0)
-"""A bus-off with no frame received since (and no controller restart reported) for this long
-makes the loop close and reopen the bus; again after each next wait (the last one repeats)."""
-
-
-def _errno(err: BaseException) -> int | None:
-    """The OS error number behind a python-can or OS error (python-can puts it in error_code)."""
-    code = getattr(err, "errno", None) or getattr(err, "error_code", None)
-    if code is None and err.__cause__ is not None:
-        code = getattr(err.__cause__, "errno", None)
-    return code if isinstance(code, int) else None
-
-
-def _clock_offset(clock: Callable[[], float], wall: Callable[[], float]) -> float:
-    """clock() − wall(), from the tightest of three paired reads (a pair split by a preemption
-    would shift every kernel time stamp mapped with it)."""
-    gap, offset = math.inf, 0.0
-    for _ in range(3):
-        c0 = clock()
-        w = wall()
-        c1 = clock()
-        if c1 - c0 < gap:
-            gap, offset = c1 - c0, 0.5 * (c0 + c1) - w
-    return offset
-
-
-RECEIVE_BUFFER = 8 << 20
-"""Bytes of kernel receive buffer asked for: a burst of frames must wait, not be dropped."""
-
-
-def enlarge_receive_buffer(bus: can.BusABC, size: int = RECEIVE_BUFFER) -> int:
-    """Ask the kernel for a larger receive buffer on a SocketCAN bus; return what it granted.
-
-    SO_RCVBUFFORCE (root, CAP_NET_ADMIN) ignores net.core.rmem_max; SO_RCVBUF is capped by it.
-    Other interfaces have no socket: 0.
-    """
-    import socket as so
-
-    sock = getattr(bus, "socket", None)
-    if not isinstance(sock, so.socket):
-        return 0
-    for opt in (getattr(so, "SO_RCVBUFFORCE", None), so.SO_RCVBUF):
-        if opt is None:
-            continue
-        try:
-            sock.setsockopt(so.SOL_SOCKET, opt, size)
-            break
-        except OSError:
-            continue
-    return int(sock.getsockopt(so.SOL_SOCKET, so.SO_RCVBUF))
-
-
-def install_stop_signals(stop: threading.Event) -> None:
-    """SIGINT, SIGTERM and SIGHUP (a closed terminal) set `stop` (main thread only) for a
-    clean exit: the learned state is saved, the bus shut down."""
-
-    def handler(signum: int, frame: Any) -> None:
-        # Not stop.set() here: the handler runs in the main thread between two bytecodes,
-        # possibly while that thread holds the Event's lock (inside stop.wait()), and the
-        # lock is not reentrant. A short-lived thread sets it once the lock is free.
-        threading.Thread(target=stop.set, name="canest-stop", daemon=True).start()
-
-    for signum in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP):
-        signal.signal(signum, handler)
-
-
-def kernel_filters(ids: frozenset[int]) -> list[CanFilter]:
-    """python-can filters for exactly these IDs (SocketCAN applies them in the kernel): standard
-    ones, and extended ones (`bus_id`: with CAN_EFF_FLAG set)."""
-    return [{"can_id": i & CAN_EFF_MASK, "can_mask": CAN_EFF_MASK, "extended": True}
-            if i & CAN_EFF_FLAG else {"can_id": i, "can_mask": CAN_SFF_MASK, "extended": False}
-            for i in sorted(ids)]
-
-
-def _prepare(service: Service, bus: can.BusABC) -> None:
-    bus.set_filters(kernel_filters(service.input_ids | service.output_ids))
-    granted = enlarge_receive_buffer(bus)
-    if granted:
-        log.debug("socket receive buffer: %d bytes", granted)
-
-
-def run_live(service: Service, bus: can.BusABC, stop: threading.Event,
-             clock: Callable[[], float] = time.monotonic, duration: float | None = None,
-             reopen: Callable[[], can.BusABC] | None = None,
-             on_tick: Callable[[float], None] | None = None,
-             kernel_time: bool = True,
-             wall: Callable[[], float] = time.time) -> can.BusABC | None:
-    """Receive frames and step at the fixed rate until `stop` is set (or `duration` s pass).
-
-    Never raises on bus trouble: a failing receive is counted (`rx_errors`) and logged once per
-    episode; the steps go on (the inputs go stale, the status frames say so). With `reopen` (a
-    function opening the bus again), a bus whose interface vanished, or whose receive fails for
-    REOPEN_AFTER_S, is shut down and reopened with the BACKOFF_S waits, then the loop resumes.
-    A bus-off (an error frame with CAN_ERR_BUSOFF) is logged once per episode and ends with the
-    next frame received; if it lasts BUSOFF_REOPEN_S with no restart of the controller
-    reported (CAN_ERR_RESTARTED), the bus is reopened the same way (with `reopen`).
-    `on_tick(now)` is called after every step batch (e.g. to save the learned state). With
-    `kernel_time`, a frame's time is its receive time stamp (`Message.timestamp`, on `wall`'s
-    clock) mapped onto `clock`, if it is within RESYNC_S before now; else the time it is read.
-    Returns the bus in use at the end (it may not be the one passed in), or None.
-    """
-    c = service.counters
-    _prepare(service, bus)
-    current: can.BusABC | None = bus
-    send = BusSender(bus, c)
-    receive = service.receive
-    start = clock()
-    service.advance(start, send)
-    end = math.inf if duration is None else start + duration
-    failing_since = math.inf  # receive failing since (inf: it works)
-    link_down = False  # a receive said the interface is down (ENETDOWN), none worked since
-    retry_at = 0.0
-    attempt = 0
-    busoff_since = math.inf  # bus-off reported, no frame received since (inf: not in bus-off)
-    busoff_rx = 0  # frames_rx when the last bus-off was reported
-    busoff_reopen_at = math.inf  # reopen the bus then if the bus-off lasts
-    busoff_reopens = 0  # reopens in this bus-off episode
-    busoff_episodes = 0
-
-    last_rx = -math.inf  # time given to the last frame read
-    offset = 0.0  # clock() − wall(), for the kernel time stamps of the fast path
-    offset_until = -math.inf  # measure it again from then on
-
-    def error_frame(can_id: int) -> None:
-        """Count an error frame; a bus-off starts an episode (logged once), a restart of the
-        controller postpones the reopen (the kernel is recovering it)."""
-        nonlocal busoff_since, busoff_rx, busoff_reopen_at, busoff_reopens, busoff_episodes
-        c.error_frames += 1
-        if can_id & CAN_ERR_BUSOFF:
-            c.bus_off += 1
-            busoff_rx = c.frames_rx
-            if busoff_since == math.inf:
-                busoff_since = clock()
-                busoff_reopen_at = busoff_since + BUSOFF_REOPEN_S[0]
-                busoff_reopens = 0
-                busoff_episodes += 1
-                if busoff_episodes == 1 or busoff_episodes % 100 == 0:
-                    log.warning("the CAN controller reports bus-off (error frame %#x, episode "
-                                "%d); stepping on%s", can_id & CAN_EFF_MASK, busoff_episodes,
-                                f", reopening the bus if it lasts {BUSOFF_REOPEN_S[0]:g} s"
-                                if reopen is not None else "")
-        elif can_id & CAN_ERR_RESTARTED and busoff_since != math.inf:
-            busoff_reopen_at = clock() + BUSOFF_REOPEN_S[0]
-
-    def pump(timeout: float, deadline: float) -> None:
-        """Wait up to `timeout` for a frame, then take what the socket holds, until `deadline`
-        or DRAIN_LIMIT frames. (One frame per loop turn would fall behind on a slow machine.)"""
-        nonlocal failing_since, last_rx, link_down
-        assert current is not None
-        for _ in range(DRAIN_LIMIT):
-            try:
-                msg = current.recv(timeout=timeout)
-            except (can.CanError, OSError, ValueError) as err:
-                fail(err, deadline)
-                return
-            if failing_since != math.inf or link_down:
-                log.info("receiving works again after %d failed receives", c.rx_errors)
-                failing_since = math.inf
-                link_down = False
-            if msg is None:
-                return
-            now_rx = clock()
-            t_rx = now_rx
-            if kernel_time:
-                # The kernel's receive time stamp (SO_TIMESTAMPNS, wall clock) on the monotonic
-                # clock: a frame that waited in the socket keeps its arrival time. Never later
-                # than now, never before the previous frame (the two clocks jitter).
-                t_k = msg.timestamp + (now_rx - wall())
-                if t_k >= now_rx - RESYNC_S:
-                    t_rx = max(min(t_k, now_rx), last_rx)
-            last_rx = t_rx
-            if msg.is_error_frame:
-                error_frame(msg.arbitration_id)
-            else:
-                # Steps due before the frame arrived run first, with the samples of their
-                # time: after a stall the backlog and the late steps interleave as they
-                # would have, instead of late steps all using the newest sample.
-                due = service.next_step
-                if due is not None and t_rx >= due:
-                    service.advance(t_rx, send)
-                if msg.is_remote_frame:
-                    service.remote(bus_id(msg.arbitration_id, msg.is_extended_id))
-                else:
-                    receive(bus_id(msg.arbitration_id, msg.is_extended_id), msg.data, t_rx)
-            if now_rx >= deadline:
-                return
-            timeout = 0.0
-
-    def fail(err: BaseException, deadline: float) -> None:
-        nonlocal failing_since, link_down
-        c.rx_errors += 1
-        code = _errno(err)
-        if code in GONE_ERRNOS:
-            send.gone = True
-        if code == errno.ENETDOWN:
-            # The interface is down: the socket stays bound to it and works again once it is
-            # up. No reopen: a new socket would receive this one's last frames, still in the
-            # kernel's queues, as another sender's (spoofed).
-            if not link_down and failing_since == math.inf:
-                log.warning("receive failed (%s): the interface is down; waiting for it to "
-                            "come up, counting further failures silently", err)
-            link_down = True
-        elif failing_since == math.inf:
-            failing_since = clock()
-            if not link_down:
-                log.warning("receive failed (%s); counting further failures silently", err)
-        stop.wait(min(0.01, max(0.0, deadline - clock())))  # no busy loop when dead
-
-    def pump_raw(sock: socket.socket, timeout: float, deadline: float) -> None:
-        """`pump` on the raw SocketCAN socket: one select() for the wait, then non-blocking
-        reads of what it holds (no python-can Message). The clock is read once per RX_BATCH
-        frames, and again as soon as a frame's kernel time stamp is past the last read and
-        a step is due by it: a due step waits for the frames that came before its time, never
-        for the rest of a batch; the drain stops at `deadline` (checked per frame)."""
-        nonlocal failing_since, last_rx, offset, offset_until, link_down
-        try:
-            if timeout > 0.0 and not select.select((sock,), (), (), timeout)[0]:
-                return
-        except (OSError, ValueError) as err:
-            fail(err, deadline)
-            return
-        recvmsg = sock.recvmsg
-        header = _CAN_HEADER.unpack_from
-        timespec = _CAN_TIMESPEC.unpack_from
-        now_rx = clock()
-        if now_rx >= offset_until:
-            offset = _clock_offset(clock, wall)
-            offset_until = now_rx + OFFSET_REFRESH_S
-        batch_end = RX_BATCH
-        for n in range(DRAIN_LIMIT):
-            if n == batch_end:
-                now_rx = clock()
-                batch_end = n + RX_BATCH
-                if now_rx >= deadline:
-                    return
-            try:
-                cf, anc, _flags, _addr = recvmsg(_CAN_MTU_FD, _ANC_SIZE, socket.MSG_DONTWAIT)
-            except BlockingIOError:
-                return
-            except (OSError, ValueError) as err:
-                fail(err, deadline)
-                return
-            if failing_since != math.inf or link_down:
-                log.info("receiving works again after %d failed receives", c.rx_errors)
-                failing_since = math.inf
-                link_down = False
-            due = service.next_step
-            if due is None:
-                due = math.inf
-            t_rx = now_rx
-            if kernel_time and anc:
-                # as in pump: the kernel's time stamp (wall clock) on the monotonic clock
-                sec, nsec = timespec(anc[0][2])
-                t_k = sec + nsec * 1e-9 + offset
-                if t_k > now_rx and t_k >= due:
-                    # it came after the last clock read, at or after the next step's time:
-                    # read the clock again, so that the step runs now, before this frame
-                    now_rx = clock()
-                    batch_end = n + RX_BATCH
-                if t_k >= now_rx - RESYNC_S:
-                    t_rx = max(min(t_k, now_rx), last_rx)
-            last_rx = t_rx
-            can_id, dlc = header(cf)
-            if can_id & CAN_ERR_FLAG:
-                error_frame(can_id)
-                continue
-            if t_rx >= due:
-                service.advance(t_rx, send)
-            fid = can_id & (CAN_EFF_MASK | CAN_EFF_FLAG if can_id & CAN_EFF_FLAG
-                            else CAN_SFF_MASK)
-            if can_id & CAN_RTR_FLAG:  # a remote frame: a request, its bytes are no data
-                service.remote(fid)
-            else:
-                receive(fid, cf[8:8 + dlc], t_rx)
-            if now_rx >= deadline:
-                return
-
-    while not stop.is_set():
-        now = clock()
-        if now >= end:
-            break
-        nxt = service.next_step
-        assert nxt is not None
-        if now >= nxt:
-            # Frames that arrived before this step first: a loop that is late (a loaded
-            # machine) must not starve the inputs by stepping back to back.
-            if current is not None:
-                raw = can_socket(current)
-                if raw is not None:
-                    pump_raw(raw, 0.0, math.inf)
-                else:
-                    pump(0.0, math.inf)
-            now = clock()
-            service.advance(now, send)
-            if on_tick is not None:
-                on_tick(now)
-            continue
-        if busoff_since != math.inf and c.frames_rx != busoff_rx:
-            # a frame came after the bus-off was reported: the controller is back on the bus
-            if busoff_episodes == 1 or busoff_episodes % 100 == 0:
-                log.info("frames received again %.1f s after the bus-off (%d reopens)",
-                         now - busoff_since, busoff_reopens)
-            busoff_since = busoff_reopen_at = math.inf
-        busoff_due = now >= busoff_reopen_at
-        if current is not None and reopen is not None and (
-                send.gone or now - failing_since > REOPEN_AFTER_S or busoff_due):
-            log.warning("closing the bus to reopen it (%s)",
-                        "interface gone" if send.gone else "receive failing"
-                        if now - failing_since > REOPEN_AFTER_S
-                        else f"bus-off for {now - busoff_since:.1f} s")
-            if busoff_due:
-                busoff_reopens += 1
-                wait = BUSOFF_REOPEN_S[min(busoff_reopens, len(BUSOFF_REOPEN_S) - 1)]
-                busoff_reopen_at = now + wait
-            _shutdown(current)
-            current = send.bus = None
-            retry_at = now
-            attempt = 0
-        if current is None:
-            if now < retry_at:
-                stop.wait(min(nxt, retry_at) - now)
-                continue
-            assert reopen is not None
-            try:
-                current = reopen()
-                _prepare(service, current)
-            except (can.CanError, OSError, ValueError) as err:
-                if current is not None:
-                    _shutdown(current)
-                    current = None
-                if attempt == 0:
-                    log.warning("cannot reopen the bus (%s); retrying with back-off", err)
-                retry_at = now + BACKOFF_S[min(attempt, len(BACKOFF_S) - 1)]
-                attempt += 1
-                continue
-            c.bus_reopens += 1
-            send.bus = current
-            send.gone = False
-            failing_since = math.inf
-            link_down = False
-            log.info("bus reopened after %d attempts", attempt + 1)
-            continue
-        raw = can_socket(current)
-        if raw is not None:
-            pump_raw(raw, min(nxt - now, 0.1), nxt)
-        else:
-            pump(min(nxt - now, 0.1), nxt)
-    return current
-
-
-def _shutdown(bus: can.BusABC) -> None:
-    try:
-        bus.shutdown()
-    except (can.CanError, OSError) as err:
-        log.debug("bus shutdown failed: %s", err)

@@ -280,7 +280,7 @@ from canest.vehicles import load_vehicle_config
 build_parser()
 t.append(time.perf_counter())
 config = load_vehicle_config(vehicle="toyota-rav4-2018", vehicle_dbc=sys.argv[2])
-Service(config)
+Service.from_config(config)
 t.append(time.perf_counter())
 r = replay(config, sys.argv[1], keep_trace=False)
 t.append(time.perf_counter())

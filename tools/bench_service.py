@@ -87,9 +87,9 @@ def proposed_loop(svc: Any, bus: Any, stop: threading.Event, on_state: Any) -> N
     """
     import select
 
-    from canest.service import _prepare
+    from canest.live import prepare_bus
 
-    _prepare(svc, bus)
+    prepare_bus(bus, svc.input_ids | svc.output_ids)
     sock = bus.socket
     sock.setblocking(False)
     recv, sock_send = sock.recv, sock.send
@@ -168,14 +168,15 @@ def serve(args: argparse.Namespace) -> int:
 
     from canest.config import load_config
     from canest.frames.mapping import YAW_RATE
-    from canest.service import Service, install_stop_signals, run_live
+    from canest.live import install_stop_signals, run_live
+    from canest.service import Service
 
     config = load_config(args.config)
     if args.dt is not None:
         config = replace(config, estimator=replace(config.estimator, dt=args.dt))
     if args.estimator is not None:
         config = replace(config, estimator=replace(config.estimator, name=args.estimator))
-    svc = Service(config)
+    svc = Service.from_config(config)
     stop = threading.Event()
     install_stop_signals(stop)
     raw = can.Bus(interface="socketcan", channel=args.channel, receive_own_messages=False)
@@ -354,7 +355,7 @@ def hostloop(args: argparse.Namespace) -> int:
     from can.interfaces.socketcan.socketcan import SocketcanBus
 
     from canest.config import load_config
-    from canest.service import run_live
+    from canest.live import run_live
 
     inputs = [CAN_FRAME.pack(fid, len(d), d) for fid, d in _read_inputs(Path(args.log))]
     svc_sock, feed_sock = socket.socketpair(socket.AF_UNIX, socket.SOCK_DGRAM)
@@ -378,7 +379,7 @@ def hostloop(args: argparse.Namespace) -> int:
     bus.set_filters = lambda filters=None: None  # Unix sockets have no CAN_RAW_FILTER
     from canest.service import Service
 
-    svc = Service(load_config())
+    svc = Service.from_config(load_config())
     # A yaw-rate flood far above the step rate would let the phase lock postpone the steps
     # (see BENCHMARKS.md); off here so that both loops step at 100 Hz.
     svc.phase_lock = False
@@ -445,7 +446,7 @@ def phaselock(args: argparse.Namespace) -> int:
 
     frames = [(fid, d) for fid, d in _read_inputs(Path(args.log))]
     for rate in args.rates:
-        svc = Service(load_config())
+        svc = Service.from_config(load_config())
         per = 1.0 / rate
         t, k = 0.0, 0
         svc.advance(0.0, lambda i, d: None)

@@ -117,7 +117,7 @@ def run(args: argparse.Namespace) -> int:
     from canest.emulator import Emulator, run_emulator
     from canest.faults import FaultInjector
     from canest.frames.codec import Codec, load_dbc
-    from canest.service import install_stop_signals
+    from canest.live import install_stop_signals
     from canest.sim.scenarios import get_scenario
 
     speed = default_speed(args.speed)

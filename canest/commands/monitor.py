@@ -58,8 +58,8 @@ def run(args: argparse.Namespace) -> int:
     import threading
 
     from canest.frames.codec import load_dbc
+    from canest.live import install_stop_signals
     from canest.monitor import Monitor, run_monitor
-    from canest.service import install_stop_signals
 
     config = load(args, vehicle_dbc_needed=False)  # it reads canest's frames only
     monitor = Monitor(load_dbc(config.dbc.path))

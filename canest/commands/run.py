@@ -92,8 +92,9 @@ def set_realtime_priority(priority: int) -> str | None:
 def run(args: argparse.Namespace) -> int:
     import can
 
+    from canest.live import install_stop_signals, run_live
     from canest.persist import StateStore
-    from canest.service import Service, install_stop_signals, run_live
+    from canest.service import Service
 
     if not getattr(args, "verbose", 0):
         log.setLevel(logging.INFO)  # its own lines (start, summaries, stop) even without -v
@@ -107,7 +108,7 @@ def run(args: argparse.Namespace) -> int:
         else:
             log.warning("cannot run at real-time priority %d: %s; running at normal priority",
                         args.rt_priority, why)
-    service = Service(config)
+    service = Service.from_config(config)
     store = StateStore(config) if config.state.path is not None else None
     if store is not None:
         learned = store.load()

@@ -76,7 +76,7 @@ def replay(config: Config, log_path: str | Path, sink: Sink | None = None,
         got = ("a folder" if path.is_dir() else "no such file" if not path.exists()
                else "something that is no regular file")
         raise CanestError(f"log {str(path)!r}: expected an existing file, got {got}")
-    svc = Service(config, **service_kwargs)
+    svc = Service.from_config(config, **service_kwargs)
     svc.phase_lock = False  # the recorded clock: no live phase to lock to
     state_id = svc.codec[config.outputs.state].frame_id
     stats, keeper = TraceStats(), TraceKeeper(full=keep_trace)

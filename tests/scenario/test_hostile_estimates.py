@@ -54,7 +54,7 @@ def test_a_steering_fault_at_a_road_change_leaves_v_y_right_while_valid() -> Non
     codec = Codec(load_dbc(config.dbc.path))
     params = sim_params(0.01, "realistic", False, "exact")
     emu = Emulator(codec, get_scenario("test1", params.vehicle), params, seed=0, truth=True)
-    svc = Service(config)
+    svc = Service.from_config(config)
     svc.phase_lock = False
     steer = codec["STEERING_ANGLE"]
     top = steer.signal("STEER_WHEEL_ANGLE").maximum

@@ -166,7 +166,7 @@ class Run:
 
 def _run(config, codec, spec: FaultSpec, duration: float = DURATION) -> Run:
     emu = _emulator(config, codec)
-    svc = Service(config)
+    svc = Service.from_config(config)
     svc.phase_lock = False
     inj = FaultInjector(codec, spec)
     sent: list[tuple[int, bytes]] = []

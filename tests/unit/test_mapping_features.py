@@ -260,7 +260,7 @@ def test_inputs_on_messages_at_83_and_41_hz_are_held_and_never_stale(
     path.write_text(OVERLAPPING)
     cfg = parse_config({"dbc": {"vehicle": str(path)}, "estimator": {"dt": 0.01},
                         "inputs": FOREIGN_INPUTS})
-    svc = Service(cfg)
+    svc = Service.from_config(cfg)
     svc.phase_lock = False
     assert svc.mapper.timeouts == pytest.approx((0.06, 0.06, 0.12, 0.1))
     sent: list[int] = []

@@ -32,7 +32,7 @@ def drive(config: Config) -> tuple[Frames, Service]:
     """3 s of test1 in lock-step: every frame on the bus (inputs, truth, estimates) with its t."""
     db = load_dbc(config.dbc.path)
     emu = Emulator(Codec(db), get_scenario("test1"), config.params, seed=0)
-    svc = Service(config)
+    svc = Service.from_config(config)
     svc.phase_lock = False
     frames: Frames = []
     for _ in range(300):

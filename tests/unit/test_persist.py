@@ -152,7 +152,7 @@ def test_store_restores_into_the_service(tmp_path, config):
     store = StateStore(cfg)
     assert store.load() is None
     store.save(GOOD)
-    svc = Service(cfg)
+    svc = Service.from_config(cfg)
     learned = StateStore(cfg).load()
     assert learned == GOOD
     svc.restore(learned)

@@ -335,11 +335,11 @@ def test_a_block_leaves_the_service_as_the_per_frame_path_does(
     assert len(blocks) == 1
     # WHEN one service takes the block as far as it is clean, and another takes those frames
     # one by one as the replay's per-frame path does
-    fast = Service(config)
+    fast = Service.from_config(config)
     fast.phase_lock = False
     end, why = fast.take_block(blocks[0], lambda i, d: None)
     assert 0 < end < len(blocks[0]) and why
-    slow = Service(config)
+    slow = Service.from_config(config)
     slow.phase_lock = False
     due = -math.inf
     for t, fid, data, _ in list(CandumpReader(log))[:end]:

@@ -27,7 +27,10 @@ from canest.core.status import InputHealth
 from canest.demo import report_from_recording, run_lockstep
 from canest.frames.codec import Codec, load_dbc
 from canest.frames.mapping import AY, YAW_RATE
-from canest.service import REJECT_CODES, Service, run_live
+from canest.live import LiveLoop, RxClock, run_live
+from canest.live.ports import Port
+from canest.live.socketcan import RawSink, RawSource
+from canest.service import REJECT_CODES, Service
 from canest.sim import metrics
 from canest.sim.run import simulate
 from canest.sim.scenarios import get_scenario
@@ -97,7 +100,7 @@ def test_status_frame_reports_estimator_and_validity(demo):
 def test_live_loop_on_virtual_bus_marks_stale_inputs_and_stops(config):
     """GIVEN the live loop with no input frames, THEN it keeps sending status frames that say
     every input is stale and v_y/r invalid, and it stops when asked."""
-    svc = Service(config)
+    svc = Service.from_config(config)
     stop = threading.Event()
     kw = {"interface": "virtual", "channel": "test-live", "receive_own_messages": False}
     with can.Bus(**kw) as svc_bus, can.Bus(**kw) as listener:
@@ -191,7 +194,7 @@ def _drive(svc: Service, car: _Car, t0: float, t1: float, dt: float = 0.01,
 
 @pytest.fixture
 def fresh(config):
-    svc = Service(config)
+    svc = Service.from_config(config)
     svc.phase_lock = False
     return svc, _Car(config)
 
@@ -293,7 +296,7 @@ def test_a_stuck_yaw_rate_is_detected_while_a_y_moves_and_recovers(fresh):
 def test_a_constant_input_on_a_straight_is_not_stuck(config):
     """noise none on a straight: every input constant, none moves: no false alarm."""
     params = sim_params(config, "none", False)
-    svc = Service(config)
+    svc = Service.from_config(config)
     car = _Car(config, "straight")
     from canest.emulator import Emulator
 
@@ -338,7 +341,7 @@ class _NanAfter:
 def test_a_non_finite_estimate_resets_to_the_last_good_stiffness_and_says_so(config):
     params = replace(config.params, dt=config.estimator.dt)
     est = _NanAfter(make_estimator(config.estimator.name, params), at=20.0)
-    svc = Service(config, estimator=est)  # type: ignore[arg-type]
+    svc = Service.from_config(config, estimator=est)  # type: ignore[arg-type]
     svc.phase_lock = False
     car = _Car(config)
     _drive(svc, car, 0.0, 19.99)
@@ -396,10 +399,10 @@ def _down(code):
 
 
 def test_a_failing_receive_and_send_are_counted_logged_once_and_never_raise(config, caplog):
-    svc = Service(config)
+    svc = Service.from_config(config)
     bus = _FlakyBus(recv_errors=[_down("ENETDOWN")] * 20,
                     send_error=can.CanOperationError("No buffer space available", 105))
-    with caplog.at_level("INFO", logger="canest.service"):
+    with caplog.at_level("INFO", logger="canest.live"):
         run_live(svc, bus, threading.Event(), duration=0.4)
     c = svc.counters
     assert c.rx_errors == 20 and c.tx_errors > 30 and c.bus_reopens == 0
@@ -415,14 +418,14 @@ def test_a_link_that_is_down_for_long_is_waited_for_not_reopened(config, caplog)
     instead of reopening the bus: a new socket would receive the old one's last frames,
     still queued in the kernel, as another sender's, and count them spoofed. A receive that
     keeps failing otherwise still reopens it."""
-    from canest.service import REOPEN_AFTER_S
+    from canest.live.loop import REOPEN_AFTER_S
 
     reopened = []
     for code, expect in (("ENETDOWN", 0), ("EIO", 1)):
-        svc = Service(config)
+        svc = Service.from_config(config)
         bus = _FlakyBus(recv_errors=[_down(code)] * 1000)  # failing throughout
         fresh = _FlakyBus()
-        with caplog.at_level("INFO", logger="canest.service"):
+        with caplog.at_level("INFO", logger="canest.live"):
             run_live(svc, bus, threading.Event(), duration=REOPEN_AFTER_S + 0.6,
                      reopen=lambda fresh=fresh, code=code: reopened.append(code) or fresh)
         assert svc.counters.bus_reopens == expect, code
@@ -432,7 +435,7 @@ def test_a_link_that_is_down_for_long_is_waited_for_not_reopened(config, caplog)
 
 
 def test_a_vanished_interface_is_reopened_with_back_off_and_the_loop_resumes(config, caplog):
-    svc = Service(config)
+    svc = Service.from_config(config)
     gone = _FlakyBus(recv_errors=[_down("ENODEV")])
     fresh = _FlakyBus()
     attempts = []
@@ -443,7 +446,7 @@ def test_a_vanished_interface_is_reopened_with_back_off_and_the_loop_resumes(con
             raise OSError(19, "No such device")
         return fresh
 
-    with caplog.at_level("INFO", logger="canest.service"):
+    with caplog.at_level("INFO", logger="canest.live"):
         last = run_live(svc, gone, threading.Event(), duration=1.5, reopen=reopen)
     assert gone.shut and last is fresh and not fresh.shut
     assert svc.counters.bus_reopens == 1 and len(attempts) == 3
@@ -455,10 +458,10 @@ def test_a_vanished_interface_is_reopened_with_back_off_and_the_loop_resumes(con
 
 
 def test_error_frames_are_counted_and_bus_off_logged_once(config, caplog):
-    svc = Service(config)
+    svc = Service.from_config(config)
     err = [can.Message(arbitration_id=0x40, is_error_frame=True, data=bytes(8))] * 3
     err += [can.Message(arbitration_id=0x04, is_error_frame=True, data=bytes(8))]
-    with caplog.at_level("WARNING", logger="canest.service"):
+    with caplog.at_level("WARNING", logger="canest.live"):
         run_live(svc, _FlakyBus(frames=err), threading.Event(), duration=0.2)
     c = svc.counters
     assert c.error_frames == 4 and c.bus_off == 3
@@ -468,7 +471,7 @@ def test_error_frames_are_counted_and_bus_off_logged_once(config, caplog):
 def test_a_backlog_is_drained_before_each_step(config):
     """GIVEN a loop that is late (frames queued), WHEN it steps, THEN it first takes every
     frame that arrived: the inputs never go stale just because the loop was busy."""
-    svc = Service(config)
+    svc = Service.from_config(config)
     svc.phase_lock = False
     car = _Car(config)
     frames = []
@@ -550,7 +553,7 @@ def test_after_a_stall_the_late_steps_use_the_samples_of_their_time(config):
     newest one."""
     params = replace(config.params, dt=config.estimator.dt)
     rec = _Recorder(make_estimator(config.estimator.name, params))
-    svc = Service(config, estimator=rec)  # type: ignore[arg-type]
+    svc = Service.from_config(config, estimator=rec)  # type: ignore[arg-type]
     svc.phase_lock = False
     car = _Car(config)
     ticks = [car.emu.tick()[1] for _ in range(30)]
@@ -566,7 +569,7 @@ def test_a_yaw_sender_faster_than_the_step_does_not_drag_the_schedule(config):
     runs its 100 steps per second: the phase lock corrects at most once per step."""
     from canest.frames.codec import Codec
 
-    svc = Service(config)
+    svc = Service.from_config(config)
     yaw = Codec(load_dbc(config.dbc.path))["IMU_YAW_RATE"]
     sent: list[int] = []
     svc.advance(0.0, lambda i, d: sent.append(i))
@@ -634,7 +637,8 @@ class _FakeCanSocket(socket.socket):
 
 
 class _RawBus:
-    """A python-can SocketCAN bus as far as run_live looks: its `socket`, filters, shutdown."""
+    """A python-can SocketCAN bus as far as the live loop looks: filters, shutdown; its
+    `socket` read by the raw source and sink (`_raw_port`)."""
 
     def __init__(self, sock):
         self.socket = sock
@@ -646,12 +650,22 @@ class _RawBus:
         pass
 
 
+def _raw_port(bus, rx: RxClock) -> Port:
+    return Port(bus, RawSource(bus.socket, rx), RawSink(bus.socket))
+
+
+def _run_raw(svc, bus, stop, vt, **kw):
+    """The live loop on the raw SocketCAN source and sink of a fake bus, in virtual time."""
+    loop = LiveLoop(svc, bus, stop, clock=vt.clock, wall=vt.wall, ports=_raw_port, **kw)
+    return loop.run()
+
+
 def test_the_fast_path_runs_a_due_step_before_the_first_frame_after_its_time(config):
     """GIVEN the raw-socket fast path reading a steady stream as it comes (each frame arrives
     just before it is read, 2 ms apart), WHEN a step falls due in the middle of a batch of
     reads, THEN it runs after every frame that arrived before its time and before any frame
     that arrived after it (the kernel time stamps), not at the next batch's clock read."""
-    svc = Service(config)
+    svc = Service.from_config(config)
     svc.phase_lock = False
     car = _Car(config)
     frames = [f for _ in range(40) for f in car.emu.tick()[1]]
@@ -673,7 +687,7 @@ def test_the_fast_path_runs_a_due_step_before_the_first_frame_after_its_time(con
     svc._step = step  # type: ignore[method-assign]
     svc.receive = receive  # type: ignore[method-assign]
     try:
-        run_live(svc, _RawBus(sock), stop, clock=vt.clock, wall=vt.wall)  # type: ignore[arg-type]
+        _run_raw(svc, _RawBus(sock), stop, vt)
     finally:
         sock.close()
         b.close()
@@ -721,13 +735,13 @@ def test_a_lasting_bus_off_is_logged_once_and_the_bus_reopened(config, caplog, m
     """GIVEN a controller that reports bus-off (three error frames) and then nothing, WHEN
     it lasts BUSOFF_REOPEN_S[0], THEN the loop logs it once, keeps stepping (status frames go
     on), reopens the bus and, frames coming again on the new bus, ends the episode."""
-    import canest.service as service
+    import canest.live.loop as loop
 
-    monkeypatch.setattr(service, "BUSOFF_REOPEN_S", (0.3, 10.0))
-    svc = Service(config)
+    monkeypatch.setattr(loop, "BUSOFF_REOPEN_S", (0.3, 10.0))
+    svc = Service.from_config(config)
     off = _FlakyBus(frames=[_bus_off()] * 3)
     fresh = _FlakyBus(frames=_input_messages(config, 5))
-    with caplog.at_level("INFO", logger="canest.service"):
+    with caplog.at_level("INFO", logger="canest.live"):
         last = run_live(svc, off, threading.Event(), duration=0.8, reopen=lambda: fresh)
     c = svc.counters
     assert c.bus_off == 3 and c.error_frames == 3
@@ -743,15 +757,15 @@ def test_a_bus_off_ends_with_the_next_frame_and_a_restart_postpones_the_reopen(c
     """GIVEN a bus-off, then the controller's restart (CAN_ERR_RESTARTED, e.g. restart-ms)
     before BUSOFF_REOPEN_S[0] and frames after it, THEN the bus is not reopened (the kernel
     recovered it) and the episode ends with the first frame."""
-    import canest.service as service
+    import canest.live.loop as loop
 
-    monkeypatch.setattr(service, "BUSOFF_REOPEN_S", (0.5,))
-    svc = Service(config)
+    monkeypatch.setattr(loop, "BUSOFF_REOPEN_S", (0.5,))
+    svc = Service.from_config(config)
     inputs = _input_messages(config, 3)
     bus = _TimedBus([(0.0, _bus_off()), (0.3, _bus_off(0x100))]
                     + [(0.6, m) for m in inputs])
     reopened = []
-    with caplog.at_level("INFO", logger="canest.service"):
+    with caplog.at_level("INFO", logger="canest.live"):
         run_live(svc, bus, threading.Event(), duration=1.0,
                  reopen=lambda: reopened.append(1) or _FlakyBus())
     c = svc.counters
@@ -764,7 +778,7 @@ def test_a_bus_off_ends_with_the_next_frame_and_a_restart_postpones_the_reopen(c
 def test_the_fast_path_counts_a_bus_off_and_ends_it_with_the_next_frame(config, caplog):
     """GIVEN the raw-socket fast path, WHEN a bus-off error frame comes and input frames after
     it, THEN it is counted and logged once, and the episode ends (no reopen needed)."""
-    svc = Service(config)
+    svc = Service.from_config(config)
     car = _Car(config)
     frames = [(0x20000000 | 0x40, bytes(8))]
     frames += [f for _ in range(10) for f in car.emu.tick()[1]]
@@ -773,9 +787,9 @@ def test_the_fast_path_counts_a_bus_off_and_ends_it_with_the_next_frame(config, 
     sock = _FakeCanSocket(fileno=a.detach())
     sock.setup(b, vt, frames, 0.002, stop)
     reopened = []
-    with caplog.at_level("INFO", logger="canest.service"):
+    with caplog.at_level("INFO", logger="canest.live"):
         try:
-            run_live(svc, _RawBus(sock), stop, clock=vt.clock, wall=vt.wall,  # type: ignore[arg-type]
+            _run_raw(svc, _RawBus(sock), stop, vt,
                      reopen=lambda: reopened.append(1) or _RawBus(sock))
         finally:
             sock.close()
@@ -809,7 +823,7 @@ def test_an_output_that_is_not_a_canest_message_of_its_kind_is_refused(
 
     cfg = replace(config, outputs=replace(config.outputs, **outputs))
     with pytest.raises(ConfigError) as info:
-        Service(cfg)
+        Service.from_config(cfg)
     assert info.value.key == key and expected in str(info.value), str(info.value)
 
 
@@ -822,7 +836,7 @@ def test_an_input_mapped_onto_an_output_message_is_refused(config):
     yaw = InputSpec("CANEST_STATE", ("YAW_RATE",), "rad/s")
     cfg = replace(config, inputs=replace(config.inputs, yaw_rate=yaw))
     with pytest.raises(ConfigError, match=r"inputs\.yaw_rate\.message.*outputs\.state") as info:
-        Service(cfg)
+        Service.from_config(cfg)
     assert info.value.key == "inputs.yaw_rate.message"
 
 
@@ -839,7 +853,7 @@ def test_the_outputs_are_filled_by_signal_name(config, tmp_path):
     p.write_text(text.replace(vy + r, r.replace(" 32|", " 16|") + vy.replace(" 16|", " 32|")))
     assert tuple(Codec(load_dbc(p))["CANEST_STATE"].signal_names)[:2] == ("YAW_RATE", "VY")
     cfg = replace(config, dbc=replace(config.dbc, path=p, vehicle=p))
-    svc = Service(cfg)
+    svc = Service.from_config(cfg)
     svc.estimator.vy, svc.estimator.r = 0.5, -0.25
     sent: dict[int, bytes] = {}
     svc.advance(0.0, lambda i, d: sent.__setitem__(i, d))
@@ -875,7 +889,7 @@ def test_the_sigmas_and_the_friction_go_out_decodable_and_saturated(config):
     them; a σ beyond its signal's range, or none (NaN: an estimator that gives none), goes
     out at the signal's maximum."""
     db = load_dbc(config.dbc.path)
-    svc = Service(config)
+    svc = Service.from_config(config)
     est = svc.estimator
     est.vy, est.r, est.var_vy, est.var_r = 0.5, -0.25, 0.02**2, 0.003**2
     est.mu, est.var_mu = 0.85, 0.04**2

@@ -23,7 +23,7 @@ def config():
 
 
 def _fresh(config) -> tuple[Service, _Car]:
-    svc = Service(config)
+    svc = Service.from_config(config)
     svc.phase_lock = False
     return svc, _Car(config)
 
@@ -38,12 +38,13 @@ def _yaml(tmp_path: Path, text: str):
 
 
 def test_the_service_takes_its_checks_from_the_configuration(tmp_path, config):
-    assert Service(config).checks == InputChecks()  # the packaged default: today's values
+    # the packaged default: today's values
+    assert Service.from_config(config).checks == InputChecks()
     conf = _yaml(tmp_path, "checks: {jump: {ay: 2.0}, fault_hold_s: 0.2}\n")
-    svc = Service(conf)
+    svc = Service.from_config(conf)
     assert svc.checks.jump == (1.0, 2.0, 3.0, 0.1) and svc.checks.fault_hold_s == 0.2
     explicit = InputChecks(spike_accept=5)
-    assert Service(conf, checks=explicit).checks is explicit  # given in code: that one
+    assert Service.from_config(conf, checks=explicit).checks is explicit  # given in code: that one
 
 
 def test_a_smaller_jump_limit_from_the_yaml_flags_a_spike_the_default_does_not(tmp_path, config):
