@@ -111,24 +111,24 @@ class LiveLoop:
     A bus-off (an error frame with CAN_ERR_BUSOFF) is logged once per episode and ends with the
     next frame received; if it lasts BUSOFF_REOPEN_S with no restart of the controller
     reported (CAN_ERR_RESTARTED), the bus is reopened the same way (with `reopen`).
-    `on_tick(now)` is called after every step batch (e.g. to save the learned state). With
-    `kernel_time`, a frame's time is its receive time stamp mapped onto `clock` (`RxClock`).
-    `ports(bus, rx)` gives a bus's source and sink (default: `port_for`).
+    `on_tick(now)` is called after every step batch (e.g. to save the learned state). `rx`
+    holds the loop's clock and how a frame's time is taken (`RxClock`: its kernel receive time
+    stamp on the monotonic clock, by default). `ports(bus, rx)` gives a bus's source and sink
+    (default: `port_for`).
     """
 
     def __init__(self, service: Service, bus: can.BusABC, stop: threading.Event, *,
-                 clock: Callable[[], float] = time.monotonic,
-                 wall: Callable[[], float] = time.time, kernel_time: bool = True,
+                 rx: RxClock | None = None,
                  reopen: Callable[[], can.BusABC] | None = None,
                  on_tick: Callable[[float], None] | None = None,
                  ports: Callable[[can.BusABC, RxClock], Port] = port_for) -> None:
         self.service = service
         self.stop = stop
-        self.clock = clock
+        self._rx = rx if rx is not None else RxClock(time.monotonic, time.time)
+        self.clock = self._rx.clock
         self.reopen_bus = reopen
         self.on_tick = on_tick
         self._ports = ports
-        self._rx = RxClock(clock, wall, kernel_time)
         self.counters = service.counters
         self.busoff = BusOff(self.counters)
         self.failing_since = math.inf  # receive failing since (inf: it works)
@@ -281,15 +281,9 @@ class LiveLoop:
 
 
 def run_live(service: Service, bus: can.BusABC, stop: threading.Event,
-             clock: Callable[[], float] = time.monotonic, duration: float | None = None,
-             reopen: Callable[[], can.BusABC] | None = None,
-             on_tick: Callable[[float], None] | None = None,
-             kernel_time: bool = True,
-             wall: Callable[[], float] = time.time) -> can.BusABC | None:
-    """`LiveLoop(...).run(duration)`: see `LiveLoop`."""
-    loop = LiveLoop(service, bus, stop, clock=clock, wall=wall, kernel_time=kernel_time,
-                    reopen=reopen, on_tick=on_tick)
-    return loop.run(duration)
+             duration: float | None = None, **options: Any) -> can.BusABC | None:
+    """`LiveLoop(service, bus, stop, **options).run(duration)`: see `LiveLoop`."""
+    return LiveLoop(service, bus, stop, **options).run(duration)
 
 
 def shutdown(bus: can.BusABC) -> None:

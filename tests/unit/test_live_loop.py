@@ -16,7 +16,7 @@ import pytest
 
 from canest.config import load_config
 from canest.frames.codec import Codec, load_dbc
-from canest.live import LiveLoop, Port
+from canest.live import LiveLoop, Port, RxClock
 from canest.live.loop import BusOff
 from canest.service import Counters, Service
 
@@ -102,7 +102,7 @@ def _yaw_frames(config, n: int) -> list[tuple[int, bytes, float]]:
 def _loop(config, ports, clock, **kw):
     svc = Service.from_config(config)
     svc.phase_lock = False
-    loop = LiveLoop(svc, Bus(), Stop(clock), clock=clock, wall=clock, ports=ports, **kw)
+    loop = LiveLoop(svc, Bus(), Stop(clock), rx=RxClock(clock, clock), ports=ports, **kw)
     return svc, loop
 
 

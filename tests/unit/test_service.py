@@ -656,7 +656,7 @@ def _raw_port(bus, rx: RxClock) -> Port:
 
 def _run_raw(svc, bus, stop, vt, **kw):
     """The live loop on the raw SocketCAN source and sink of a fake bus, in virtual time."""
-    loop = LiveLoop(svc, bus, stop, clock=vt.clock, wall=vt.wall, ports=_raw_port, **kw)
+    loop = LiveLoop(svc, bus, stop, rx=RxClock(vt.clock, vt.wall), ports=_raw_port, **kw)
     return loop.run()
 
 
