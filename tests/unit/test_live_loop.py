@@ -157,7 +157,14 @@ def test_a_source_that_says_the_interface_is_gone_is_reopened_through_the_port_f
     assert len(made[1].sink.sent) > 20  # type: ignore[attr-defined]
 
 
-def test_a_receive_that_fails_for_long_reopens_but_a_down_link_is_waited_for(config):
+def test_a_receive_that_fails_for_long_reopens_but_a_down_link_is_waited_for(config, caplog):
+    """Issue 12, item 16: GIVEN the interface down (a receive said ENETDOWN) for longer than
+    REOPEN_AFTER_S, THEN the loop keeps its socket (bound, it works again once the link is up)
+    instead of reopening the bus: a new socket would receive the old one's last frames, still
+    queued in the kernel, as another sender's, and count them spoofed. A receive that keeps
+    failing otherwise (EIO) still reopens it."""
+    from canest.live.loop import REOPEN_AFTER_S
+
     for code, reopens in ((errno.EIO, 1), (errno.ENETDOWN, 0)):
         clock = Clock()
         made: list[Port] = []
@@ -168,9 +175,15 @@ def test_a_receive_that_fails_for_long_reopens_but_a_down_link_is_waited_for(con
             return made[-1]
 
         svc, loop = _loop(config, ports, clock, reopen=Bus)
-        loop.run(duration=1.5)
+        first = loop.port.bus  # type: ignore[union-attr]
+        caplog.clear()
+        with caplog.at_level("INFO", logger="canest.live"):
+            loop.run(duration=REOPEN_AFTER_S + 0.5)
         assert svc.counters.bus_reopens == reopens, code
+        assert first.shut == bool(reopens)
         assert svc.counters.rx_errors > 10
+        assert caplog.text.count("receive failed") == 1
+        assert ("the interface is down" in caplog.text) == (code == errno.ENETDOWN)
 
 
 def test_bus_off_starts_on_its_error_class_ends_with_a_frame_and_backs_off(monkeypatch):

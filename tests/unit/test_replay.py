@@ -320,7 +320,7 @@ def test_the_fast_candump_reader_yields_what_logreader_yields(tmp_path: Path) ->
     # remote and error frames, and rx/tx flags
     import gzip
 
-    from candump_text import random_candump
+    from helpers.candump_text import random_candump
 
     from canest.io.candump import CandumpReader
     from canest.io.logs import read_log

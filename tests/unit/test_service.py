@@ -412,26 +412,7 @@ def test_a_failing_receive_and_send_are_counted_logged_once_and_never_raise(conf
     assert c.steps == 0 and svc.health & 0x0F == 0x0F  # no inputs: stale, not stepped
 
 
-def test_a_link_that_is_down_for_long_is_waited_for_not_reopened(config, caplog):
-    """Issue 12, item 16: GIVEN the interface down (a receive said ENETDOWN) for longer than
-    REOPEN_AFTER_S, THEN the loop keeps its socket (bound, it works again once the link is up)
-    instead of reopening the bus: a new socket would receive the old one's last frames,
-    still queued in the kernel, as another sender's, and count them spoofed. A receive that
-    keeps failing otherwise still reopens it."""
-    from canest.live.loop import REOPEN_AFTER_S
-
-    reopened = []
-    for code, expect in (("ENETDOWN", 0), ("EIO", 1)):
-        svc = Service.from_config(config)
-        bus = _FlakyBus(recv_errors=[_down(code)] * 1000)  # failing throughout
-        fresh = _FlakyBus()
-        with caplog.at_level("INFO", logger="canest.live"):
-            run_live(svc, bus, threading.Event(), duration=REOPEN_AFTER_S + 0.6,
-                     reopen=lambda fresh=fresh, code=code: reopened.append(code) or fresh)
-        assert svc.counters.bus_reopens == expect, code
-        assert bus.shut == bool(expect)
-    assert reopened == ["EIO"]
-    assert "the interface is down" in caplog.text
+# (a link down for long is waited for, not reopened: tests/unit/test_live_loop.py)
 
 
 def test_a_vanished_interface_is_reopened_with_back_off_and_the_loop_resumes(config, caplog):

@@ -27,7 +27,7 @@ from typing import Any
 import cantools
 import numpy as np
 import pytest
-from conftest import CandumpRecording, parse_candump_line, read_link_stats
+from helpers.candump import CandumpRecording, parse_candump_line, read_link_stats
 
 from canest.frames.e2e import parse_data_ids, profile2_crc
 

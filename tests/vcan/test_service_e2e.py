@@ -21,7 +21,7 @@ import cantools
 import numpy as np
 import pytest
 from cantools.autosar.end_to_end import check_profile2_crc
-from conftest import CandumpRecording
+from helpers.candump import CandumpRecording
 
 from canest.commands._bus import sim_params
 from canest.config import load_config
@@ -86,7 +86,7 @@ def _run_session(tmp: Path) -> dict:
 
 
 def _longest_input_gap(path: Path) -> float:
-    from conftest import parse_candump_line
+    from helpers.candump import parse_candump_line
 
     t = [f.timestamp for f in map(parse_candump_line, path.read_text().splitlines())
          if f.arbitration_id == 0x0A0]
@@ -108,7 +108,7 @@ def session(_vcan_ready, tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def frames(session):
-    from conftest import parse_candump_line
+    from helpers.candump import parse_candump_line
 
     return [parse_candump_line(ln) for ln in session["log"].read_text().splitlines() if ln]
 

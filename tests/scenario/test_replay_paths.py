@@ -18,7 +18,7 @@ from typing import Any
 
 import numpy as np
 import pytest
-from candump_text import random_candump
+from helpers.candump_text import random_candump
 
 from canest.cli import main
 from canest.config import Config, load_config
