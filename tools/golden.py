@@ -102,7 +102,7 @@ def differences(case: Case, rows: list[tuple[float | int, ...]] | None = None) -
     if len(fresh) != len(gold):
         return [f"{case.path.name}: {len(fresh)} rows, the golden file has {len(gold)}"]
     out = []
-    for k, (a, b) in enumerate(zip(fresh, gold, strict=True)):
+    for a, b in zip(fresh, gold, strict=True):
         for name, x, y in zip(COLUMNS, a, b, strict=True):
             rel, tol = TOLERANCE[name]
             same = (math.isnan(x) and math.isnan(y)) or abs(x - y) <= tol + rel * abs(y)
