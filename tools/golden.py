@@ -64,7 +64,7 @@ def run(case: Case) -> list[tuple[float | int, ...]]:
                             short=case.scenario in LIMIT_SCENARIOS)
     scenario = replace(scenario, duration=min(scenario.duration, DURATION_S))
     tr = simulate(scenario, make_estimator(case.estimator, params), params, seed=SEED)
-    rows = []
+    rows: list[tuple[float | int, ...]] = []
     for k in range(0, tr.steps, EVERY):
         rows.append((float(tr.t[k]), float(tr.vy_true[k]), float(tr.r_true[k]),
                      float(tr.vy_est[k]), float(tr.r_est[k]), float(tr.cf_est[k]),

@@ -18,6 +18,8 @@ from dataclasses import replace
 import can
 import numpy as np
 import pytest
+from helpers.service import Car as _Car
+from helpers.service import drive as _drive
 
 from canest.commands._bus import sim_params
 from canest.config import load_config
@@ -125,45 +127,6 @@ def test_live_loop_on_virtual_bus_marks_stale_inputs_and_stops(config):
 # --- faults, bad input and recovery (issue 4), I/O-free: frames straight into Service ---------
 
 
-class _Car:
-    """The emulator's input frames (test1, realistic noise), with helpers to alter them."""
-
-    NAMES = ("IMU_YAW_RATE", "IMU_ACCEL_Y", "VEHICLE_SPEED", "STEERING_ANGLE")
-
-    def __init__(self, config, scenario: str = "test1"):
-        from canest.emulator import Emulator
-
-        params = sim_params(config, "realistic", False)
-        self.codec = Codec(load_dbc(config.dbc.path))
-        self.emu = Emulator(self.codec, get_scenario(scenario, params.vehicle), params, seed=1,
-                            truth=False)
-        self.stuck_yaw: float | None = None
-        self.ids = {n: self.codec[n].frame_id for n in self.NAMES}
-
-    def value(self, frame: tuple[int, bytes]) -> float:
-        c = self.codec.by_frame_id[frame[0]]
-        return c.decode(frame[1])[c.signal_names[-1]]
-
-    def frame(self, name: str, value: float, counter: int = 0) -> tuple[int, bytes]:
-        c = self.codec[name]
-        vals = [0.0] * len(c.signal_names)
-        vals[-1] = value  # the data signal follows its quality flag
-        return c.frame_id, c.pack(vals, counter)[0]
-
-    def replace(self, frame: tuple[int, bytes], value: float) -> tuple[int, bytes]:
-        """The same frame (same counter, good CRC) carrying another value."""
-        name = self.codec.by_frame_id[frame[0]].name
-        return self.frame(name, value, frame[1][1] & 0x0F)
-
-    def frames(self, t: float) -> list[tuple[int, bytes]]:
-        te, frames = self.emu.tick()
-        assert te == pytest.approx(t)
-        if self.stuck_yaw is not None:
-            frames = [self.replace(f, self.stuck_yaw) if f[0] == self.ids["IMU_YAW_RATE"]
-                      else f for f in frames]
-        return frames
-
-
 def _status(svc: Service, config) -> dict[str, float]:
     """The status frame the service would send now."""
     sent: dict[int, bytes] = {}
@@ -172,24 +135,6 @@ def _status(svc: Service, config) -> dict[str, float]:
         sent[o.codec.frame_id] = o.codec.pack(o.values, 0)[0]
     codec = svc.codec[config.outputs.status]
     return codec.decode(sent[codec.frame_id])
-
-
-def _drive(svc: Service, car: _Car, t0: float, t1: float, dt: float = 0.01,
-           mutate=None) -> list[tuple[float, int, int]]:
-    """Feed the car's frames and step from t0 to t1; returns (t, status, health) per tick."""
-    out = []
-    sent: list[tuple[int, bytes]] = []
-    k0, k1 = round(t0 / dt), round(t1 / dt)
-    for k in range(k0, k1):
-        t = k * dt
-        frames = car.frames(t)
-        if mutate is not None:
-            frames = mutate(t, frames)
-        for fid, data in frames:
-            svc.receive(fid, data, t)
-        svc.advance(t, lambda i, d: sent.append((i, d)))
-        out.append((t, svc.status, svc.health))
-    return out
 
 
 @pytest.fixture

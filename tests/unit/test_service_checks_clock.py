@@ -7,7 +7,8 @@ from __future__ import annotations
 from pathlib import Path
 
 import pytest
-from test_service import _Car, _drive
+from helpers.service import Car as _Car
+from helpers.service import drive as _drive
 
 from canest.checks import CLOCK_JUMP_FRAMES, CLOCK_JUMP_S
 from canest.config import InputChecks, load_config
