@@ -102,12 +102,7 @@ def run(args: argparse.Namespace) -> int:
         raise ValueError(f"--summary: expected a number of seconds >= 0, got {args.summary}")
     config = load(args)
     if args.rt_priority is not None:
-        why = set_realtime_priority(args.rt_priority)
-        if why is None:
-            log.info("real-time priority: SCHED_FIFO %d", args.rt_priority)
-        else:
-            log.warning("cannot run at real-time priority %d: %s; running at normal priority",
-                        args.rt_priority, why)
+        _realtime(args.rt_priority)
     service = Service.from_config(config)
     store = StateStore(config) if config.state.path is not None else None
     if store is not None:
@@ -160,6 +155,26 @@ def run(args: argparse.Namespace) -> int:
         f"{m['message']} ({m['id']:#x}) {m['protection']}: {m['accepted']} accepted, "
         f"{sum(m['rejected'].values())} rejected ({rejected_text(m['rejected'])})"
         for m in service.message_report()))
+    _log_exit(c)
+    if store is not None:
+        log.info("learned state saved %d times to %s (%d failures)", store.saves, store.path,
+                 store.errors)
+    return 0
+
+
+def _realtime(priority: int) -> None:
+    """Run at SCHED_FIFO `priority`, or say why not and run on at normal priority."""
+    why = set_realtime_priority(priority)
+    if why is None:
+        log.info("real-time priority: SCHED_FIFO %d", priority)
+    else:
+        log.warning("cannot run at real-time priority %d: %s; running at normal priority",
+                    priority, why)
+
+
+def _log_exit(c: Any) -> None:
+    """The service's counters at its stop (`canest.service.Counters`): what it did, and the
+    faults it saw if there were any."""
     log.info("stopped: %d steps, %d frames received, %d rejected, %d sent, %d send errors, "
              "%d overruns", c.steps, c.frames_rx, c.frames_rejected, c.frames_tx, c.tx_errors,
              c.overruns)
@@ -170,10 +185,6 @@ def run(args: argparse.Namespace) -> int:
                  "%d, error frames %d, bus reopens %d, clock jumps %d", rejected, c.spikes,
                  c.stuck, c.estimator_resets, c.rx_errors, c.error_frames, c.bus_reopens,
                  c.clock_jumps)
-    if store is not None:
-        log.info("learned state saved %d times to %s (%d failures)", store.saves, store.path,
-                 store.errors)
-    return 0
 
 
 class Summary:
