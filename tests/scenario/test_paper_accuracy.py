@@ -1,8 +1,9 @@
 """The paper's goal, measured: Test#1, 1 ms, the paper's noise and nominal m0, I_z0.
 
 GIVEN the full 60 s Test#1 (snow → wet → dry at 36 km/h, the 16.5° steering-wheel sine) with
-the paper's sensor noise (seed 0), WHEN the resolved `paper` estimator runs at 1 ms, THEN in
-every segment C_f and C_r averaged over the segment's last half are within 5 % of (m0/m)·truth
+the paper's sensor noise (five seeds), WHEN the resolved `paper` estimator runs at 1 ms, THEN in
+every seed and every segment C_f and C_r averaged over the segment's last half are within 5 %
+of (m0/m)·truth (measured: at most 1.6 % on C_f, 2.6 % on C_r over seeds 0-4)
 (ERRATA 10: an a_y-only KF identifies C/m, so with m0 = 1155 kg against m = 1270 kg it
 converges 9.06 % below the truth), and v_y, r are tracked to a millimetre per second.
 
@@ -26,12 +27,16 @@ from canest.sim.run import simulate
 from canest.sim.scenarios import get_scenario
 from canest.sim.sensors import NOISE_LEVELS
 
+SEEDS = range(5)
+
 
 @pytest.mark.slow
-def test_paper_test1_within_5_percent_of_m0_over_m_truth() -> None:
+@pytest.mark.parametrize("seed", SEEDS)
+def test_paper_test1_within_5_percent_of_m0_over_m_truth(seed: int) -> None:
+    """The goal in every seed (its 100th percentile over the five)."""
     params = Params(sensors=NOISE_LEVELS["paper"])
     scenario = get_scenario("test1", params.vehicle)
-    tr = simulate(scenario, make_estimator("paper", params), params, seed=0)
+    tr = simulate(scenario, make_estimator("paper", params), params, seed=seed)
     ratio = params.nominal.m0 / params.vehicle.m
     errors = {}
     for seg in scenario.segments:
@@ -41,8 +46,8 @@ def test_paper_test1_within_5_percent_of_m0_over_m_truth() -> None:
     assert set(errors) == {"snow", "wet", "dry"}
     for name, (cf_err, cr_err) in errors.items():
         assert abs(cf_err) < 0.05 and abs(cr_err) < 0.05, (name, errors)
-    assert np.sqrt(np.mean((tr.vy_est - tr.vy_true) ** 2)) < 0.001  # m/s
-    assert np.sqrt(np.mean((tr.r_est - tr.r_true) ** 2)) < 0.0002  # rad/s
+    assert np.sqrt(np.mean((tr.vy_est - tr.vy_true) ** 2)) < 0.001  # m/s; measured ≤ 0.24 mm/s
+    assert np.sqrt(np.mean((tr.r_est - tr.r_true) ** 2)) < 0.0002  # rad/s; measured 0.09 mrad/s
     # learned and valid by the end of every segment; never at a termination bound
     for seg in scenario.segments:
         k = int(np.searchsorted(tr.t, seg.t1)) - 1
