@@ -1,5 +1,5 @@
 """A seeded candump text with every line shape the readers must handle (shared by the reader
-tests of test_replay.py and test_replay_paths.py)."""
+tests of tests/scenario/test_replay.py and test_replay_paths.py)."""
 
 from __future__ import annotations
 
