@@ -233,7 +233,7 @@ def service_error(tmp_path: Path, text: str) -> str:
     p = tmp_path / "car.yaml"
     p.write_text(text)
     with pytest.raises(ConfigError) as err:
-        Service(load_config(p))
+        Service.from_config(load_config(p))
     assert "\n" not in str(err.value)
     return str(err.value)
 
@@ -269,7 +269,7 @@ def test_require_protection_refuses_a_mapped_message_without_a_check(tmp_path: P
     # GIVEN canest's own input messages, which carry E2E profile 2 in the DBC: it starts
     p = tmp_path / "ok.yaml"
     p.write_text("dbc: {require_protection: true}\n")
-    svc = Service(load_config(p))
+    svc = Service.from_config(load_config(p))
     assert set(svc.inputs.protection.values()) == {
         "AUTOSAR E2E profile 2 (DBC) + 4-bit alive counter"}
     # WHEN the same messages have no check (the DBC's E2E not used), THEN it is refused,
