@@ -21,9 +21,10 @@ from canest.core.params import DEG, Params
 from canest.sim.scenarios import get_scenario
 
 
-def crb(scenario: str, t0: float, t1: float, biases: bool, r_sigma: float = 0.005,
-        ay_sigma: float = 0.05, dt: float = 0.001) -> tuple[float, float]:
-    """Relative CRB std (C_f, C_r) over [t0, t1) at 1 kHz sampling (constant noise density)."""
+def fisher(scenario: str, t0: float, t1: float, biases: bool, inertia: bool = False,
+           r_sigma: float = 0.005, ay_sigma: float = 0.05, dt: float = 0.001) -> np.ndarray:
+    """The covariance bound J⁻¹ over [t0, t1) at 1 kHz sampling (constant noise density) of
+    θ = [ln C_f, ln C_r, (ln I_z if `inertia`), v_y(t0), r(t0), (b_r, b_ay if `biases`)]."""
     p = Params().with_exact_nominal()
     v = p.vehicle
     sc = get_scenario(scenario, v)
@@ -32,7 +33,9 @@ def crb(scenario: str, t0: float, t1: float, biases: bool, r_sigma: float = 0.00
     # True trajectory from t = 0 (the plant's RK4 at 1 ms), then sensitivities in the window.
     n0, n1 = round(t0 / dt), round(t1 / dt)
     x = np.zeros(2)
-    npar = 6 if biases else 4
+    ni = 1 if inertia else 0
+    iv0 = 2 + ni  # index of v_y(t0)
+    npar = iv0 + 2 + (2 if biases else 0)
     S = np.zeros((2, npar))
     J = np.zeros((npar, npar))
 
@@ -49,8 +52,8 @@ def crb(scenario: str, t0: float, t1: float, biases: bool, r_sigma: float = 0.00
         t = k * dt
         if k == n0:
             S[:] = 0.0
-            S[0, 2] = 1.0  # ∂x/∂v_y(t0)
-            S[1, 3] = 1.0  # ∂x/∂r(t0)
+            S[0, iv0] = 1.0  # ∂x/∂v_y(t0)
+            S[1, iv0 + 1] = 1.0  # ∂x/∂r(t0)
         if k >= n0:
             vx = sc.vx(t)
             d = sc.steer(t) / sc.steering_ratio
@@ -65,8 +68,8 @@ def crb(scenario: str, t0: float, t1: float, biases: bool, r_sigma: float = 0.00
             Hth[1, 0] = gm * af * cf  # relative parameters: ∂/∂ln C
             Hth[1, 1] = gm * ar * cr
             if biases:
-                Hth[0, 4] = 1.0
-                Hth[1, 5] = 1.0
+                Hth[0, iv0 + 2] = 1.0
+                Hth[1, iv0 + 3] = 1.0
             D = Hx @ S + Hth
             J += D.T @ rinv @ D
             # Ṡ = A·S + ∂f/∂θ (Euler at 1 ms is plenty for a bound)
@@ -75,6 +78,8 @@ def crb(scenario: str, t0: float, t1: float, biases: bool, r_sigma: float = 0.00
             fth[1, 0] = gi * lf * af * cf
             fth[0, 1] = gm * ar * cr
             fth[1, 1] = -gi * lr * ar * cr
+            if inertia:
+                fth[1, 2] = -gi * (lf * cf * af - lr * cr * ar)  # ∂ṙ/∂ln I_z = −ṙ
             S = S + dt * (A @ S + fth)
         # RK4 on the true state
         k1 = f(x, t)
@@ -82,8 +87,31 @@ def crb(scenario: str, t0: float, t1: float, biases: bool, r_sigma: float = 0.00
         k3 = f(x + 0.5 * dt * k2, t + 0.5 * dt)
         k4 = f(x + dt * k3, t + dt)
         x = x + dt / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4)
-    cov = np.linalg.inv(J)
+    return np.linalg.inv(J)
+
+
+def crb(scenario: str, t0: float, t1: float, biases: bool, r_sigma: float = 0.005,
+        ay_sigma: float = 0.05, dt: float = 0.001) -> tuple[float, float]:
+    """Relative CRB std (C_f, C_r) over [t0, t1) at 1 kHz sampling (constant noise density)."""
+    cov = fisher(scenario, t0, t1, biases, False, r_sigma, ay_sigma, dt)
     return float(np.sqrt(cov[0, 0])), float(np.sqrt(cov[1, 1]))
+
+
+def crb_identifiable(scenario: str, t0: float, t1: float, biases: bool = True
+                     ) -> dict[str, float]:
+    """With m and I_z unknown (θ has ln I_z: the bound on (m0/m)·C and I_z/m for any m0):
+    relative 1σ of C_f, C_r and I_z/m, and the 1σ of K_us [deg/g] by the delta method,
+    K_us = a·(l_r/C_f − l_f/C_r), ∂K/∂ln C_f = −a·l_r/C_f, ∂K/∂ln C_r = a·l_f/C_r."""
+    cov = fisher(scenario, t0, t1, biases, True)
+    v = Params().vehicle
+    sc = get_scenario(scenario, v)
+    cf, cr = sc.road(0.5 * (t0 + t1))
+    a = v.m * 9.80665 / (2.0 * (v.lf + v.lr))
+    g = np.array([-a * v.lr / cf, a * v.lf / cr])
+    k = a * (v.lr / cf - v.lf / cr)
+    return {"cf": float(np.sqrt(cov[0, 0])), "cr": float(np.sqrt(cov[1, 1])),
+            "iz_m": float(np.sqrt(cov[2, 2])), "k_us": float(np.sqrt(g @ cov[:2, :2] @ g)),
+            "k_us_value": float(k)}
 
 
 def main(argv: list[str] | None = None) -> int:

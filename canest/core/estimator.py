@@ -37,7 +37,11 @@ class Estimator(ABC):
                         by the steering ratio)
 
     Outputs (attributes): `vy`, `r`, `cf`, `cr`, `var_cf`, `var_cr`, `status` (`Status` bits),
-    plus `nis_ay`, the last a_y innovation test ratio y²/S (0 when not fused).
+    plus `nis_ay`, the last a_y innovation test ratio y²/S (0 when not fused). The stiffness is
+    for the configured mass m0: with the true mass m it is (m0/m)·C. What an estimator may
+    also give (NaN where it gives none): `var_vy`, `var_r`, `mu`, `var_mu`, and the handling
+    figures that hold whatever the mass, `k_us` [deg/g], `v_char` [m/s], `iz_m` [m²] with
+    their variances (`canest.core.ekf`, (H1)–(H3)).
     """
 
     name: ClassVar[str] = "abstract"
@@ -62,6 +66,12 @@ class Estimator(ABC):
         self.var_r = math.nan  # (rad/s)²
         self.mu = math.nan  # -, road friction
         self.var_mu = math.nan
+        self.k_us = math.nan  # deg/g, understeer gradient (`canest.core.ekf`, (H1))
+        self.var_k_us = math.nan
+        self.v_char = math.nan  # m/s, characteristic (K_us > 0) or critical speed
+        self.var_v_char = math.nan
+        self.iz_m = math.nan  # m², yaw inertia over mass
+        self.var_iz_m = math.nan
         self.nis_ay = 0.0
         self.status = 0
         self.t = 0.0

@@ -132,8 +132,10 @@ class EkfTuning:
     bay0_std: float = 0.1  # m/s², a_y bias std at start
     k_ay0: float = 1.0  # -, initial a_y gain (the sensor's roll-tilted reading / true a_y)
     k_ay0_std: float = 0.1  # -, its std at start
-    learn_inertia: bool = False  # -, learn the yaw-inertia scale s_I = I_z/I_z0 too
-    iz0_std: float = 0.2  # -, std of s_I at start
+    learn_inertia: bool = False  # -, learn the yaw-inertia scale s_I = (m0/m)·I_z/I_z0 too:
+    #                               for a mass or inertia not known to a few % (it costs
+    #                               Test#2 with an exact nominal: docs/estimator.md)
+    iz0_std: float = 0.4  # -, std of s_I at start (m0, I_z0 each ±20 % off: s_I 0.67-1.5)
     q_iz: float = 1e-7  # 1/s, its random walk
     iz_min: float = 0.5  # -, bounds of s_I
     iz_max: float = 2.0  # -
@@ -206,6 +208,8 @@ class EkfTuning:
     r_std_valid: float = 0.005  # rad/s, R_VALID while σ_r is below this
     c_std_valid: float = 0.1  # -, CF_VALID / CR_VALID while σ_C/C is below this
     mu_std_valid: float = 0.05  # -, MU_VALID while σ_μ is below this
+    kus_std_valid: float = 0.5  # deg/g, KUS_VALID while σ of K_us is below this (and C valid)
+    iz_m_std_valid: float = 0.1  # -, IZ_M_VALID while σ of I_z/m over I_z/m is below this
 
 
 @dataclass(frozen=True)

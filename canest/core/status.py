@@ -30,6 +30,8 @@ class Status(IntFlag):
     FROZEN = 1 << 11  # learning frozen from outside (stale inputs, service decision)
     INNOVATION_HIGH = 1 << 12  # a measurement failed its innovation gate and was not fused
     MU_VALID = 1 << 13  # the road friction coefficient μ is known (the tires were near the limit)
+    KUS_VALID = 1 << 14  # the understeer gradient and the characteristic speed are known
+    IZ_M_VALID = 1 << 15  # the yaw inertia over the mass is learned
 
 
 class InputHealth(IntFlag):
@@ -60,6 +62,8 @@ RESET = int(Status.RESET)
 FROZEN = int(Status.FROZEN)
 INNOVATION_HIGH = int(Status.INNOVATION_HIGH)
 MU_VALID = int(Status.MU_VALID)
+KUS_VALID = int(Status.KUS_VALID)
+IZ_M_VALID = int(Status.IZ_M_VALID)
 
 HOLD_MASK = SPEED_LOW | REVERSING | INPUT_INVALID
 """Bits under which the step held its states instead of integrating."""

@@ -30,14 +30,15 @@ import math
 from canest.core import status as st
 from canest.core.ekf.calibration import KinematicRelation
 from canest.core.ekf.detector import ChangeDetector
-from canest.core.ekf.learner import P_KAY, Learner
-from canest.core.ekf.model import BicycleModel
+from canest.core.ekf.learner import P_KAY, P_SI, Learner
+from canest.core.ekf.model import BicycleModel, G
 from canest.core.ekf.observer import Observer
 from canest.core.ekf.speed import SpeedTracker
 from canest.core.estimator import Estimator, Learned, register
 from canest.core.params import Params
 
 _VALID_BLOCKERS = st.CLAMPED | st.RESET
+_LEARNED_VALID = st.CF_VALID | st.CR_VALID | st.KUS_VALID | st.IZ_M_VALID  # kept over a hold
 
 
 class EkfEstimator(Estimator):
@@ -70,6 +71,19 @@ class EkfEstimator(Estimator):
         self.r_valid2 = tu.r_std_valid * tu.r_std_valid
         self.c_valid2 = tu.c_std_valid * tu.c_std_valid
         self.c_model2 = tu.c_model_std * tu.c_model_std
+        # The handling quantities (`_publish_handling`): K_us = a·(l_r/C_f − l_f/C_r) with
+        # a = m0·g/(2L) [deg/g for C in N/deg per tire], v_ch² = L/|K_us| with K_us in
+        # rad/(m/s²), I_z/m = s_I·I_z0/m0
+        wb = v.lf + v.lr
+        self.wb = wb
+        self.kus_lf = v.lf
+        self.kus_lr = v.lr
+        self.kus_a = nom.m0 * G / (2.0 * wb)
+        self.kus_rad = math.pi / 180.0 / G  # rad/(m/s²) per deg/g
+        self.izm0 = nom.iz0 / nom.m0
+        self.learn_izm = tu.learn_inertia
+        self.kus_valid2 = tu.kus_std_valid * tu.kus_std_valid
+        self.izm_valid2 = tu.iz_m_std_valid * tu.iz_m_std_valid
         self.vy_max = params.guards.vy_max
         self.r_max = params.guards.r_max
         self.mu_valid2 = tu.mu_std_valid * tu.mu_std_valid
@@ -161,6 +175,45 @@ class EkfEstimator(Estimator):
         self.var_cf = lrn.var_cf + s2 * cf * cf
         self.var_cr = lrn.var_cr + s2 * cr * cr
         self.cov_c = lrn.cov_c + 0.5 * s2 * cf * cr
+        self._publish_handling()
+
+    def _publish_handling(self) -> None:
+        """What the identifiable set [C_f/m, C_r/m, m/I_z] says whatever the mass (H1)–(H3):
+
+          K_us = a·(l_r/C_f − l_f/C_r),  a = m0·g/(2L)   [deg/g: C in N/deg per tire]  (H1)
+          v_ch = √(L/|K_us|)  (K_us in rad/(m/s²)); characteristic for K_us > 0,
+                 critical for K_us < 0                                                 (H2)
+          I_z/m = s_I·I_z0/m0  [m²]                                                    (H3)
+
+        K_us is the same for any m0 (the learned C scale with m0/m), and so is v_ch. σ by the
+        delta method on the published covariance of C (the model's share included): with
+        u = a·l_r/C_f, w = a·l_f/C_r, σ²_K = u²·σ²_f/C_f² + w²·σ²_r/C_r² − 2uw·cov/(C_f·C_r);
+        σ_v = v·σ_K/(2|K|). I_z/m has s_I's σ; none (NaN) while the inertia is not learned."""
+        cf = self.cf
+        cr = self.cr
+        u = self.kus_a * self.kus_lr / cf
+        w = self.kus_a * self.kus_lf / cr
+        k = u - w
+        var_k = (u * u * self.var_cf / (cf * cf) + w * w * self.var_cr / (cr * cr)
+                 - 2.0 * u * w * self.cov_c / (cf * cr))
+        if var_k < 0.0:
+            var_k = 0.0
+        self.k_us = k
+        self.var_k_us = var_k
+        ka = (k if k >= 0.0 else -k) * self.kus_rad
+        if ka > 0.0:
+            v = math.sqrt(self.wb / ka)
+            self.v_char = v
+            self.var_v_char = 0.25 * v * v * var_k / (k * k)
+        else:
+            self.v_char = math.inf
+            self.var_v_char = math.inf
+        lrn = self.learner
+        self.iz_m = lrn.theta[2] * self.izm0
+        if self.learn_izm:
+            self.var_iz_m = lrn.p[P_SI] * self.izm0 * self.izm0
+        else:
+            self.var_iz_m = math.nan
 
     # ---- one step -------------------------------------------------------------------
     def step(self, t: float, yaw_rate: float, ay: float, vx: float, delta: float) -> int:
@@ -179,7 +232,7 @@ class EkfEstimator(Estimator):
             self.kinematics.restart()
             self._restart_block()
             # the hold is over; v_y and r are valid again only once the observer says so
-            self.status &= st.CF_VALID | st.CR_VALID | st.FROZEN
+            self.status &= _LEARNED_VALID | st.FROZEN
         self.kinematics.step(yaw_rate - th[3], ay, v)
         word = self._learn(yaw_rate, ay, delta, v)
         self.o_r += yaw_rate
@@ -203,7 +256,7 @@ class EkfEstimator(Estimator):
         """Inputs unusable: hold every estimate; v_y, r are not valid; restart afterwards."""
         self.restarting = True
         self.speed.restart()
-        word = hold | (self.status & (st.CF_VALID | st.CR_VALID))
+        word = hold | (self.status & _LEARNED_VALID)
         if self.frozen:
             word |= st.FROZEN
         self.status = word
@@ -351,6 +404,14 @@ class EkfEstimator(Estimator):
             word |= st.CR_VALID
         if var_mu < self.mu_valid2 and self.model.saturating:
             word |= st.MU_VALID
+        # the handling figures: K_us (and v_ch) with both stiffnesses; I_z/m once s_I has
+        # learned (a NaN σ, the inertia not learned, fails the test)
+        if cf_ok and cr_ok and self.var_k_us < self.kus_valid2:
+            word |= st.KUS_VALID
+        izm = self.iz_m
+        if (ok and lrn.inertia_steps > 0
+                and self.var_iz_m < self.izm_valid2 * izm * izm):
+            word |= st.IZ_M_VALID
         if self.frozen:
             word |= st.FROZEN
         if cf_ok and cr_ok and not word & st.INNOVATION_HIGH:

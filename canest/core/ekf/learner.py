@@ -26,6 +26,19 @@ data); (L3) tells the accelerometer's gain and bias without any tire model. The 
 gradient is l_r/C_f − l_f/C_r), so a sample taken while the estimate is far below the truth
 does not claim too much information (∝ 1/C² in C) and settle it there.
 
+What the data identify (L9). The model divides the axle forces by the configured mass m0 and
+the yaw moment by s_I·I_z0; yaw rate and a_y see only F/m and M/I_z, so with the true m, I_z
+
+  C_model = (m0/m)·C   (each axle)      s_I = (m0/m)·(I_z/I_z0),  i.e.  I_z/m = s_I·I_z0/m0
+
+give exactly the plant's outputs (the linear range; at the limit μ·g too): the stiffness is
+*for the configured mass m0*, and the three identifiable numbers are C_f/m, C_r/m and m/I_z
+(tests/unit/test_ekf.py::test_plants_with_the_same_identifiable_set_give_the_same_outputs).
+With `learn_inertia` off, s_I = 1 is held: a wrong I_z0/m0 then biases C (the yaw equation
+claims the error), while the understeer gradient, a steady-state figure, stays near right.
+It is learned in the stiffness's gate (excited, in level and in yaw transients): a steady turn
+shows neither the scale of C nor s_I.
+
 A parameter step moves the simulated state along its sensitivity: x_s ← x_s + W·ΔC (L4);
 without it the filter diverges (the state would lag the parameter).
 
@@ -135,6 +148,7 @@ class Learner:
         self.r_lp1 = self.r_lp2 = self.r_pre = 0.0
         self.excited = False
         self.learned_once = False
+        self.inertia_steps = 0  # steps s_I has learned (IZ_M_VALID needs one)
         self.learning = False
         self.linear = True
         self.inf_r = 1.0
@@ -265,6 +279,8 @@ class Learner:
         self.learning = learn_c
         ec = 1.0 if learn_c else 0.0
         ei = ec if tu.learn_inertia else 0.0
+        if ei > 0.0:
+            self.inertia_steps += 1
         eb = 1.0 if linear and live else 0.0
         self._random_walk(learn_c, ei > 0.0, eb > 0.0)
         step01 = self.c_step
