@@ -34,9 +34,9 @@ Sections (all optional; a missing key takes its default):
                vehicle.steering_ratio); see `canest.frames.mapping` and docs/vehicles.md. A
                missing input maps canest's own DBC (IMU_YAW_RATE.YAW_RATE, ...); an input on
                that default message takes every field it does not give from the default.
-    outputs    state, stiffness, grip, status: message names (default CANEST_STATE, ...), each a
-               message of dbc.path sent by CANEST of its kind (checked by the service, which
-               loads the DBC: `canest.service.check_outputs`)
+    outputs    state, stiffness, grip, handling, status: message names (default CANEST_STATE,
+               ...), each a message of dbc.path sent by CANEST of its kind (checked by the
+               service, which loads the DBC: `canest.service.check_outputs`)
     timeouts   yaw_rate, ay, vx, steer: s without an accepted sample before the input is stale
                (default: 5 × the message's GenMsgCycleTime, 0.1 s if it has none)
     state      path: file persisting the learned stiffness (default none: no persistence),
@@ -116,6 +116,7 @@ class OutputsConfig:
     state: str = "CANEST_STATE"
     stiffness: str = "CANEST_STIFFNESS"
     grip: str = "CANEST_GRIP"
+    handling: str = "CANEST_HANDLING"
     status: str = "CANEST_STATUS"
 
 

@@ -30,7 +30,8 @@ from canest.frames.codec import MessageCodec, load_dbc
 from canest.frames.e2e import ACCEPT_MAX
 
 MESSAGES: tuple[str, ...] = ("CANEST_STATE", "CANEST_STIFFNESS", "CANEST_GRIP",
-                             "CANEST_STATUS", "SIM_TRUTH_STATE", "SIM_TRUTH_STIFFNESS")
+                             "CANEST_HANDLING", "CANEST_STATUS", "SIM_TRUTH_STATE",
+                             "SIM_TRUTH_STIFFNESS")
 """The messages watched, those of them the DBC has, in display order."""
 
 RATE_WINDOW_S = 1.0  # s of frames the rate is measured over
@@ -38,7 +39,7 @@ STALE_CYCLES = 5  # a message is STALE after this many cycle times without a fra
 DEG = 180.0 / math.pi  # deg per rad (display)
 _INPUT_NAMES = ("yaw", "ay", "vx", "steer")
 _VALID = (("v_y", "VY_VALID"), ("r", "R_VALID"), ("Cf", "CF_VALID"), ("Cr", "CR_VALID"),
-          ("mu", "MU_VALID"))
+          ("mu", "MU_VALID"), ("K_us", "KUS_VALID"), ("Iz/m", "IZ_M_VALID"))
 
 CLEAR = "\x1b[H\x1b[2J"  # cursor home, clear screen
 
@@ -222,6 +223,11 @@ class Monitor:
         kg = self.by_name.get("CANEST_GRIP")
         if kg is not None and kg.values is not None:
             out.append(f"grip mu={kg.get('MU'):.2f}±{kg.get('MU_STD'):.2f}")
+        kh = self.by_name.get("CANEST_HANDLING")
+        if kh is not None and kh.values is not None:
+            out.append(f"handling K_us={kh.get('K_US'):+.2f}±{kh.get('K_US_STD'):.2f}deg/g "
+                       f"v_char={kh.get('V_CHAR'):.1f}±{kh.get('V_CHAR_STD'):.1f}m/s "
+                       f"Iz/m={kh.get('IZ_M'):.2f}±{kh.get('IZ_M_STD'):.2f}m2")
         ss = self.by_name.get("CANEST_STATUS")
         if ss is not None and ss.values is not None:
             names = ss.codec.signal_names

@@ -160,14 +160,15 @@ OUTPUT_SIGNALS: dict[str, tuple[str, ...]] = {
     "state": ("VY", "YAW_RATE", "VY_STD", "YAW_RATE_STD"),
     "stiffness": ("CF", "CR", "CF_STD", "CR_STD"),
     "grip": ("MU", "MU_STD"),
+    "handling": ("K_US", "K_US_STD", "V_CHAR", "V_CHAR_STD", "IZ_M", "IZ_M_STD"),
 }
-"""The data signals of the state, stiffness and grip messages, exactly (any order; the E2E
+"""The data signals of the state, stiffness, grip and handling messages, exactly (any order; the E2E
 CRC and COUNTER besides). A σ is sent saturated at its signal's maximum, which also stands
 for "unknown" (an estimator that gives none). The status message's signals are the `Status`
 and `InputHealth` bits and ESTIMATOR, FRAMES_REJECTED, NIS_AY, REJECT_REASON
 (`Service._status_filler`), VY_VALID and ESTIMATOR among them."""
 _STATUS_OTHER = ("ESTIMATOR", "FRAMES_REJECTED", "NIS_AY", "REJECT_REASON")
-OUTPUT_KINDS = ("state", "stiffness", "grip", "status")
+OUTPUT_KINDS = ("state", "stiffness", "grip", "handling", "status")
 CAN_SFF_MASK = 0x7FF
 
 
@@ -189,9 +190,9 @@ def load_dbcs(config: Config) -> Dbcs:
 
 
 def check_outputs(config: Config, own_db: Any, input_ids: dict[int, str]) -> None:
-    """ConfigError unless each of `outputs` (state, stiffness, grip, status) names a message
-    of canest's DBC that canest sends (sender CANEST) of its kind (`OUTPUT_SIGNALS`), standard,
-    at most 8 bytes, with a cycle time, all distinct, and none on an input's ID
+    """ConfigError unless each of `outputs` (state, stiffness, grip, handling, status) names a
+    message of canest's DBC that canest sends (sender CANEST) of its kind (`OUTPUT_SIGNALS`),
+    standard, at most 8 bytes, with a cycle time, all distinct, and none on an input's ID
     (`input_ids`: bus ID -> input name; an input mapped onto an output message is dead: every
     frame of it would be taken for a spoofed one)."""
     by_name = {m.name: m for m in own_db.messages}
@@ -279,7 +280,8 @@ class Service:
             src = str(config.source) if config.source is not None else None
             raise ConfigError(err.key, err.detail, src) from None
         out = config.outputs
-        self.codec = Codec(own_db, [out.state, out.stiffness, out.grip, out.status])
+        self.codec = Codec(own_db, [out.state, out.stiffness, out.grip, out.handling,
+                                     out.status])
         self.estimator_id = _enum_value(self.codec[out.status], "ESTIMATOR",
                                         self.estimator.name)
         ch = self.checks = checks if checks is not None else config.checks
@@ -307,15 +309,20 @@ class Service:
         self._stiffness_at = tuple(self.codec[out.stiffness].index(n)
                                    for n in OUTPUT_SIGNALS["stiffness"])
         self._grip_at = tuple(self.codec[out.grip].index(n) for n in OUTPUT_SIGNALS["grip"])
+        self._handling_at = tuple(self.codec[out.handling].index(n)
+                                  for n in OUTPUT_SIGNALS["handling"])
+        self._v_char_max = self.codec[out.handling].signal("V_CHAR").maximum
         # a σ goes out saturated at its signal's maximum (the maximum also says "unknown")
         self._std_max = {n: self.codec[getattr(out, kind)].signal(n).maximum
                          for kind, n in (("state", "VY_STD"), ("state", "YAW_RATE_STD"),
                                          ("stiffness", "CF_STD"), ("stiffness", "CR_STD"),
-                                         ("grip", "MU_STD"))}
+                                         ("grip", "MU_STD"), ("handling", "K_US_STD"),
+                                         ("handling", "V_CHAR_STD"), ("handling", "IZ_M_STD"))}
         self._outputs = [
             _Output(self.codec[out.state], self._fill_state),
             _Output(self.codec[out.stiffness], self._fill_stiffness),
             _Output(self.codec[out.grip], self._fill_grip),
+            _Output(self.codec[out.handling], self._fill_handling),
             _Output(self.codec[out.status], self._status_filler(self.codec[out.status])),
         ]
         self.output_ids = frozenset(o.codec.frame_id for o in self._outputs)
@@ -732,6 +739,23 @@ class Service:
         mu = est.mu
         out[i_mu] = mu if mu - mu == 0.0 else 0.0  # none: 0, and MU_VALID clear
         out[i_smu] = self._std(est.var_mu, "MU_STD")
+
+    def _fill_handling(self, out: list[float]) -> None:
+        """K_us, the characteristic speed and I_z/m: none (NaN) sends 0 with its σ at the
+        maximum (KUS_VALID, IZ_M_VALID clear); no characteristic speed (a neutral car, ±inf)
+        sends V_CHAR's maximum."""
+        est = self.estimator
+        i_k, i_sk, i_v, i_sv, i_i, i_si = self._handling_at
+        k = est.k_us
+        out[i_k] = k if k - k == 0.0 else 0.0
+        out[i_sk] = self._std(est.var_k_us, "K_US_STD")
+        v = est.v_char
+        top = self._v_char_max
+        out[i_v] = (v if v < top else top) if v >= 0.0 else 0.0  # NaN fails the test: 0
+        out[i_sv] = self._std(est.var_v_char, "V_CHAR_STD")
+        iz = est.iz_m
+        out[i_i] = iz if iz - iz == 0.0 else 0.0
+        out[i_si] = self._std(est.var_iz_m, "IZ_M_STD")
 
     def _status_filler(self, codec: MessageCodec) -> Callable[[list[float]], None]:
         """Build, once, the filler of the status frame from its DBC signal names."""

@@ -52,6 +52,12 @@ EXPECTED: dict[str, tuple[int, int, str, dict[str, tuple[int, int, bool, float, 
         0x303, 100, "CANEST",
         {"MU": (16, 10, False, 0.002, None), "MU_STD": (26, 8, False, 0.002, None)},
     ),
+    "CANEST_HANDLING": (
+        0x304, 100, "CANEST",
+        {"K_US": (12, 13, True, 0.004, "deg/g"), "K_US_STD": (25, 8, False, 0.01, "deg/g"),
+         "V_CHAR": (33, 10, False, 0.25, "m/s"), "V_CHAR_STD": (43, 7, False, 0.5, "m/s"),
+         "IZ_M": (50, 9, False, 0.01, "m2"), "IZ_M_STD": (59, 5, False, 0.02, "m2")},
+    ),
     "SIM_TRUTH_STATE": (
         0x310, 10, "SIM",
         {"VY": (16, 16, True, 0.0005, "m/s"), "YAW_RATE": (32, 16, True, 0.0001, "rad/s")},
