@@ -43,6 +43,8 @@ STATUS_ROWS: tuple[tuple[str, int, str], ...] = (
     ("innovation high", st.INNOVATION_HIGH, "tab:pink"),
     ("reset", st.RESET, "black"),
     ("frozen", st.FROZEN, "tab:cyan"),
+    ("K_us valid", st.KUS_VALID, "tab:purple"),
+    ("Iz/m valid", st.IZ_M_VALID, "tab:gray"),
 )
 _ALWAYS = 6
 _STRIP_COLUMNS = 1500  # time bins of the status strip

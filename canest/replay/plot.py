@@ -27,12 +27,12 @@ def plot_replay(result: ReplayResult, path: str | Path, title: str = "",
     tr = result.trace
     t = tr.t
     deg = 180.0 / math.pi
-    fig = Figure(figsize=(14, 13), layout="constrained")
-    gs = fig.add_gridspec(4, 2, height_ratios=[1.0, 1.0, 1.1, 1.2])
-    ax = [fig.add_subplot(gs[i // 2, i % 2]) for i in range(6)]
+    fig = Figure(figsize=(14, 16), layout="constrained")
+    gs = fig.add_gridspec(5, 2, height_ratios=[1.0, 1.0, 1.1, 1.0, 1.2])
+    ax = [fig.add_subplot(gs[i // 2, i % 2]) for i in range(8)]
     for a in ax[1:]:
         a.sharex(ax[0])
-    ax_s = fig.add_subplot(gs[3, :], sharex=ax[0])
+    ax_s = fig.add_subplot(gs[4, :], sharex=ax[0])
 
     a = ax[0]
     a.plot(t, tr.yaw_rate * deg, color="0.4", lw=0.8, label="measured r (input)")
@@ -65,16 +65,39 @@ def plot_replay(result: ReplayResult, path: str | Path, title: str = "",
                                 (tr.cr, tr.cr_std, "C_r", "tab:red")):
         a.fill_between(t, x - sd, x + sd, color=colour, alpha=0.15, lw=0)
         a.plot(t, x, color=colour, lw=1.2, label=f"{name} ± 1σ")
-    a.set_title("Cornering stiffness per tire (valid only where the strip says so)")
+    a.set_title("Cornering stiffness per tire, for the configured mass m0 (valid: the strip)")
     a.set_ylabel("C [N/deg]")
     a.set_ylim(bottom=0.0)
     a.legend(loc="best", fontsize=8)
+    # the handling figures, which hold whatever the mass (NaN: none, not drawn)
+    a = ax[6]
+    a.fill_between(t, tr.k_us - tr.k_us_std, tr.k_us + tr.k_us_std, color="tab:purple",
+                   alpha=0.15, lw=0)
+    a.plot(t, tr.k_us, color="tab:purple", lw=1.2, label="K_us ± 1σ")
+    a.axhline(0.0, color="0.6", lw=0.6)
+    a.set_title("Understeer gradient (> 0 understeer; valid: the strip)")
+    a.set_ylabel("K_us [deg/g]")
+    a.legend(loc="best", fontsize=8)
+    a = ax[7]
+    v = np.where(np.isfinite(tr.v_char), tr.v_char, np.nan)
+    a.fill_between(t, v - tr.v_char_std, v + tr.v_char_std, color="tab:orange", alpha=0.15,
+                   lw=0)
+    a.plot(t, v, color="tab:orange", lw=1.2, label="v_char ± 1σ")
+    a.set_title("Characteristic speed (critical if K_us < 0) and I_z/m")
+    a.set_ylabel("v_char [m/s]")
+    a.set_ylim(bottom=0.0)
+    b = a.twinx()
+    b.plot(t, tr.iz_m, color="tab:gray", lw=1.0, label="I_z/m")
+    b.set_ylabel("I_z/m [m²]")
+    b.set_ylim(bottom=0.0)
+    a.legend(loc="upper left", fontsize=8)
+    b.legend(loc="upper right", fontsize=8)
     for a in ax:
         a.grid(True, color="0.9")
-    for a in ax[:4]:
+    for a in ax[:6]:
         a.tick_params(labelbottom=False)
-    ax[4].set_xlabel("t [s]")
-    ax[5].set_xlabel("t [s]")
+    ax[6].set_xlabel("t [s]")
+    ax[7].set_xlabel("t [s]")
 
     # Strip: the estimator's status rows that occur, then the input health bits that occur.
     rows: list[tuple[str, np.ndarray, str]] = []

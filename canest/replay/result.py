@@ -67,6 +67,8 @@ class ReplayResult:
             "span_s": self.span_s, "wall_s": self.wall_s, "speed_x_realtime": self.speed,
             "ranges": st.ranges(),
             "validity": {k: st.share(n) for k, n in st.valid.items()},
+            "handling": {k: None if x is None else {"value": x[0], "std": x[1]}
+                         for k, x in st.handling.items()},
             "inputs_healthy": st.share(st.healthy),
             "input_health": {k: st.share(n) for k, n in st.health_bits.items()},
             "input_checks": self.input_checks,
@@ -108,6 +110,7 @@ def format_summary(result: ReplayResult) -> str:
         f"estimates  {rng('vy', 1.0, 'm/s')};  {rng('r', deg, 'deg/s')};  "
         f"{rng('cf', 1.0, 'N/deg', '.0f')};  {rng('cr', 1.0, 'N/deg', '.0f')}",
         "validity   " + "  ".join(f"{k.lower()} {100 * x:.1f} %" for k, x in v.items()),
+        "handling   " + _handling(s["handling"]),
         f"inputs     healthy {100 * s['inputs_healthy']:.1f} % of the steps"
         + "".join(f"; {k.lower()} {_percent(x)} %" for k, x in s["input_health"].items()
                   if x > 0.0)
@@ -146,6 +149,18 @@ def rejected_text(by: dict[str, int]) -> str:
     parts += [f"{n} {REASON_TEXT.get(k, k.replace('_', ' '))}" for k, n in by.items()
               if n and k not in always]
     return ", ".join(parts)
+
+
+def _handling(h: dict[str, Any]) -> str:
+    """The last valid handling figures: what holds whatever the mass (docs/estimator.md)."""
+    parts = []
+    for name, label, unit, fmt in (("k_us", "K_us", "deg/g", "+.2f"),
+                                   ("v_char", "v_char", "m/s", ".1f"),
+                                   ("iz_m", "I_z/m", "m²", ".2f")):
+        x = h[name]
+        parts.append(f"{label} {x['value']:{fmt}} ± {x['std']:.2g} {unit}" if x
+                     else f"{label} never valid")
+    return ";  ".join(parts) + " (the last valid)"
 
 
 def _percent(x: float) -> str:

@@ -23,16 +23,19 @@ from canest.service import Service
 Sink = Callable[[float, int, bytes], None]  # (t s, frame id, payload) of each estimate frame
 
 COLUMNS = ("t", "vy", "r", "cf", "cr", "cf_std", "cr_std", "vy_std", "r_std", "mu", "mu_std",
-           "status", "health", "yaw_rate", "ay", "vx", "delta")
+           "k_us", "k_us_std", "v_char", "v_char_std", "iz_m", "iz_m_std", "status", "health",
+           "yaw_rate", "ay", "vx", "delta")
 """A row: t (s; absolute in the blocks sinks get, since the first frame in `ReplayTrace`), the
-estimates and their σ (NaN where the estimator gives none), the status and input-health words,
-the inputs the step used."""
+estimates and their σ (NaN where the estimator gives none; v_char inf for a neutral car), the
+status and input-health words, the inputs the step used."""
 ROW_BLOCK = 4096
 """Rows buffered before the row sinks get them."""
 PLOT_ROWS = 20_000
 """Most rows a decimated trace keeps (every k-th row, k a power of two)."""
-VALIDITY_BITS = ("VY_VALID", "R_VALID", "CF_VALID", "CR_VALID", "EXCITED", "LEARNING",
-                 "FROZEN")
+VALIDITY_BITS = ("VY_VALID", "R_VALID", "CF_VALID", "CR_VALID", "KUS_VALID", "IZ_M_VALID",
+                 "EXCITED", "LEARNING", "FROZEN")
+HANDLING = ("k_us", "v_char", "iz_m")
+"""The handling figures the summary gives: their last valid value and σ."""
 RANGES = ("vy", "r", "cf", "cr")
 
 
@@ -60,6 +63,12 @@ class ReplayTrace:
     r_std: np.ndarray  # rad/s
     mu: np.ndarray  # -, the road's peak friction coefficient (NaN: not estimated)
     mu_std: np.ndarray  # -
+    k_us: np.ndarray  # deg/g, understeer gradient (NaN: none)
+    k_us_std: np.ndarray
+    v_char: np.ndarray  # m/s, characteristic (K_us > 0) or critical speed (inf: neutral)
+    v_char_std: np.ndarray
+    iz_m: np.ndarray  # m², yaw inertia over mass
+    iz_m_std: np.ndarray  # NaN while the inertia is not learned
     status: np.ndarray  # int, Status word as sent (masked by the input health)
     health: np.ndarray  # int, InputHealth word
     yaw_rate: np.ndarray  # rad/s, the mapped input (latest sample)
@@ -116,7 +125,8 @@ class Recorder:
                 math.sqrt(est.var_cf) if est.var_cf > 0.0 else 0.0,
                 math.sqrt(est.var_cr) if est.var_cr > 0.0 else 0.0,
                 _std(est.var_vy), _std(est.var_r), est.mu, _std(est.var_mu),
-                svc.status, svc.health, v[0], v[1], v[2], v[3]))
+                est.k_us, _std(est.var_k_us), est.v_char, _std(est.var_v_char), est.iz_m,
+                _std(est.var_iz_m), svc.status, svc.health, v[0], v[1], v[2], v[3]))
             if len(self.rows) >= ROW_BLOCK:
                 self.flush()
 
@@ -145,6 +155,8 @@ class TraceStats:
         self.healthy = 0
         self.health_bits = dict.fromkeys(InputHealth.__members__, 0)
         self.non_finite = 0
+        # the last row with KUS_VALID (IZ_M_VALID): (value, σ) per HANDLING figure
+        self.handling: dict[str, tuple[float, float] | None] = dict.fromkeys(HANDLING)
 
     def add(self, rows: np.ndarray, t0: float) -> None:
         self.rows += len(rows)
@@ -161,6 +173,13 @@ class TraceStats:
             bit = int(Status[name])
             self.valid[name] += int(np.count_nonzero((status & bit) == bit))
         self.healthy += int(np.count_nonzero(health == 0))
+        for name in HANDLING:
+            bit = int(Status.IZ_M_VALID if name == "iz_m" else Status.KUS_VALID)
+            on = np.flatnonzero((status & bit) == bit)
+            if on.size:
+                k = on[-1]
+                self.handling[name] = (float(rows[k, COLUMNS.index(name)]),
+                                       float(rows[k, COLUMNS.index(name + "_std")]))
         for name, m in InputHealth.__members__.items():
             self.health_bits[name] += int(np.count_nonzero(health & int(m)))
 

@@ -164,7 +164,8 @@ def test_outputs_csv_frame_log_and_plot(foreign: dict[str, Any], tmp_path: Path)
     assert len(frames) == res.frames_tx == sink.frames
     assert frames[0].timestamp == pytest.approx(100.0)
     names = {own.get_message_by_frame_id(f.arbitration_id).name for f in frames}
-    assert names == {"CANEST_STATE", "CANEST_STIFFNESS", "CANEST_GRIP", "CANEST_STATUS"}
+    assert names == {"CANEST_STATE", "CANEST_STIFFNESS", "CANEST_GRIP", "CANEST_HANDLING",
+                     "CANEST_STATUS"}
     states = [own.decode_message(f.arbitration_id, f.data) for f in frames
               if f.arbitration_id == own.get_message_by_name("CANEST_STATE").frame_id]
     assert states[-1]["VY"] == pytest.approx(res.trace.vy[-1], abs=0.0005)

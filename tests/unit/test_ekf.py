@@ -346,3 +346,78 @@ def test_tuning_the_tire_to_linear_turns_friction_off() -> None:
     for k in range(200):
         word = est.step(k * 0.01, 0.1, 1.0, 10.0, 0.01)
         assert not word & st.MU_VALID
+
+
+# --- what the data identify with the mass and the yaw inertia unknown (issue 13) -------------
+
+
+def test_plants_with_the_same_identifiable_set_give_the_same_outputs() -> None:
+    """GIVEN two bicycles with the same C_f/m, C_r/m and m/I_z (every mass, inertia and
+    stiffness 1.3× the other's), WHEN both are driven by the same speed and steering, THEN yaw
+    rate and a_y agree to rounding: no sensor can tell them apart, so (m0/m)·C and I_z/m are
+    all an estimator given m0 can learn."""
+    from canest.core.params import Vehicle
+    from canest.sim.plant import Plant
+
+    k = 1.3
+    a = Vehicle(m=1270.0, iz=1537.0)
+    b = replace(a, m=k * a.m, iz=k * a.iz)
+    pa, pb = Plant(a), Plant(b)
+    dt, vx = 0.001, 20.0
+    worst_r = worst_a = 0.0
+    for i in range(5000):
+        t = i * dt
+        delta = 0.03 * math.sin(2.0 * math.pi * 0.7 * t) + 0.01 * (t > 2.5)
+        pa.step(dt, vx, delta, 900.0, 1100.0)
+        pb.step(dt, vx, delta, k * 900.0, k * 1100.0)
+        worst_r = max(worst_r, abs(pa.r - pb.r))
+        worst_a = max(worst_a, abs(pa.ay - pb.ay))
+    assert abs(pa.r) > 0.05  # it did turn
+    assert worst_r < 1e-12 and worst_a < 1e-10
+
+
+def test_the_estimate_scales_with_the_configured_mass_and_the_handling_does_not() -> None:
+    """GIVEN the same data and two configured nominals (m0, I_z0) 1.25× apart (c0 with them),
+    THEN the learned stiffness is 1.25× apart, (m0/m)·C, and K_us, v_char and I_z/m, which
+    depend only on the identifiable set, are the same; their σ too."""
+    from canest.sim.run import sim_params, simulate
+    from canest.sim.scenarios import get_scenario
+
+    p = sim_params(0.01, "realistic", False, "exact")
+    p = replace(p, ekf=replace(p.ekf, learn_inertia=True))
+    k = 1.25
+    q = replace(p, nominal=replace(p.nominal, m0=k * p.nominal.m0, iz0=k * p.nominal.iz0),
+                ekf=replace(p.ekf, c0=k * p.ekf.c0))
+    sc = replace(get_scenario("test2", p.vehicle), duration=20.0)
+    rec = ("k_us", "var_k_us", "v_char", "iz_m", "var_iz_m")
+    ea, eb = EkfEstimator(p), EkfEstimator(q)
+    ta = simulate(sc, ea, p, seed=3, record=rec)
+    tb = simulate(sc, eb, q, seed=3, record=rec)
+    end = ta.t >= ta.t[-1] - 1.0
+    np.testing.assert_allclose(tb.cf_est[end], k * ta.cf_est[end], rtol=1e-6)
+    np.testing.assert_allclose(tb.cr_est[end], k * ta.cr_est[end], rtol=1e-6)
+    for name in rec:
+        np.testing.assert_allclose(tb.extra[name][end], ta.extra[name][end], rtol=1e-6,
+                                   err_msg=name)
+    assert ea.learner.inertia_steps > 0 and eb.learner.inertia_steps == ea.learner.inertia_steps
+    assert eb.status == ea.status  # the validity too
+
+
+def test_k_us_and_v_char_are_the_bicycle_formulas_of_the_published_stiffness() -> None:
+    """K_us = m0·g/(2L)·(l_r/C_f − l_f/C_r) [deg/g], v_char = √(L/K_us) with K_us in
+    rad/(m/s²), and σ_K by the delta method on the published covariance of C."""
+    p = Params()
+    est = EkfEstimator(p)
+    v, m0 = p.vehicle, p.nominal.m0
+    est.restore(Learned(900.0, 1300.0, 30.0**2, 40.0**2))
+    assert (est.cf, est.cr) == (900.0, 1300.0)
+    wb, g = v.lf + v.lr, 9.80665
+    u, w = m0 * g / (2 * wb) * v.lr / 900.0, m0 * g / (2 * wb) * v.lf / 1300.0
+    assert est.k_us == pytest.approx(u - w, rel=1e-12)
+    assert est.v_char == pytest.approx(math.sqrt(wb / ((u - w) * math.pi / 180.0 / g)))
+    j = np.array([-u / 900.0, w / 1300.0])
+    cov = np.array([[est.var_cf, est.cov_c], [est.cov_c, est.var_cr]])
+    assert est.var_k_us == pytest.approx(float(j @ cov @ j), rel=1e-12)
+    assert math.isnan(est.var_iz_m)  # the inertia is not learned by default
+    est.restore(Learned(900.0, 900.0 * v.lf / v.lr, 30.0**2, 30.0**2))  # neutral
+    assert est.k_us == pytest.approx(0.0, abs=1e-9) and est.v_char > 1e3

@@ -69,8 +69,11 @@ def test_the_view_shows_values_rates_validity_health_and_the_truth(
     assert "inputs   yaw ok   ay ok   vx ok   steer ok" in text
     assert "SIM_TRUTH_STATE" in text and "estimate - truth:  VY " in text
     assert "0 counter/CRC/length errors" in text and "STALE" not in text
+    assert "CANEST_HANDLING      0x304    10.0Hz" in text and "K_US " in text
+    assert "K_us NO   Iz/m NO" in text  # 3 s: nothing learned yet
     line = mon.line(t_end)
     assert line.startswith("t=3.0s | state 100Hz vy=") and "inputs ok rejected=0" in line
+    assert " | handling K_us=" in line and "deg/g v_char=" in line
 
 
 def test_a_message_that_stops_is_stale_and_one_never_seen_says_so(

@@ -833,3 +833,38 @@ def test_the_sigmas_and_the_friction_go_out_decodable_and_saturated(config):
     grip = db.get_message_by_name("CANEST_GRIP").decode(sent[0x303])
     assert state["VY_STD"] == pytest.approx(1.275)  # saturated, not wrapped
     assert grip["MU"] == 0.0 and grip["MU_STD"] == pytest.approx(0.51)  # unknown
+
+
+def test_the_handling_figures_go_out_decodable_saturated_and_unknown_as_such(config):
+    """K_us, v_char and I_z/m with their σ in CANEST_HANDLING as the estimator has them; none
+    (NaN) goes out as 0 with its σ at the maximum, a neutral car's v_char (inf) at V_CHAR's
+    maximum, and a σ beyond its range saturated."""
+    db = load_dbc(config.dbc.path)
+    msg = db.get_message_by_name("CANEST_HANDLING")
+    svc = Service(config)
+    est = svc.estimator
+    est.k_us, est.var_k_us = 1.66, 0.12**2
+    est.v_char, est.var_v_char = 24.5, 1.5**2
+    est.iz_m, est.var_iz_m = 1.62, 0.08**2
+    sent: dict[int, bytes] = {}
+    svc.advance(0.0, lambda i, d: sent.__setitem__(i, d))
+    h = msg.decode(sent[0x304])
+    assert h["K_US"] == pytest.approx(1.66, abs=0.002)
+    assert h["K_US_STD"] == pytest.approx(0.12, abs=0.005)
+    assert h["V_CHAR"] == pytest.approx(24.5, abs=0.125)
+    assert h["V_CHAR_STD"] == pytest.approx(1.5, abs=0.25)
+    assert h["IZ_M"] == pytest.approx(1.62, abs=0.005)
+    assert h["IZ_M_STD"] == pytest.approx(0.08, abs=0.01)
+    est.k_us, est.var_k_us = -0.8, 9.0  # oversteer: v_char is the critical speed
+    est.v_char, est.var_v_char = math.inf, math.inf
+    est.iz_m, est.var_iz_m = math.nan, math.nan
+    svc.advance(1.0, lambda i, d: sent.__setitem__(i, d))
+    h = msg.decode(sent[0x304])
+    assert h["K_US"] == pytest.approx(-0.8, abs=0.002)
+    assert h["K_US_STD"] == pytest.approx(2.55)  # saturated
+    assert h["V_CHAR"] == pytest.approx(255.75) and h["V_CHAR_STD"] == pytest.approx(63.5)
+    assert h["IZ_M"] == 0.0 and h["IZ_M_STD"] == pytest.approx(0.62)  # unknown
+    est.k_us, est.v_char = math.nan, math.nan
+    svc.advance(2.0, lambda i, d: sent.__setitem__(i, d))
+    h = msg.decode(sent[0x304])
+    assert h["K_US"] == 0.0 and h["V_CHAR"] == 0.0

@@ -40,7 +40,7 @@ DURATION = 22.0  # s of test1, real time
 SEED = 5
 # the emulator's bicycle plant has a linear tire: the ekf is told so (as `canest demo` does)
 CONFIG = "ekf: {tire: linear}\n"
-OUTPUTS = ("CANEST_STATE", "CANEST_STIFFNESS", "CANEST_GRIP", "CANEST_STATUS")
+OUTPUTS = ("CANEST_STATE", "CANEST_STIFFNESS", "CANEST_GRIP", "CANEST_HANDLING", "CANEST_STATUS")
 
 
 def _canest(*args: str) -> list[str]:
