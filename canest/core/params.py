@@ -166,6 +166,7 @@ class EkfTuning:
     c_lower: float = 50.0  # N/deg, stiffness bounds (CLAMPED when hit)
     c_upper: float = 4000.0  # N/deg
     c_model_std: float = 0.08  # -, relative stiffness error of the bicycle on a real car
+    iz_model_std: float = 0.12  # -, relative error of its I_z/m there (MB car 1: 15 % low)
     c_std_max: float = 0.6  # -, ceiling of the stiffness std relative to the estimate
     br_max: float = 0.05  # rad/s, |b̂_r| bound
     bay_max: float = 1.0  # m/s², |b̂_ay| bound
@@ -208,8 +209,8 @@ class EkfTuning:
     r_std_valid: float = 0.005  # rad/s, R_VALID while σ_r is below this
     c_std_valid: float = 0.1  # -, CF_VALID / CR_VALID while σ_C/C is below this
     mu_std_valid: float = 0.05  # -, MU_VALID while σ_μ is below this
-    kus_std_valid: float = 0.5  # deg/g, KUS_VALID while σ of K_us is below this (and C valid)
-    iz_m_std_valid: float = 0.1  # -, IZ_M_VALID while σ of I_z/m over I_z/m is below this
+    kus_std_valid: float = 0.3  # deg/g, KUS_VALID while σ of K_us is below this (C learned)
+    iz_m_std_valid: float = 0.15  # -, IZ_M_VALID while σ of I_z/m over I_z/m is below this
 
 
 @dataclass(frozen=True)

@@ -82,6 +82,7 @@ class EkfEstimator(Estimator):
         self.kus_rad = math.pi / 180.0 / G  # rad/(m/s²) per deg/g
         self.izm0 = nom.iz0 / nom.m0
         self.learn_izm = tu.learn_inertia
+        self.iz_model2 = tu.iz_model_std * tu.iz_model_std
         self.kus_valid2 = tu.kus_std_valid * tu.kus_std_valid
         self.izm_valid2 = tu.iz_m_std_valid * tu.iz_m_std_valid
         self.vy_max = params.guards.vy_max
@@ -188,7 +189,9 @@ class EkfEstimator(Estimator):
         K_us is the same for any m0 (the learned C scale with m0/m), and so is v_ch. σ by the
         delta method on the published covariance of C (the model's share included): with
         u = a·l_r/C_f, w = a·l_f/C_r, σ²_K = u²·σ²_f/C_f² + w²·σ²_r/C_r² − 2uw·cov/(C_f·C_r);
-        σ_v = v·σ_K/(2|K|). I_z/m has s_I's σ; none (NaN) while the inertia is not learned."""
+        σ_v = v·σ_K/(2|K|). I_z/m has s_I's σ and the model's share, σ² = (P_ss +
+        e_I²·s_I²)·(I_z0/m0)² (a bicycle fitted to a car: on the multibody plant it ends 15 %
+        low, docs/estimator.md); none (NaN) while the inertia is not learned."""
         cf = self.cf
         cr = self.cr
         u = self.kus_a * self.kus_lr / cf
@@ -209,9 +212,10 @@ class EkfEstimator(Estimator):
             self.v_char = math.inf
             self.var_v_char = math.inf
         lrn = self.learner
-        self.iz_m = lrn.theta[2] * self.izm0
+        s_i = lrn.theta[2]
+        self.iz_m = s_i * self.izm0
         if self.learn_izm:
-            self.var_iz_m = lrn.p[P_SI] * self.izm0 * self.izm0
+            self.var_iz_m = (lrn.p[P_SI] + self.iz_model2 * s_i * s_i) * self.izm0 * self.izm0
         else:
             self.var_iz_m = math.nan
 
@@ -404,9 +408,10 @@ class EkfEstimator(Estimator):
             word |= st.CR_VALID
         if var_mu < self.mu_valid2 and self.model.saturating:
             word |= st.MU_VALID
-        # the handling figures: K_us (and v_ch) with both stiffnesses; I_z/m once s_I has
-        # learned (a NaN σ, the inertia not learned, fails the test)
-        if cf_ok and cr_ok and self.var_k_us < self.kus_valid2:
+        # the handling figures from their own σ: K_us (and v_ch) once the stiffness has
+        # learned (K_us is known better than either C: the common scale cancels); I_z/m once
+        # s_I has (a NaN σ, the inertia not learned, fails the test)
+        if ok and self.var_k_us < self.kus_valid2:
             word |= st.KUS_VALID
         izm = self.iz_m
         if (ok and lrn.inertia_steps > 0
