@@ -182,6 +182,21 @@ def test_cantools_decode_command_prints_named_signals(db: Database) -> None:
     assert "YAW_RATE: 12.5 deg/s" in out and "COUNTER: 3" in out and "valid" in out
 
 
+def test_cantools_decode_command_prints_the_handling_figures(db: Database) -> None:
+    m = db.get_message_by_name("CANEST_HANDLING")
+    payload = bytearray(m.encode({"CRC": 0, "COUNTER": 5, "K_US": 1.66, "K_US_STD": 0.12,
+                                  "V_CHAR": 24.5, "V_CHAR_STD": 1.5, "IZ_M": 1.62,
+                                  "IZ_M_STD": 0.08}))
+    payload[0] = profile2_crc(payload, derive_data_ids(m.frame_id)[5])
+    line = f"  vcan0  304   [8]  {' '.join(f'{b:02X}' for b in payload)}\n"
+    out = subprocess.run(
+        [sys.executable, "-m", "cantools", "decode", str(DBC)],
+        input=line, capture_output=True, text=True, timeout=60, check=True,
+    ).stdout
+    assert "CANEST_HANDLING(" in out and "K_US: 1.66" in out and "deg/g" in out
+    assert "V_CHAR: 24.5 m/s" in out and "IZ_M: 1.62 m2" in out
+
+
 # --- hostile DBC files (issue 12) ----------------------------------------------------------------
 
 
