@@ -21,6 +21,8 @@ health; between the observer's steps its last output holds. Every buffer is allo
 construction and a step allocates nothing.
 
 Units: v_y m/s, r rad/s, C N/deg per tire (the paper's unit), b_r rad/s, b_ay m/s², μ -.
+The handling figures that hold whatever the mass (`_publish_handling`): K_us deg/g, the
+characteristic speed m/s, I_z/m m².
 """
 
 from __future__ import annotations

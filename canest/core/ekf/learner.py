@@ -3,12 +3,12 @@ the yaw-inertia scale and the sensors' biases and gain. Pure Python floats; ever
 allocated here.
 
 θ = [κ_f, κ_r, s_I, b_r, b_ay, k_ay]: the stiffness as compliance κ = 1/C (C in N/deg per tire),
-the yaw-inertia scale s_I = I_z/I_z0, the yaw-rate and a_y biases (rad/s, m/s²) and the
-accelerometer's gain k_ay (its roll-tilted reading over the true a_y, `calibration`); P its
-covariance (`canest.core.ekf.fusion`). The model is *simulated* with θ̂ and the road friction μ
-of the observer (`BicycleModel`): the states v_y,s, r_s are its output, not
-estimates, and W = ∂x_s/∂[C_f, C_r, s_I] its sensitivity. Three measurements are fused with
-their total derivatives:
+the yaw-inertia scale s_I = I_z/I_z0 (with the mass unknown: (L9)), the yaw-rate and a_y
+biases (rad/s, m/s²) and the accelerometer's gain k_ay (its roll-tilted reading over the
+true a_y, `calibration`); P its covariance (`canest.core.ekf.fusion`). The model is
+*simulated* with θ̂ and the road friction μ of the observer (`BicycleModel`): the states
+v_y,s, r_s are its output, not estimates, and W = ∂x_s/∂[C_f, C_r, s_I] its sensitivity.
+Three measurements are fused with their total derivatives:
 
   ŷ_r = r_s + b_r                       ψ_r = [W_r·, 1, 0, 0]                           (L1)
   ŷ_a = k_ay·(â_y + x_imu·ṙ_s) + b_ay   ψ_a = [k_ay·(∂â/∂x·W + ∂â/∂θ), 0, 1, â_y + x_imu·ṙ_s]
