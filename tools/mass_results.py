@@ -144,7 +144,7 @@ def _job(args: tuple[str, str, str, float, float, int, dict[str, Any]]) -> dict[
 @cache
 def crb_of(scenario: str) -> dict[str, float]:
     """The bicycle's CRB (relative 1σ) on the identifiable set, the worst segment's."""
-    from ekf_crb import crb_identifiable
+    from ekf_crb import crb_identifiable  # type: ignore[import-not-found]  # tools/, on sys.path
 
     sc = get_scenario(scenario, Params().vehicle)
     out = {"c": 0.0, "k_us": 0.0, "iz_m": math.nan}

@@ -841,7 +841,7 @@ def test_the_handling_figures_go_out_decodable_saturated_and_unknown_as_such(con
     maximum, and a σ beyond its range saturated."""
     db = load_dbc(config.dbc.path)
     msg = db.get_message_by_name("CANEST_HANDLING")
-    svc = Service(config)
+    svc = Service.from_config(config)
     est = svc.estimator
     est.k_us, est.var_k_us = 1.66, 0.12**2
     est.v_char, est.var_v_char = 24.5, 1.5**2

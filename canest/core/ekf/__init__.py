@@ -342,6 +342,18 @@ class EkfEstimator(Estimator):
             lrn.start(obs.vy, obs.r)
             obs.start(obs.vy, obs.r)
 
+    def _handling_valid(self) -> int:
+        """KUS_VALID, IZ_M_VALID from their own σ, the stiffness learned: K_us (and v_ch) is
+        known better than either C (the common scale cancels); I_z/m once s_I has learned (a
+        NaN σ, the inertia not learned, fails the test)."""
+        word = 0
+        if self.var_k_us < self.kus_valid2:
+            word |= st.KUS_VALID
+        izm = self.iz_m
+        if self.learner.inertia_steps > 0 and self.var_iz_m < self.izm_valid2 * izm * izm:
+            word |= st.IZ_M_VALID
+        return word
+
     def _health(self, word: int, r_m: float) -> int:
         """Divergence, bounds of the published values, σ's and validity; the status word."""
         lrn = self.learner
@@ -410,15 +422,8 @@ class EkfEstimator(Estimator):
             word |= st.CR_VALID
         if var_mu < self.mu_valid2 and self.model.saturating:
             word |= st.MU_VALID
-        # the handling figures from their own σ: K_us (and v_ch) once the stiffness has
-        # learned (K_us is known better than either C: the common scale cancels); I_z/m once
-        # s_I has (a NaN σ, the inertia not learned, fails the test)
-        if ok and self.var_k_us < self.kus_valid2:
-            word |= st.KUS_VALID
-        izm = self.iz_m
-        if (ok and lrn.inertia_steps > 0
-                and self.var_iz_m < self.izm_valid2 * izm * izm):
-            word |= st.IZ_M_VALID
+        if ok:
+            word |= self._handling_valid()
         if self.frozen:
             word |= st.FROZEN
         if cf_ok and cr_ok and not word & st.INNOVATION_HIGH:
