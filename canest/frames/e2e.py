@@ -37,7 +37,7 @@ DEFAULT_MAX_DELTA = 3
 """Largest counter step still accepted (OK_SOME_LOST): up to 2 lost frames, 20 ms at 10 ms."""
 
 
-def _crc8_table(poly: int) -> tuple[int, ...]:
+def crc8_table(poly: int) -> tuple[int, ...]:
     """T[i] = CRC register after shifting byte i through the polynomial (MSB first)."""
     table = []
     for i in range(256):
@@ -48,7 +48,7 @@ def _crc8_table(poly: int) -> tuple[int, ...]:
     return tuple(table)
 
 
-CRC8H2F_TABLE: tuple[int, ...] = _crc8_table(CRC8H2F_POLY)
+CRC8H2F_TABLE: tuple[int, ...] = crc8_table(CRC8H2F_POLY)
 
 
 def crc8h2f(data: bytes | bytearray | Sequence[int]) -> int:

@@ -47,17 +47,7 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any
 
-from canest.frames.e2e import CRC8H2F_TABLE, DEFAULT_MAX_DELTA, E2EStatus
-
-
-def _table8(poly: int) -> tuple[int, ...]:
-    out = []
-    for i in range(256):
-        c = i
-        for _ in range(8):
-            c = ((c << 1) ^ poly) & 0xFF if c & 0x80 else (c << 1) & 0xFF
-        out.append(c)
-    return tuple(out)
+from canest.frames.e2e import CRC8H2F_TABLE, DEFAULT_MAX_DELTA, E2EStatus, crc8_table
 
 
 def _table16(poly: int) -> tuple[int, ...]:
@@ -70,7 +60,7 @@ def _table16(poly: int) -> tuple[int, ...]:
     return tuple(out)
 
 
-J1850_TABLE = _table8(0x1D)
+J1850_TABLE = crc8_table(0x1D)
 CCITT_TABLE = _table16(0x1021)
 
 
