@@ -39,6 +39,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from mdsection import write_section  # type: ignore[import-not-found]  # tools/, on sys.path
 
 from canest.baselines import AY_LOW, BASELINES, trace_errors
 from canest.core.estimator import estimator_names, make_estimator
@@ -328,19 +329,6 @@ How to read the tables
   overconfident, below 1 cautious; "–" where the estimator gives no σ."""
 
 
-def write_section(path: Path, section: str) -> None:
-    """Replace the marked section of `path` (or append it)."""
-    text = path.read_text(encoding="utf-8") if path.exists() else ""
-    if START in text and END in text:
-        head, rest = text.split(START, 1)
-        tail = rest.split(END, 1)[1]
-        text = head + section + tail
-    else:
-        text = text.rstrip("\n") + ("\n\n" if text else "") + section + "\n"
-    path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(text, encoding="utf-8")
-
-
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0] if __doc__ else None)
     ap.add_argument("-e", "--estimator", action="append", metavar="NAME",
@@ -401,7 +389,7 @@ def main(argv: list[str] | None = None) -> int:
             "short": a.short, "runs": len(jobs), "jobs": a.jobs, "wall_s": wall,
             "load_before": load_before, "load_after": os.getloadavg()[0], "cost": cost,
             "cost_dt": cost_dt, "errors": sum("error" in r for r in reports)}
-    write_section(a.out, markdown(reports, meta))
+    write_section(a.out, markdown(reports, meta), START, END)
     print(f"limit_results: {len(jobs)} runs in {wall:.0f} s -> {a.out}", file=sys.stderr)
     if a.json is not None:
         a.json.parent.mkdir(parents=True, exist_ok=True)

@@ -55,6 +55,8 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
+from mdsection import write_section  # type: ignore[import-not-found]  # tools/, on sys.path
+
 from canest.core.ekf import EkfEstimator
 from canest.core.params import Nominal, Params
 from canest.sim.plants import PlantSpec
@@ -261,17 +263,6 @@ def _f(x: float, digits: int = 1) -> str:
     return f"{x:.{digits}f}" if math.isfinite(x) else "–"
 
 
-def write_section(path: Path, section: str) -> None:
-    text = path.read_text(encoding="utf-8") if path.exists() else ""
-    if START in text and END in text:
-        a = text.index(START)
-        b = text.index(END) + len(END)
-        text = text[:a] + section + text[b:]
-    else:
-        text = text.rstrip("\n") + "\n\n" + section + "\n"
-    path.write_text(text, encoding="utf-8")
-
-
 def _value(text: str) -> Any:
     for conv in (int, float):
         try:
@@ -315,7 +306,7 @@ def main(argv: list[str] | None = None) -> int:
     section = markdown(summary, meta)
     print(section)
     if args.out:
-        write_section(args.out, section)
+        write_section(args.out, section, START, END)
     if args.json:
         args.json.parent.mkdir(parents=True, exist_ok=True)
         args.json.write_text(json.dumps({"meta": meta, "summary": summary, "runs": rows},
