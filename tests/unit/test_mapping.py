@@ -5,15 +5,13 @@ from __future__ import annotations
 import math
 from dataclasses import replace
 from pathlib import Path
-from typing import Any
 
 import cantools
 import pytest
 from cantools.database.can import Database
+from helpers.mapping import fed
 
-from canest.checks import REASON_SHIFT, InputChecker, Reject
-from canest.config import InputChecks
-from canest.core.params import Guards
+from canest.checks import REASON_SHIFT, Reject
 from canest.core.status import InputHealth
 from canest.errors import ConfigError
 from canest.frames.codec import Codec, load_dbc
@@ -66,17 +64,6 @@ VEHICLE_SPECS = InputSpecs(
         "STEER_ANGLE_SENSOR", ("STEER_ANGLE", "STEER_FRACTION"), "deg", steering_ratio=14.0
     ),
 )
-
-
-def fed(db: Database, specs: InputSpecs, timeouts: Any = None, check_e2e: bool = True
-        ) -> InputChecker:
-    """The input checker of a mapping, with the range, spike and stuck checks off (the
-    mapping's decoding and the frame-level checks alone)."""
-    inf = math.inf
-    return InputChecker(InputMapper(db, specs, timeouts),
-                        InputChecks(jump=(inf,) * 4, stuck_s=(inf,) * 4),
-                        Guards(ay_max=inf, r_in_max=inf, vx_max=inf, delta_max=inf),
-                        check_e2e=check_e2e)
 
 
 @pytest.fixture(scope="module")

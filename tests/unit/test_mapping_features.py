@@ -12,10 +12,9 @@ from typing import Any
 import cantools
 import pytest
 from cantools.database.can import Database
+from helpers.mapping import fed
 
-from canest.checks import InputChecker
-from canest.config import InputChecks, parse_config
-from canest.core.params import Guards
+from canest.config import parse_config
 from canest.core.status import InputHealth
 from canest.errors import ConfigError, DbcError
 from canest.frames.mapping import (
@@ -72,17 +71,6 @@ FOREIGN_INPUTS: dict[str, Any] = {
               "unit": "deg", "steering_ratio": 15.0, "invalid_signal": "STEER_VALID",
               "invalid_values": [0]},
 }
-
-
-def fed(db: Database, specs: InputSpecs, timeouts: Any = None, check_e2e: bool = True
-        ) -> InputChecker:
-    """The input checker of a mapping, with the range, spike and stuck checks off (the
-    mapping's decoding and the frame-level checks alone)."""
-    inf = math.inf
-    return InputChecker(InputMapper(db, specs, timeouts),
-                        InputChecks(jump=(inf,) * 4, stuck_s=(inf,) * 4),
-                        Guards(ay_max=inf, r_in_max=inf, vx_max=inf, delta_max=inf),
-                        check_e2e=check_e2e)
 
 
 @pytest.fixture(scope="module")
