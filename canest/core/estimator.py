@@ -13,6 +13,7 @@ from collections.abc import Callable
 from typing import ClassVar, NamedTuple
 
 from canest.core import status as st
+from canest.core.direction import REVERSE, UNKNOWN, DirectionTracker
 from canest.core.params import Params
 
 
@@ -55,6 +56,9 @@ class Estimator(ABC):
         self._ay_max = g.ay_max
         self._r_in_max = g.r_in_max
         self._delta_max = g.delta_max
+        self.direction = DirectionTracker(params.vehicle.lf + params.vehicle.lr, params.dt,
+                                          g.reverse_v_max, g.reverse_r_evidence,
+                                          g.reverse_confirm)
         self.vy = 0.0
         self.r = 0.0
         self.cf = 0.0
@@ -78,10 +82,12 @@ class Estimator(ABC):
         self.frozen = False  # set by the service when an input is stale: learning stops
 
     def guard(self, yaw_rate: float, ay: float, vx: float, delta: float) -> int:
-        """Hold bits for this sample (0 = step normally). Never raises.
+        """Hold bits for this sample (0 = step normally), once per step. Never raises.
 
         Non-finite values fail every comparison (NaN) or the bound (±inf), so one chained
-        test per input catches NaN, infinity and implausible magnitudes alike.
+        test per input catches NaN, infinity and implausible magnitudes alike. Reverse is
+        V_x < 0, or, for a speed sent without a sign, what `canest.core.direction` reads from
+        the yaw rate against the steering.
         """
         if not (
             -self._r_in_max <= yaw_rate <= self._r_in_max
@@ -93,8 +99,16 @@ class Estimator(ABC):
         if vx < 0.0:
             return st.REVERSING | st.SPEED_LOW if vx > -self._vx_min else st.REVERSING
         if vx < self._vx_min:
+            self.direction.stop()
             return st.SPEED_LOW
+        if self.direction.update(yaw_rate, vx, delta) == REVERSE:
+            return st.REVERSING
         return 0
+
+    @property
+    def direction_known(self) -> bool:
+        """Whether the driving direction is known (learning waits for it: `guard`)."""
+        return self.direction.direction != UNKNOWN
 
     @abstractmethod
     def step(self, t: float, yaw_rate: float, ay: float, vx: float, delta: float) -> int:

@@ -367,8 +367,10 @@ class PaperEstimator(Estimator):
             s |= FROZEN
 
         # --- KF on w = [C_f, C_r] in N/deg (eqs 23–26), only while excited, not frozen ------
+        # (and, canest's guard, not before the driving direction is known: a speed without a
+        # sign, `canest.core.direction`)
         nis = 0.0
-        if excited and not frozen:
+        if excited and not frozen and self.direction_known:
             p11 = self.var_cf
             p12 = self.p12
             p22 = self.var_cr

@@ -226,6 +226,10 @@ class Guards:
     delta_max: float = 0.7  # rad, |front-wheel angle| plausibility bound
     excitation_ay: float = 0.1  # m/s², |a_y| (low-passed) above which learning runs
     excitation_tau: float = 0.5  # s, time constant of the excitation detector's low-pass
+    # Reverse driving with an unsigned speed (canest.core.direction)
+    reverse_v_max: float = 7.0  # m/s, above this the car is taken as going forward
+    reverse_r_evidence: float = 0.05  # rad/s, |V·δ/L| (and |r_m| half of it) to judge from
+    reverse_confirm: float = 0.3  # s, net agreement of r_m with ±V·δ/L that sets the direction
 
 
 @dataclass(frozen=True)

@@ -23,7 +23,7 @@ class Status(IntFlag):
     LEARNING = 1 << 4  # the stiffness update ran this step (KF update on)
     EXCITED = 1 << 5  # lateral excitation is high enough to learn from
     SPEED_LOW = 1 << 6  # |V_x| below the minimum: states held
-    REVERSING = 1 << 7  # V_x < 0: states held
+    REVERSING = 1 << 7  # V_x < 0, or reverse read from yaw against steering: states held
     INPUT_INVALID = 1 << 8  # a non-finite or out-of-range input sample: step held
     CLAMPED = 1 << 9  # a state, gain or stiffness hit its bound this step
     RESET = 1 << 10  # the state was reset to the last good learned values (divergence)

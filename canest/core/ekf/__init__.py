@@ -287,7 +287,8 @@ class EkfEstimator(Estimator):
         if mu_low < self.tu.mu_min:
             mu_low = self.tu.mu_min
         word = lrn.step(self.blk_r / m, self.blk_a / m, delta, v, self.b_dp, self.b_vp,
-                        self.kinematics, obs.mu, mu_low, self.frozen)
+                        self.kinematics, obs.mu, mu_low,
+                        self.frozen or not self.direction_known)
         self.b_dp = delta
         self.b_vp = v
         self.b_n = 0
