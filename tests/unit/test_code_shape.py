@@ -14,6 +14,8 @@ LONG = {  # function -> why it may be longer (as in pyproject.toml)
     "canest/checks.py:plan": "every rule of the per-frame path in one pass over a block",
     "canest/core/ekf/fusion.py:fuse": "the estimator's math, in the equations' order",
     "canest/core/ekf/learner.py:step": "the estimator's math, in the equations' order",
+    "canest/core/ekf/learner.py:_fuse_ay": "the estimator's math, in the equations' order",
+    "canest/core/ekf/model.py:step": "the estimator's math, (M1)-(M4) in order",
     "canest/core/paper.py:__init__": "the paper's parameters, in its order",
     "canest/core/paper.py:step": "the paper's scheme, eqs 9-30 in its order",
     "canest/plot.py:plot_run": "a figure: one panel after the other",

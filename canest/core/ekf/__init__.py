@@ -355,22 +355,29 @@ class EkfEstimator(Estimator):
             word |= st.IZ_M_VALID
         return word
 
-    def _health(self, word: int, r_m: float) -> int:
-        """Divergence, bounds of the published values, σ's and validity; the status word."""
+    def _recover(self) -> int:
+        """A diverged learner or observer restarts from the last good stiffness (RESET);
+        else, at a block's end, the learner's parameters are published."""
         lrn = self.learner
-        obs = self.observer
-        if not obs.finite() or (self.b_n == 0 and not lrn.healthy()):
-            word |= st.RESET
+        if not self.observer.finite() or (self.b_n == 0 and not lrn.healthy()):
             self.resets += 1
             lrn.reset()
-            obs.reset_friction()
+            self.observer.reset_friction()
             if self.have_good:
                 lrn.set_prior(self.good_cf, self.good_cr, 4.0 * self.good_vf,
                               4.0 * self.good_vr, 0.0)
             self.restarting = True
             self._publish_learner()
-        elif self.b_n == 0:
+            return st.RESET
+        if self.b_n == 0:
             self._publish_learner()
+        return 0
+
+    def _health(self, word: int, r_m: float) -> int:
+        """Divergence, bounds of the published values, σ's and validity; the status word."""
+        word |= self._recover()
+        lrn = self.learner
+        obs = self.observer
         var_vy = obs.var_vy
         var_r = obs.var_r
         var_mu = obs.var_mu
