@@ -210,6 +210,7 @@ class EkfTuning:
     c_std_valid: float = 0.1  # -, CF_VALID / CR_VALID while σ_C/C is below this
     mu_std_valid: float = 0.05  # -, MU_VALID while σ_μ is below this
     kus_std_valid: float = 0.3  # deg/g, KUS_VALID while σ of K_us is below this (C learned)
+    kus_rel_valid: float = 0.1  # -, or below this share of |K_us| (a car far from neutral)
     iz_m_std_valid: float = 0.15  # -, IZ_M_VALID while σ of I_z/m over I_z/m is below this
 
 

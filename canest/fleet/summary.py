@@ -26,7 +26,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from canest.core.params import DEG
-from canest.core.status import CF_VALID, CR_VALID, EXCITED
+from canest.core.status import CF_VALID, CR_VALID, EXCITED, IZ_M_VALID, KUS_VALID
 from canest.service import GAP_S, REJECT_REASONS
 
 if TYPE_CHECKING:
@@ -34,8 +34,10 @@ if TYPE_CHECKING:
     from canest.replay import ReplayResult, ReplayTrace
 
 G = 9.80665  # m/s² per g
-K_US_SOURCE = "computed"
-"""Where ``k_us_deg_per_g`` comes from: computed here from the final C_f, C_r (`_k_us`)."""
+K_US_ESTIMATOR = "estimator"
+"""``k_us_source`` where the estimator published K_us (its own σ and KUS_VALID with it)."""
+K_US_COMPUTED = "computed"
+"""``k_us_source`` for an estimator that publishes none: computed from C_f, C_r (`_k_us`)."""
 
 # Column name -> kind ("str", "float", "int", "bool", "time"); the order of the table.
 COLUMNS: dict[str, str] = {
@@ -60,9 +62,12 @@ COLUMNS: dict[str, str] = {
     "cr_median": "float",
     "cr_median_std": "float",
     "cr_valid_share": "float",
-    "k_us_deg_per_g": "float",  # understeer gradient of the final C_f, C_r (`_k_us`)
-    "k_us_median_deg_per_g": "float",  # the same of the median C_f, C_r (null if either is)
-    "k_us_source": "str",  # K_US_SOURCE
+    "k_us_deg_per_g": "float",  # understeer gradient at the last step (`_handling`)
+    "k_us_std_deg_per_g": "float",  # its 1-σ (null where the estimator gives none)
+    "k_us_median_deg_per_g": "float",  # median over the steps with KUS_VALID (null if none)
+    "k_us_valid_share": "float",  # fraction of the steps with KUS_VALID
+    "k_us_source": "str",  # K_US_ESTIMATOR or K_US_COMPUTED
+    "iz_m_median_m2": "float",  # median I_z/m over the steps with IZ_M_VALID (null if none)
     "frames_read": "int",
     "frames_mapped": "int",  # frames of the four inputs' messages
     "frames_rejected": "int",  # of those, rejected for any reason (the columns below)
@@ -139,19 +144,37 @@ def _row(config: Config, result: ReplayResult, name: str, car: str) -> dict[str,
         if valid.any():
             row[f"{axle}_median"] = _num(np.median(x[valid]))
             row[f"{axle}_median_std"] = _num(np.median(sd[valid]))
+    row.update(_handling(config, tr, row))
+    return row
+
+
+def _handling(config: Config, tr: ReplayTrace, row: dict[str, Any]) -> dict[str, Any]:
+    """K_us and I_z/m: the estimator's own where it publishes them (σ and validity with
+    them), else K_us computed from the final and median C_f, C_r (`_k_us`)."""
+    out: dict[str, Any] = {}
+    if len(tr) and math.isfinite(tr.k_us[-1]):
+        valid = (tr.status & KUS_VALID) == KUS_VALID
+        out.update(k_us_deg_per_g=_num(tr.k_us[-1]), k_us_std_deg_per_g=_num(tr.k_us_std[-1]),
+                   k_us_valid_share=tr.fraction(KUS_VALID), k_us_source=K_US_ESTIMATOR)
+        if valid.any():
+            out["k_us_median_deg_per_g"] = _num(np.median(tr.k_us[valid]))
+        izm = (tr.status & IZ_M_VALID) == IZ_M_VALID
+        if izm.any():
+            out["iz_m_median_m2"] = _num(np.median(tr.iz_m[izm]))
+        return out
     for key, axle in (("k_us_deg_per_g", "final"), ("k_us_median_deg_per_g", "median")):
         cf, cr = row[f"cf_{axle}"], row[f"cr_{axle}"]
         if cf is not None and cr is not None:
-            row[key] = _k_us(config, cf, cr)
-            row["k_us_source"] = K_US_SOURCE
-    return row
+            out[key] = _k_us(config, cf, cr)
+            out["k_us_source"] = K_US_COMPUTED
+    return out
 
 
 def _k_us(config: Config, cf: float, cr: float) -> float | None:
     """The understeer gradient K_us [deg/g] of stiffness cf, cr [N/deg per tire].
 
-    The one place K_us is made; when the estimator publishes its own (issue 13), take it from
-    the replay's result here and set K_US_SOURCE to say so.
+    For an estimator that does not publish its own (`_handling`: the ekf does, the paper's
+    scheme does not).
 
     The steady-state steer of the bicycle model is δ = L/R + K_us·a_y with
         K_us = (m/L)·(l_r/C_αf − l_f/C_αr)   [rad/(m/s²)],   L = l_f + l_r,

@@ -196,18 +196,24 @@ def assert_row_matches(row: dict[str, Any], js: dict[str, Any], tr: dict[str, np
     seg = ok[1:] & ok[:-1]
     dist = np.sum((0.5 * np.abs(vx[1:] + vx[:-1]) * np.diff(tr["t"]))[seg])
     assert row["distance_m"] == pytest.approx(dist, rel=1e-4)
-    # K_us by hand: axle stiffness 2·C [N/deg] per rad; the estimator model's mass m0
+    # K_us: the estimator's own (the ekf publishes it, with σ and KUS_VALID) ...
+    assert row["k_us_source"] == "estimator"
+    csv_k = {"abs": 6e-5}  # the CSV's 4 decimals of deg/g
+    assert row["k_us_deg_per_g"] == pytest.approx(tr["k_us"][-1], **csv_k)
+    assert row["k_us_std_deg_per_g"] == pytest.approx(tr["k_us_std"][-1], rel=1e-3)
+    kus_valid = tr["KUS_VALID"] == 1
+    assert row["k_us_valid_share"] == pytest.approx(kus_valid.mean(), abs=1e-9)
+    if kus_valid.any():
+        assert row["k_us_median_deg_per_g"] == pytest.approx(np.median(tr["k_us"][kus_valid]),
+                                                             **csv_k)
+    else:
+        assert row["k_us_median_deg_per_g"] is None
+    # ... which is the model's steady-state gradient of its C_f, C_r by hand: axle stiffness
+    # 2·C [N/deg] per rad; the estimator model's mass m0
     caf, car = 2.0 * tr["cf"][-1] / DEG, 2.0 * tr["cr"][-1] / DEG
     lf, lr = params.vehicle.lf, params.vehicle.lr
     k = params.nominal.m0 / (lf + lr) * (lr / caf - lf / car)
-    assert row["k_us_deg_per_g"] == pytest.approx(k * 9.80665 * 180.0 / math.pi, **rel)
-    if row["cf_median"] is None or row["cr_median"] is None:
-        assert row["k_us_median_deg_per_g"] is None
-    else:
-        caf, car = 2.0 * row["cf_median"] / DEG, 2.0 * row["cr_median"] / DEG
-        k = params.nominal.m0 / (lf + lr) * (lr / caf - lf / car)
-        assert row["k_us_median_deg_per_g"] == pytest.approx(k * 9.80665 * 180.0 / math.pi,
-                                                             rel=1e-9)
+    assert row["k_us_deg_per_g"] == pytest.approx(k * 9.80665 * 180.0 / math.pi, rel=1e-4)
 
 
 def assert_trace_matches(trace: dict[str, np.ndarray], tr: dict[str, np.ndarray]) -> None:

@@ -255,3 +255,21 @@ def test_a_task_that_dask_lost_is_an_error_row() -> None:
 
     row = job._error_of(FakeFuture("cancelled", CancelledError("k")), "/a/car/y.log")
     assert row["error"].startswith("CancelledError")
+
+
+def test_k_us_is_the_estimators_own_else_computed(log: Path) -> None:
+    """The ekf publishes K_us with its σ and KUS_VALID: the row takes it; the paper's scheme
+    publishes none: the row computes it from C_f, C_r (`k_us_source` says which)."""
+    ekf = summary.summarize_log(load_config(), log).row
+    assert ekf["k_us_source"] == "estimator"
+    assert ekf["k_us_std_deg_per_g"] is not None and ekf["k_us_std_deg_per_g"] > 0.0
+    assert 0.0 <= ekf["k_us_valid_share"] <= 1.0
+    from dataclasses import replace
+
+    base = load_config()
+    paper_config = replace(base, estimator=replace(base.estimator, name="paper"))
+    paper = summary.summarize_log(paper_config, log).row
+    assert paper["k_us_source"] == "computed"
+    assert paper["k_us_std_deg_per_g"] is None and paper["k_us_valid_share"] is None
+    assert paper["k_us_deg_per_g"] == pytest.approx(
+        summary._k_us(paper_config, paper["cf_final"], paper["cr_final"]))

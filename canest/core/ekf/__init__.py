@@ -86,6 +86,7 @@ class EkfEstimator(Estimator):
         self.learn_izm = tu.learn_inertia
         self.iz_model2 = tu.iz_model_std * tu.iz_model_std
         self.kus_valid2 = tu.kus_std_valid * tu.kus_std_valid
+        self.kus_rel2 = tu.kus_rel_valid * tu.kus_rel_valid
         self.izm_valid2 = tu.iz_m_std_valid * tu.iz_m_std_valid
         self.vy_max = params.guards.vy_max
         self.r_max = params.guards.r_max
@@ -345,10 +346,13 @@ class EkfEstimator(Estimator):
 
     def _handling_valid(self) -> int:
         """KUS_VALID, IZ_M_VALID from their own σ, the stiffness learned: K_us (and v_ch) is
-        known better than either C (the common scale cancels); I_z/m once s_I has learned (a
-        NaN σ, the inertia not learned, fails the test)."""
+        known better than either C (the common scale cancels), valid while its σ is below
+        kus_std_valid or, for a car far from neutral, kus_rel_valid·|K_us|; I_z/m once s_I has
+        learned (a NaN σ, the inertia not learned, fails the test)."""
         word = 0
-        if self.var_k_us < self.kus_valid2:
+        kus = self.k_us
+        rel2 = self.kus_rel2 * kus * kus
+        if self.var_k_us < (rel2 if rel2 > self.kus_valid2 else self.kus_valid2):
             word |= st.KUS_VALID
         izm = self.iz_m
         if self.learner.inertia_steps > 0 and self.var_iz_m < self.izm_valid2 * izm * izm:
