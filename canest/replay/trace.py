@@ -33,7 +33,9 @@ ROW_BLOCK = 4096
 PLOT_ROWS = 20_000
 """Most rows a decimated trace keeps (every k-th row, k a power of two)."""
 VALIDITY_BITS = ("VY_VALID", "R_VALID", "CF_VALID", "CR_VALID", "KUS_VALID", "IZ_M_VALID",
-                 "EXCITED", "LEARNING", "FROZEN")
+                 "EXCITED", "LEARNING", "FROZEN", "SPEED_LOW", "REVERSING")
+"""The status bits whose share of the rows the summary gives (the last two: held, slow or
+reversing; reverse is also read from the data for a speed without a sign)."""
 HANDLING = ("k_us", "v_char", "iz_m")
 """The handling figures the summary gives: their last valid value and σ."""
 RANGES = ("vy", "r", "cf", "cr")
