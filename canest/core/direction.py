@@ -50,11 +50,15 @@ class DirectionTracker:
         self.direction = UNKNOWN
         self.score = 0.0
 
+    def forward(self) -> None:
+        """At `v_max` or faster: forward, with the full score."""
+        self.direction = FORWARD
+        self.score = self.confirm
+
     def update(self, yaw_rate: float, vx: float, delta: float) -> int:
         """One step at the unsigned speed `vx` ≥ vx_min [m/s]: the direction after it."""
         if vx >= self.v_max:
-            self.direction = FORWARD
-            self.score = self.confirm
+            self.forward()
             return FORWARD
         r_kin = vx * delta * self.inv_wheelbase
         ev = self.r_evidence

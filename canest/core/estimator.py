@@ -101,8 +101,12 @@ class Estimator(ABC):
         if vx < self._vx_min:
             self.direction.stop()
             return st.SPEED_LOW
-        if self.direction.update(yaw_rate, vx, delta) == REVERSE:
-            return st.REVERSING
+        d = self.direction
+        if vx < d.v_max:
+            if d.update(yaw_rate, vx, delta) == REVERSE:
+                return st.REVERSING
+        elif d.score != d.confirm:  # (`update` at speed, without the call on the hot path)
+            d.forward()
         return 0
 
     @property
