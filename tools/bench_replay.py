@@ -280,9 +280,9 @@ from canest.vehicles import load_vehicle_config
 build_parser()
 t.append(time.perf_counter())
 config = load_vehicle_config(vehicle="toyota-rav4-2018", vehicle_dbc=sys.argv[2])
-Service.from_config(config)
+svc = Service.from_config(config)
 t.append(time.perf_counter())
-r = replay(config, sys.argv[1], keep_trace=False)
+r = replay(config, sys.argv[1], keep_trace=False, service=svc)  # handed over: built once
 t.append(time.perf_counter())
 print(" ".join(f"{(b - a) * 1e3:.0f}" for a, b in zip(t, t[1:])), f"{r.wall_s * 1e3:.0f}")
 """
@@ -291,7 +291,7 @@ print(" ".join(f"{(b - a) * 1e3:.0f}" for a, b in zip(t, t[1:])), f"{r.wall_s * 
 def bench_breakdown(log: Path, dbc: Path, tmp: Path, n: int) -> list[str]:
     """Where the whole-process replay goes: in one process, each phase's median over n."""
     names = ("numpy", "cantools + python-can", "yaml, canest, the parser",
-             "configuration + Service (both DBCs)", "replay()")
+             "configuration + Service (both DBCs parsed)", "replay() (the steps)")
     rows: list[list[float]] = []
     for _ in range(n):
         out = subprocess.run([sys.executable, "-c", BREAKDOWN, str(log), str(dbc)], cwd=tmp,
@@ -300,8 +300,7 @@ def bench_breakdown(log: Path, dbc: Path, tmp: Path, n: int) -> list[str]:
         rows.append([float(x) for x in out[:5]])
     med = [statistics.median(r[k] for r in rows) for k in range(5)]
     parts = ", ".join(f"{name} {m:.0f} ms" for name, m in zip(names, med, strict=True))
-    return [f"| (where `canest replay` RAV4 goes, in process) | — | — | — | {parts} (the "
-            f"replay builds its own Service: DBCs once more) |"]
+    return [f"| (where `canest replay` RAV4 goes, in process) | — | — | — | {parts} |"]
 
 
 def bench_memory(log: Path, dbc: Path, tmp: Path, copies: list[int]) -> list[str]:

@@ -21,7 +21,6 @@ from canest.commands._bus import (
     with_nominal,
     with_plant,
 )
-from canest.sim.scenarios import scenario_names
 
 log = logging.getLogger("canest.demo")
 
@@ -45,6 +44,8 @@ HELP = "emulator and service against each other; accuracy table and plot"
 
 
 def register(subparsers: Any) -> None:
+    from canest.sim.scenarios import scenario_names  # (not for the others' parsers)
+
     p = subparsers.add_parser(
         "demo", help=HELP,
         description="Run the plant-emulator ECU and the estimator service against each other "

@@ -21,7 +21,6 @@ from canest.commands._bus import (
     sim_params,
     with_plant,
 )
-from canest.sim.scenarios import scenario_names
 
 if TYPE_CHECKING:
     from canest.emulator import Emulator
@@ -35,6 +34,8 @@ HELP = "the plant-emulator ECU: send a simulated car's sensor frames"
 
 
 def register(subparsers: Any) -> None:
+    from canest.sim.scenarios import scenario_names  # (not for the others' parsers)
+
     p = subparsers.add_parser(
         "emulate", help=HELP,
         description="Simulate a scenario's vehicle and sensors in real time (or --speed times "

@@ -17,7 +17,6 @@ from typing import Any
 from canest.commands._bus import add_plant_arguments, mounting, plant_spec
 from canest.core.estimator import DEFAULT_ESTIMATOR
 from canest.errors import CanestError
-from canest.sim.scenarios import scenario_names
 
 log = logging.getLogger(__name__)
 
@@ -66,6 +65,8 @@ HELP = "run an estimator on a simulated scenario and report its accuracy"
 
 
 def register(subparsers: Any) -> None:
+    from canest.sim.scenarios import scenario_names  # (not for the others' parsers)
+
     p = subparsers.add_parser(
         "simulate", help=HELP,
         description="Run an estimator on a simulated driving scenario (plant, sensors and\n"

@@ -22,7 +22,10 @@ them 0 and `protect` / `pack` fill them.
 from __future__ import annotations
 
 import difflib
+import hashlib
+import io
 import math
+from collections import OrderedDict
 from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -60,15 +63,37 @@ DecodeFn = Callable[[bytes | bytearray, list[float]], bool]
 EncodeFn = Callable[[Sequence[float]], tuple[bytes, int]]
 
 
+DBC_CACHE_SIZE = 8
+"""Parsed DBCs `load_dbc` keeps in the process, the least recently used dropped first."""
+_loaded: OrderedDict[tuple[bytes, bool], Any] = OrderedDict()
+
+
 def load_dbc(path: str | Path, strict: bool = True) -> Any:
-    """Load a DBC with cantools (a `cantools.database.can.Database`); DbcError if it cannot."""
+    """Load a DBC with cantools (a `cantools.database.can.Database`); DbcError if it cannot.
+
+    The file is read whole and parsed as `cantools.database.load_file` would (cp1252, bad
+    bytes replaced, universal newlines). A parsed DBC is kept in this process, keyed by a
+    digest of the file's bytes and `strict` (no disk cache): loading the same file again (a
+    `Service` per replay, many logs in one fleet worker) takes the same database without
+    parsing, while a changed file is parsed afresh. Callers only read the database."""
     p = Path(path)
     if not p.is_file():
         raise DbcError(f"DBC file {str(p)!r}: expected an existing file, got none")
     try:
-        return cantools.database.load_file(str(p), database_format="dbc", strict=strict)
+        raw = p.read_bytes()
+        key = (hashlib.blake2b(raw, digest_size=16).digest(), strict)
+        db = _loaded.get(key)
+        if db is not None:
+            _loaded.move_to_end(key)
+            return db
+        text = io.TextIOWrapper(io.BytesIO(raw), encoding="cp1252", errors="replace")
+        db = cantools.database.load(text, database_format="dbc", strict=strict)
     except Exception as err:  # cantools raises many types (ParseError, UnsupportedDatabaseFormat)
         raise DbcError(f"DBC file {str(p)!r}: cannot be loaded: {_load_problem(err)}") from err
+    _loaded[key] = db
+    if len(_loaded) > DBC_CACHE_SIZE:
+        _loaded.popitem(last=False)
+    return db
 
 
 def _load_problem(err: Exception) -> str:

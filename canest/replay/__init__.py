@@ -61,22 +61,31 @@ def replay(config: Config, log_path: str | Path, sink: Sink | None = None,
            progress: Progress | None = None, realtime_bus: can.BusABC | None = None,
            speed: float = 1.0, exact: bool = False, keep_own: bool = False,
            keep_trace: bool = True, row_sinks: Sequence[RowSink] = (),
-           chunk_bytes: int = CHUNK_BYTES, **service_kwargs: Any) -> ReplayResult:
+           chunk_bytes: int = CHUNK_BYTES, service: Service | None = None,
+           **service_kwargs: Any) -> ReplayResult:
     """Drive a `Service` with the frames of a log, at their recorded times (module docstring).
 
     `row_sinks` get the trace rows as they are made (e.g. `canest.replay.table.CsvTrace`);
     `keep_trace` keeps every row in `ReplayResult.trace` (else a decimated trace, bounded
-    memory). `service_kwargs` go to `Service` (e.g. its input checks). A frame whose time stamp
-    is not a finite number within ±MAX_TIME_S is counted (`bad_time`; if mapped, the service
-    rejects it) and moves no clock. `ReplayResult.method` says which path ran, `fallback` why
-    not (all) vectorised.
+    memory). `service_kwargs` go to `Service` (e.g. its input checks); or `service`, one
+    already built from `config` and not yet stepped, is driven instead of a new one (a caller
+    that built it for its own checks hands it over: nothing is built twice). A frame whose
+    time stamp is not a finite number within ±MAX_TIME_S is counted (`bad_time`; if mapped,
+    the service rejects it) and moves no clock. `ReplayResult.method` says which path ran,
+    `fallback` why not (all) vectorised.
     """
     path = Path(log_path)
     if not path.is_file():
         got = ("a folder" if path.is_dir() else "no such file" if not path.exists()
                else "something that is no regular file")
         raise CanestError(f"log {str(path)!r}: expected an existing file, got {got}")
-    svc = Service.from_config(config, **service_kwargs)
+    if service is None:
+        svc = Service.from_config(config, **service_kwargs)
+    elif service_kwargs or service.next_step is not None:
+        raise ValueError("replay: expected a Service not yet stepped and no Service "
+                         "arguments beside it")
+    else:
+        svc = service
     svc.phase_lock = False  # the recorded clock: no live phase to lock to
     state_id = svc.codec[config.outputs.state].frame_id
     stats, keeper = TraceStats(), TraceKeeper(full=keep_trace)

@@ -470,3 +470,25 @@ def test_realtime_replay_cuts_a_long_pause_short(foreign: dict[str, Any], tmp_pa
         res = replay(foreign["config"], log, realtime_bus=tx)
     assert res.span_s == pytest.approx(5.2, abs=0.02) and res.gaps == 1
     assert res.wall_s == pytest.approx(0.2 + GAP_S + 0.2, abs=0.25)
+
+
+def test_a_service_handed_over_is_the_one_driven_with_the_same_results(
+        foreign: dict[str, Any]) -> None:
+    # GIVEN a Service built from the configuration (as for its checks)
+    from canest.service import Service
+
+    config: Config = foreign["config"]
+    svc = Service.from_config(config)
+    # WHEN the replay is handed it
+    handed = replay(config, foreign["log"], service=svc)
+    # THEN that one ran the steps, and the results are those of a replay that builds its own
+    own = replay(config, foreign["log"])
+    assert svc.counters.steps == handed.steps == own.steps > 0
+    for col in own.trace.COLUMNS:
+        assert np.array_equal(getattr(handed.trace, col), getattr(own.trace, col),
+                              equal_nan=True), col
+    # AND a Service already stepped is refused, as are Service arguments beside one
+    with pytest.raises(ValueError, match="not yet stepped"):
+        replay(config, foreign["log"], service=svc)
+    with pytest.raises(ValueError, match="not yet stepped"):
+        replay(config, foreign["log"], service=Service.from_config(config), checks=None)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import os
 import random
 from pathlib import Path
 
@@ -231,3 +232,42 @@ def test_codec_resolves_names_and_frame_ids_and_names_a_missing_message(own_db: 
 def test_generated_source_is_straight_line_code(own_db: Database) -> None:
     src = Codec(own_db)["CANEST_STATUS"].source
     assert "for " not in src and "{" not in src and "dict" not in src
+
+
+def test_a_dbc_loaded_again_is_the_same_database_and_a_changed_one_is_parsed_afresh(
+        tmp_path: Path) -> None:
+    # GIVEN a DBC file, loaded once
+    path = tmp_path / "car.dbc"
+    path.write_text(VEHICLE_DBC)
+    first = load_dbc(path)
+    # WHEN it is loaded again, unchanged: the database kept in the process comes back
+    assert load_dbc(path) is first
+    # (not across strictness: a strict and a lenient load are kept apart)
+    assert load_dbc(path, strict=False) is not first
+    # WHEN the file changes, even to the same size and time stamps
+    stat = path.stat()
+    changed = VEHICLE_DBC.replace("STEER_RATE", "STEER_RATX")
+    assert len(changed) == len(VEHICLE_DBC)
+    path.write_text(changed)
+    os.utime(path, ns=(stat.st_atime_ns, stat.st_mtime_ns))
+    # THEN it is parsed afresh: the new signal name, and the old database unchanged
+    again = load_dbc(path)
+    assert again is not first
+    names = {s.name for s in again.get_message_by_name("STEER_ANGLE_SENSOR").signals}
+    assert "STEER_RATX" in names and "STEER_RATE" not in names
+    assert "STEER_RATE" in {s.name for s in first.get_message_by_name("STEER_ANGLE_SENSOR").signals}
+
+
+def test_a_dbc_loads_as_cantools_load_file_does_crlf_and_cp1252(tmp_path: Path) -> None:
+    # GIVEN a DBC with CRLF line ends and a cp1252 byte in a comment
+    path = tmp_path / "crlf.dbc"
+    text = VEHICLE_DBC + 'CM_ BO_ 37 "Lenkwinkel \xb0";\n'
+    path.write_bytes(text.replace("\n", "\r\n").encode("cp1252"))
+    # WHEN canest loads it, and cantools' own load_file
+    db = load_dbc(path)
+    ref = cantools.database.load_file(str(path), database_format="dbc")
+    # THEN the two agree
+    assert isinstance(ref, Database)
+    assert [m.name for m in db.messages] == [m.name for m in ref.messages]
+    assert (db.get_message_by_name("STEER_ANGLE_SENSOR").comment
+            == ref.get_message_by_name("STEER_ANGLE_SENSOR").comment == "Lenkwinkel °")
