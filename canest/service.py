@@ -46,12 +46,12 @@ from canest.core import status as st
 from canest.core.estimator import Estimator, Learned, make_estimator
 from canest.core.status import InputHealth, Status
 from canest.errors import ConfigError, DbcError
+from canest.frames import dbcache
 from canest.frames.codec import (
     Codec,
     MessageCodec,
     bus_id,
     did_you_mean,
-    load_dbc,
 )
 from canest.frames.e2e import AliveCounter
 from canest.frames.integrity import IntegritySpec
@@ -184,8 +184,8 @@ class Dbcs:
 def load_dbcs(config: Config) -> Dbcs:
     """Read and compile the DBCs `config.dbc` names (DbcError, one line, if one is bad)."""
     vehicle = load_vehicle_dbc(config.dbc.vehicle, config.dbc.strict)
-    own = vehicle if config.dbc.vehicle == config.dbc.path else load_dbc(config.dbc.path,
-                                                                          strict=True)
+    own = vehicle if config.dbc.vehicle == config.dbc.path else dbcache.load(config.dbc.path,
+                                                                              strict=True)
     return Dbcs(vehicle, own)
 
 

@@ -31,8 +31,6 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, cast
 
-import cantools
-
 from canest.errors import DbcError
 from canest.frames.e2e import (
     DEFAULT_MAX_DELTA,
@@ -65,7 +63,7 @@ EncodeFn = Callable[[Sequence[float]], tuple[bytes, int]]
 
 DBC_CACHE_SIZE = 8
 """Parsed DBCs `load_dbc` keeps in the process, the least recently used dropped first."""
-_loaded: OrderedDict[tuple[bytes, bool], Any] = OrderedDict()
+_loaded: OrderedDict[tuple[str, bool], Any] = OrderedDict()
 
 
 def load_dbc(path: str | Path, strict: bool = True) -> Any:
@@ -73,27 +71,57 @@ def load_dbc(path: str | Path, strict: bool = True) -> Any:
 
     The file is read whole and parsed as `cantools.database.load_file` would (cp1252, bad
     bytes replaced, universal newlines). A parsed DBC is kept in this process, keyed by a
-    digest of the file's bytes and `strict` (no disk cache): loading the same file again (a
-    `Service` per replay, many logs in one fleet worker) takes the same database without
-    parsing, while a changed file is parsed afresh. Callers only read the database."""
-    p = Path(path)
-    if not p.is_file():
-        raise DbcError(f"DBC file {str(p)!r}: expected an existing file, got none")
-    try:
-        raw = p.read_bytes()
-        key = (hashlib.blake2b(raw, digest_size=16).digest(), strict)
-        db = _loaded.get(key)
-        if db is not None:
-            _loaded.move_to_end(key)
-            return db
-        text = io.TextIOWrapper(io.BytesIO(raw), encoding="cp1252", errors="replace")
-        db = cantools.database.load(text, database_format="dbc", strict=strict)
-    except Exception as err:  # cantools raises many types (ParseError, UnsupportedDatabaseFormat)
-        raise DbcError(f"DBC file {str(p)!r}: cannot be loaded: {_load_problem(err)}") from err
+    digest of the file's bytes and `strict`: loading the same file again (a `Service` per
+    replay, many logs in one fleet worker) takes the same database without parsing, while a
+    changed file is parsed afresh. Callers only read the database."""
+    p, raw = read_dbc_bytes(path)
+    key = (dbc_digest(raw), strict)
+    db = _loaded.get(key)
+    if db is not None:
+        _loaded.move_to_end(key)
+        return db
+    db = parse_dbc(p, raw, strict)
     _loaded[key] = db
     if len(_loaded) > DBC_CACHE_SIZE:
         _loaded.popitem(last=False)
     return db
+
+
+def read_dbc_bytes(path: str | Path) -> tuple[Path, bytes]:
+    """The path and the bytes of a DBC file; DbcError if there is none or it cannot be read."""
+    p = Path(path)
+    if not p.is_file():
+        raise DbcError(f"DBC file {str(p)!r}: expected an existing file, got none")
+    try:
+        return p, p.read_bytes()
+    except OSError as err:
+        raise DbcError(f"DBC file {str(p)!r}: cannot be loaded: {_load_problem(err)}") from err
+
+
+def dbc_digest(raw: bytes) -> str:
+    """What names a DBC's content (the in-process and the on-disk caches' key)."""
+    return hashlib.blake2b(raw, digest_size=16).hexdigest()
+
+
+class DbcParseError(DbcError):
+    """A DBC that cantools cannot load; `problem` says why, without the path."""
+
+    def __init__(self, path: Path, problem: str) -> None:
+        super().__init__(f"DBC file {str(path)!r}: cannot be loaded: {problem}")
+        self.problem = problem
+
+
+def parse_dbc(path: Path, raw: bytes, strict: bool) -> Any:
+    """Parse the bytes `raw` of the DBC file `path` with cantools (imported here: a start
+    that finds its DBCs in the cache, `canest.frames.dbcache`, needs neither cantools nor
+    python-can); DbcParseError if cantools cannot."""
+    import cantools
+
+    try:
+        text = io.TextIOWrapper(io.BytesIO(raw), encoding="cp1252", errors="replace")
+        return cantools.database.load(text, database_format="dbc", strict=strict)
+    except Exception as err:  # cantools raises many types (ParseError, UnsupportedDatabaseFormat)
+        raise DbcParseError(path, _load_problem(err)) from err
 
 
 def _load_problem(err: Exception) -> str:

@@ -45,7 +45,8 @@ from typing import Any, Literal
 
 from canest.core.params import DEG, Vehicle
 from canest.errors import ConfigError, DbcError
-from canest.frames.codec import MessageCodec, did_you_mean, load_dbc
+from canest.frames import dbcache
+from canest.frames.codec import MessageCodec, did_you_mean
 from canest.frames.inputs import AY, INPUTS, N_INPUTS, STEER, VX, YAW_RATE  # noqa: F401 (here too)
 
 log = logging.getLogger(__name__)
@@ -339,16 +340,17 @@ def _decode_array(data: Any, layouts: Sequence[Any], length: int) -> list[Any]:
 
 
 def load_vehicle_dbc(path: Any, strict: bool | None = None) -> Any:
-    """Load the vehicle's DBC. `strict` None (the default, `dbc.strict` unset): strictly if it
-    can, else non-strictly with a warning naming the problem (real DBCs often have overlapping
-    signals in messages canest never reads); True: strictly or DbcError; False: non-strictly.
+    """Load the vehicle's DBC (`canest.frames.dbcache.load`). `strict` None (the default,
+    `dbc.strict` unset): strictly if it can, else non-strictly with a warning naming the
+    problem (real DBCs often have overlapping signals in messages canest never reads); True:
+    strictly or DbcError; False: non-strictly.
     """
     if strict is not None:
-        return load_dbc(path, strict=strict)
+        return dbcache.load(path, strict=strict)
     try:
-        return load_dbc(path, strict=True)
+        return dbcache.load(path, strict=True)
     except DbcError as err:
-        db = load_dbc(path, strict=False)  # DbcError again if it does not load at all
+        db = dbcache.load(path, strict=False)  # DbcError again if it does not load at all
         log.warning("%s; loaded with strict=False instead (set dbc.strict: false to accept "
                     "this silently, true to make it an error)", err)
         return db

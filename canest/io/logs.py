@@ -3,7 +3,8 @@
 
 A candump log (``.log``, ``.log.gz``) is read by `canest.io.candump` (unless python-can's
 Messages are wanted, as for a real-time replay onto a bus); ``.asc``, ``.blf``, ``.trc`` (each
-also ``.gz``) by `can.LogReader`.
+also ``.gz``) by `can.LogReader`. python-can is imported only where it reads or writes: a
+replay of a candump log needs none of it.
 """
 
 from __future__ import annotations
@@ -11,8 +12,6 @@ from __future__ import annotations
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
-
-import can
 
 from canest.errors import CanestError
 from canest.frames.codec import bus_id
@@ -76,6 +75,8 @@ def read_log(path: str | Path, messages: bool = False) -> CandumpReader | Messag
     if not messages and is_candump_log(path):
         return CandumpReader(path)
     kind = "".join(path.suffixes[-2:]) or "log"
+    import can
+
     try:
         reader = can.LogReader(path)
     except (ValueError, OSError):
@@ -92,6 +93,9 @@ class FrameLog:
     are absolute (the recording's)."""
 
     def __init__(self, path: str | Path, t0: float = 0.0, channel: str = "can0") -> None:
+        import can
+
+        self._message = can.Message
         self.path = Path(path)
         try:
             self.path.parent.mkdir(parents=True, exist_ok=True)
@@ -102,7 +106,7 @@ class FrameLog:
         self.frames = 0
 
     def __call__(self, t: float, frame_id: int, data: bytes) -> None:
-        self.writer.on_message_received(can.Message(
+        self.writer.on_message_received(self._message(
             timestamp=t, arbitration_id=frame_id, data=data, is_extended_id=False,
             channel=self.channel, is_rx=False))  # candump's " T": canest transmits these
         self.frames += 1

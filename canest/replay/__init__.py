@@ -30,9 +30,7 @@ import time
 import zlib
 from collections.abc import Callable, Sequence
 from pathlib import Path
-from typing import Any
-
-import can
+from typing import TYPE_CHECKING, Any
 
 from canest.config import Config
 from canest.errors import CanestError
@@ -42,6 +40,9 @@ from canest.replay.feed import FrameFeed
 from canest.replay.result import ReplayResult, format_summary
 from canest.replay.trace import Recorder, ReplayTrace, RowSink, Sink, TraceKeeper, TraceStats
 from canest.service import Service
+
+if TYPE_CHECKING:
+    import can
 
 __all__ = ["EXACT_ENV", "ReplayResult", "ReplayTrace", "format_summary", "replay"]
 
