@@ -9,7 +9,10 @@ as a Markdown table with the machine and its load:
   startup   `canest --help` and an argument error (`canest replay` without LOG), each as a
             whole process, against bare `python -c pass` (median of interleaved runs)
   rav4      `canest replay` of the 60 s RAV4 log as a whole process, against a plain
-            `can.LogReader` loop over the same file (median of interleaved runs)
+            `can.LogReader` loop over the same file (median of interleaved runs): with the
+            DBC cache warm (`canest.frames.dbcache`; the warm-up run fills it), as every start
+            after the first, and with it off (CANEST_DBC_CACHE=off: both DBCs parsed by
+            cantools, as a first start)
   memory    peak RSS of `canest replay LOG --out x.csv --json x.json --plot x.png` of the
             RAV4 log concatenated 1, 16 and 64 times (each copy shifted by its span), and its
             replay speed
@@ -259,18 +262,19 @@ def bench_rav4(log: Path, dbc: Path, n: int, tmp: Path) -> list[str]:
     script = tmp / "logreader.py"
     script.write_text(LOGREADER)
     m = median_times({"logreader": [sys.executable, str(script), str(log)],
-                      "replay": replay_cmd(log, dbc)}, n)
+                      "replay": replay_cmd(log, dbc),
+                      "cold": ["env", "CANEST_DBC_CACHE=off", *replay_cmd(log, dbc)]}, n)
     return [f"| `canest replay` RAV4 60 s, whole process | {m['replay'] / m['logreader']:.2f}× |"
             f" plain `can.LogReader` loop {m['logreader'] * 1e3:.0f} ms | ≤ 0.8× | "
-            f"{m['replay'] * 1e3:.0f} ms |"]
+            f"{m['replay'] * 1e3:.0f} ms (DBC cache warm) |",
+            f"| the same, DBC cache off (both DBCs parsed) | {m['cold'] / m['logreader']:.2f}× |"
+            f" the same loop | ≤ 0.8× | {m['cold'] * 1e3:.0f} ms |"]
 
 
 BREAKDOWN = """
 import sys, time
 t = [time.perf_counter()]
 import numpy
-t.append(time.perf_counter())
-import cantools  # (imports python-can)
 t.append(time.perf_counter())
 import yaml
 from canest.cli import build_parser
@@ -284,23 +288,29 @@ svc = Service.from_config(config)
 t.append(time.perf_counter())
 r = replay(config, sys.argv[1], keep_trace=False, service=svc)  # handed over: built once
 t.append(time.perf_counter())
-print(" ".join(f"{(b - a) * 1e3:.0f}" for a, b in zip(t, t[1:])), f"{r.wall_s * 1e3:.0f}")
+print(" ".join(f"{(b - a) * 1e3:.0f}" for a, b in zip(t, t[1:])), f"{r.wall_s * 1e3:.0f}",
+      int("cantools" in sys.modules), int("can" in sys.modules))
 """
 
 
 def bench_breakdown(log: Path, dbc: Path, tmp: Path, n: int) -> list[str]:
     """Where the whole-process replay goes: in one process, each phase's median over n."""
-    names = ("numpy", "cantools + python-can", "yaml, canest, the parser",
-             "configuration + Service (both DBCs parsed)", "replay() (the steps)")
+    names = ("numpy", "yaml, canest, the parser",
+             "configuration + Service (both DBCs, from the DBC cache)", "replay() (the steps)")
     rows: list[list[float]] = []
+    loaded = ""
     for _ in range(n):
         out = subprocess.run([sys.executable, "-c", BREAKDOWN, str(log), str(dbc)], cwd=tmp,
                              env=env_for(), check=True,
                              capture_output=True, text=True).stdout.split()
-        rows.append([float(x) for x in out[:5]])
-    med = [statistics.median(r[k] for r in rows) for k in range(5)]
+        rows.append([float(x) for x in out[:4]])
+        libs = [name for name, flag in zip(("cantools", "python-can"), out[5:7], strict=True)
+                if flag == "1"]
+        loaded = " and ".join(libs) or "neither cantools nor python-can"
+    med = [statistics.median(r[k] for r in rows) for k in range(4)]
     parts = ", ".join(f"{name} {m:.0f} ms" for name, m in zip(names, med, strict=True))
-    return [f"| (where `canest replay` RAV4 goes, in process) | — | — | — | {parts} |"]
+    return [f"| (where `canest replay` RAV4 goes, in process) | — | — | — | {parts}; "
+            f"{loaded} imported |"]
 
 
 def bench_memory(log: Path, dbc: Path, tmp: Path, copies: list[int]) -> list[str]:
