@@ -237,36 +237,50 @@ def read_yaml(path: Path) -> Any:
     source = str(path)
     try:
         if not path.is_file():
-            raise ConfigError("", "expected a readable YAML file, got "
-                              + ("a folder" if path.is_dir() else "no such file"
-                                 if not path.exists() else "something that is no regular file"),
-                              source)
+            raise ConfigError(
+                "",
+                "expected a readable YAML file, got "
+                + (
+                    "a folder"
+                    if path.is_dir()
+                    else "no such file"
+                    if not path.exists()
+                    else "something that is no regular file"
+                ),
+                source,
+            )
         with path.open("rb") as f:
             raw = f.read(MAX_CONFIG_BYTES + 1)
     except OSError as err:
-        raise ConfigError("", f"expected a readable YAML file, got: {err.strerror or err}",
-                          source) from err
+        raise ConfigError(
+            "", f"expected a readable YAML file, got: {err.strerror or err}", source
+        ) from err
     if len(raw) > MAX_CONFIG_BYTES:
-        raise ConfigError("", f"expected a configuration of at most {MAX_CONFIG_BYTES} bytes, "
-                              f"got more", source)
+        raise ConfigError(
+            "", f"expected a configuration of at most {MAX_CONFIG_BYTES} bytes, got more", source
+        )
     try:
         text = raw.decode("utf-8")
     except UnicodeDecodeError as err:
-        raise ConfigError("", f"expected UTF-8 text, got the byte {raw[err.start]:#04x} at "
-                              f"offset {err.start}", source) from None
+        raise ConfigError(
+            "",
+            f"expected UTF-8 text, got the byte {raw[err.start]:#04x} at offset {err.start}",
+            source,
+        ) from None
     try:
         return yaml.load(text, Loader=_Loader)
     except yaml.MarkedYAMLError as err:
         mark = err.problem_mark or err.context_mark
         where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark else ""
-        raise ConfigError("", f"expected valid YAML, got {err.problem or err.context}{where}",
-                          source) from None
+        raise ConfigError(
+            "", f"expected valid YAML, got {err.problem or err.context}{where}", source
+        ) from None
     except yaml.YAMLError as err:
-        raise ConfigError("", f"expected valid YAML, got a {type(err).__name__}",
-                          source) from None
+        raise ConfigError("", f"expected valid YAML, got a {type(err).__name__}", source) from None
     except RecursionError:
-        raise ConfigError("", "expected YAML nested a few hundred levels deep at most, got "
-                              "deeper", source) from None
+        raise ConfigError(
+            "", "expected YAML nested a few hundred levels deep at most, got deeper", source
+        ) from None
 
 
 def parse_config(data: Any, base_dir: Path | None = None, source: Path | None = None) -> Config:
@@ -279,8 +293,18 @@ def parse_config(data: Any, base_dir: Path | None = None, source: Path | None = 
     params_sections = _params_sections()
     _check_keys(
         top,
-        ("bus", "dbc", "estimator", "inputs", "outputs", "timeouts", "state", "checks",
-         "integrity", *params_sections),
+        (
+            "bus",
+            "dbc",
+            "estimator",
+            "inputs",
+            "outputs",
+            "timeouts",
+            "state",
+            "checks",
+            "integrity",
+            *params_sections,
+        ),
         "",
     )
     estimator, scalars = _estimator(top.get("estimator"))
@@ -375,8 +399,10 @@ def _integrity(data: Any) -> dict[str, IntegritySpec]:
             counter = _string(counter, f"{key}.counter_signal")
         raw = m.get("data_id")
         items = [] if raw is None else raw if isinstance(raw, list) else [raw]
-        ids = tuple(_integer(v, f"{key}.data_id" + (f"[{i}]" if isinstance(raw, list) else ""))
-                    for i, v in enumerate(items))
+        ids = tuple(
+            _integer(v, f"{key}.data_id" + (f"[{i}]" if isinstance(raw, list) else ""))
+            for i, v in enumerate(items)
+        )
         delta = _integer(m.get("max_delta", DEFAULT_MAX_DELTA), f"{key}.max_delta")
         out[name] = IntegritySpec(kind, checksum, counter, ids, delta)
     return out
@@ -397,22 +423,7 @@ def _inputs(data: Any, default_ratio: float) -> InputSpecs:
 
 
 def _input_spec(name: str, data: Any, key: str, default_ratio: float) -> InputSpec:
-    d = _mapping(data, key)
-    allowed = ["message", "signal", "unit", "sign", "combine", "sign_signal", "invalid_signal",
-               "invalid_values"]
-    if name == "steer":
-        allowed.append("steering_ratio")
-    _check_keys(d, allowed, key)
-    default: InputSpec = getattr(InputSpecs(), name)
-    if d.get("message", default.message) == default.message:
-        # the default input's message: a field not given is the default input's (e.g.
-        # `yaw_rate: {unit: rad/s}` changes the unit only)
-        d = {**_spec_fields(default), **d}
-    for required in ("message", "signal", "unit"):
-        if required not in d:
-            raise ConfigError(f"{key}.{required}", "missing; expected a value (a message other "
-                                                   f"than the default {default.message} needs "
-                                                   f"its signal and unit)")
+    d = _input_fields(name, data, key)
     message = _string(d["message"], f"{key}.message")
     signals = _names(d["signal"], f"{key}.signal")
     unit = _choice(d["unit"], f"{key}.unit", tuple(UNITS[name]))
@@ -422,30 +433,14 @@ def _input_spec(name: str, data: Any, key: str, default_ratio: float) -> InputSp
     ratio = _number(d.get("steering_ratio", default_ratio), f"{key}.steering_ratio")
     if "steering_ratio" in d:
         _in_range(f"{key}.steering_ratio", ratio, "a ratio", "vehicle.steering_ratio")
-    invalid = () if d.get("invalid_signal") is None else _names(
-        d["invalid_signal"], f"{key}.invalid_signal")
-    raw_values = d.get("invalid_values")
-    invalid_values: tuple[float, ...] = ()
-    if raw_values is not None:
-        if not invalid:
-            raise ConfigError(f"{key}.invalid_values",
-                              "expected an invalid_signal for the values to apply to, got none")
-        items = raw_values if isinstance(raw_values, list) else [raw_values]
-        if not items:
-            raise ConfigError(f"{key}.invalid_values", "expected a number or a non-empty list, "
-                                                       "got []")
-        invalid_values = tuple(
-            _number(v, f"{key}.invalid_values[{i}]") for i, v in enumerate(items))
-    own = [n for n in invalid if n in signals]
-    if own and not invalid_values:
-        raise ConfigError(f"{key}.invalid_values",
-                          f"expected the values of {own[0]} that mean invalid (a value signal as "
-                          f"its own flag would otherwise be invalid whenever non-zero), got none")
+    invalid, invalid_values = _invalid_flag(d, key, signals)
     sign_signal = _optional(d.get("sign_signal"), f"{key}.sign_signal", _string)
     if sign_signal is not None and sign_signal in signals:
-        raise ConfigError(f"{key}.sign_signal",
-                          f"expected a signal other than the value's {', '.join(signals)}, "
-                          f"got {_quote(sign_signal)}")
+        raise ConfigError(
+            f"{key}.sign_signal",
+            f"expected a signal other than the value's {', '.join(signals)}, "
+            f"got {_quote(sign_signal)}",
+        )
     combine = _choice(d.get("combine", "sum"), f"{key}.combine", COMBINE)
     return InputSpec(
         message=message,
@@ -460,11 +455,84 @@ def _input_spec(name: str, data: Any, key: str, default_ratio: float) -> InputSp
     )
 
 
+def _input_fields(name: str, data: Any, key: str) -> dict[str, Any]:
+    """An input's YAML mapping with only its known keys, completed by the default input's
+    fields if it names the default's message; the message, signal and unit present."""
+    d = _mapping(data, key)
+    allowed = [
+        "message",
+        "signal",
+        "unit",
+        "sign",
+        "combine",
+        "sign_signal",
+        "invalid_signal",
+        "invalid_values",
+    ]
+    if name == "steer":
+        allowed.append("steering_ratio")
+    _check_keys(d, allowed, key)
+    default: InputSpec = getattr(InputSpecs(), name)
+    if d.get("message", default.message) == default.message:
+        # the default input's message: a field not given is the default input's (e.g.
+        # `yaw_rate: {unit: rad/s}` changes the unit only)
+        d = {**_spec_fields(default), **d}
+    for required in ("message", "signal", "unit"):
+        if required not in d:
+            raise ConfigError(
+                f"{key}.{required}",
+                "missing; expected a value (a message other "
+                f"than the default {default.message} needs "
+                f"its signal and unit)",
+            )
+    return d
+
+
+def _invalid_flag(
+    d: dict[str, Any], key: str, signals: tuple[str, ...]
+) -> tuple[tuple[str, ...], tuple[float, ...]]:
+    """An input's invalid_signal names and the invalid_values that mean invalid (none: any
+    non-zero value); a value signal that is its own flag needs its values."""
+    invalid = (
+        ()
+        if d.get("invalid_signal") is None
+        else _names(d["invalid_signal"], f"{key}.invalid_signal")
+    )
+    raw_values = d.get("invalid_values")
+    invalid_values: tuple[float, ...] = ()
+    if raw_values is not None:
+        if not invalid:
+            raise ConfigError(
+                f"{key}.invalid_values",
+                "expected an invalid_signal for the values to apply to, got none",
+            )
+        items = raw_values if isinstance(raw_values, list) else [raw_values]
+        if not items:
+            raise ConfigError(
+                f"{key}.invalid_values", "expected a number or a non-empty list, got []"
+            )
+        invalid_values = tuple(
+            _number(v, f"{key}.invalid_values[{i}]") for i, v in enumerate(items)
+        )
+    own = [n for n in invalid if n in signals]
+    if own and not invalid_values:
+        raise ConfigError(
+            f"{key}.invalid_values",
+            f"expected the values of {own[0]} that mean invalid (a value signal as "
+            f"its own flag would otherwise be invalid whenever non-zero), got none",
+        )
+    return invalid, invalid_values
+
+
 def _spec_fields(spec: InputSpec) -> dict[str, Any]:
     """An `InputSpec` as the YAML keys of an input (what `_input_spec` reads back)."""
     return {
-        "message": spec.message, "signal": list(spec.signals), "unit": spec.unit,
-        "sign": spec.sign, "combine": spec.combine, "sign_signal": spec.sign_signal,
+        "message": spec.message,
+        "signal": list(spec.signals),
+        "unit": spec.unit,
+        "sign": spec.sign,
+        "combine": spec.combine,
+        "sign_signal": spec.sign_signal,
         "invalid_signal": list(spec.invalid_signals) or None,
         "invalid_values": list(spec.invalid_values) or None,
     }
@@ -517,14 +585,18 @@ def _checks(data: Any) -> InputChecks:
         key = f"checks.{name}"
         per = d[name]
         if per is not None and not isinstance(per, Mapping):
-            raise ConfigError(key, f"expected a mapping of {', '.join(INPUTS)} to a value each "
-                                   f"(e.g. {{{INPUTS[0]}: ...}}), got {_got(per)}")
+            raise ConfigError(
+                key,
+                f"expected a mapping of {', '.join(INPUTS)} to a value each "
+                f"(e.g. {{{INPUTS[0]}: ...}}), got {_got(per)}",
+            )
         per = _mapping(per, key)
         _check_keys(per, INPUTS, key)
         old = getattr(default, name)
         values[name] = tuple(
             _check_value(name, per[n], f"{key}.{n}", n) if n in per else old[i]
-            for i, n in enumerate(INPUTS))
+            for i, n in enumerate(INPUTS)
+        )
     if "spike_accept" in d:
         n = _integer(d["spike_accept"], "checks.spike_accept")
         if n < 1:
@@ -533,8 +605,9 @@ def _checks(data: Any) -> InputChecks:
     if "stuck_ref_tau" in d:
         tau = _number(d["stuck_ref_tau"], "checks.stuck_ref_tau")
         if not tau > 0.0:
-            raise ConfigError("checks.stuck_ref_tau", f"expected a time constant > 0 s, got "
-                                                      f"{tau!r}")
+            raise ConfigError(
+                "checks.stuck_ref_tau", f"expected a time constant > 0 s, got {tau!r}"
+            )
         values["stuck_ref_tau"] = tau
     for name in ("fault_hold_s", "recover_s", "reset_hold_s"):
         if name in d:
@@ -548,14 +621,18 @@ def _checks(data: Any) -> InputChecks:
             continue
         off = f"or set checks.stuck_s.{inp}: null to turn the check off"
         if checks.stuck_ref[i] < 0:
-            raise ConfigError(f"checks.stuck_ref.{inp}", f"expected the input that must move "
-                                                         f"while {inp} is unchanged ({off}), "
-                                                         f"got none")
+            raise ConfigError(
+                f"checks.stuck_ref.{inp}",
+                f"expected the input that must move while {inp} is unchanged ({off}), got none",
+            )
         if not math.isfinite(checks.stuck_move[i]):
-            raise ConfigError(f"checks.stuck_move.{inp}", f"expected how far "
-                                                          f"{INPUTS[checks.stuck_ref[i]]} must "
-                                                          f"move while {inp} is unchanged ({off}), "
-                                                          f"got none")
+            raise ConfigError(
+                f"checks.stuck_move.{inp}",
+                f"expected how far "
+                f"{INPUTS[checks.stuck_ref[i]]} must "
+                f"move while {inp} is unchanged ({off}), "
+                f"got none",
+            )
     return checks
 
 
@@ -570,8 +647,9 @@ def _check_value(field_name: str, value: Any, key: str, input_name: str) -> floa
         return math.inf
     x = _number(value, key)
     if field_name == "jump" and not x > 0.0:
-        raise ConfigError(key, f"expected a change per 10 ms > 0 (or null: no spike check), "
-                               f"got {x!r}")
+        raise ConfigError(
+            key, f"expected a change per 10 ms > 0 (or null: no spike check), got {x!r}"
+        )
     if field_name == "stuck_s" and not x > 0.0:
         raise ConfigError(key, f"expected a time > 0 s (or null: no stuck check), got {x!r}")
     if field_name == "stuck_move" and x < 0.0:
@@ -618,8 +696,10 @@ def _mapping(value: Any, key: str) -> dict[str, Any]:
         return {}
     if not isinstance(value, Mapping):
         if not key:  # the whole file: not quoted (a mistaken path may name a password file)
-            raise ConfigError(key, f"expected the configuration to be a mapping of keys, got "
-                                   f"a {type(value).__name__}")
+            raise ConfigError(
+                key,
+                f"expected the configuration to be a mapping of keys, got a {type(value).__name__}",
+            )
         raise ConfigError(key, f"expected a section to be a mapping of keys, got {_got(value)}")
     bad = [k for k in value if not isinstance(k, str)]
     if bad:
@@ -632,8 +712,11 @@ def _check_keys(d: Mapping[str, Any], allowed: tuple[str, ...] | list[str], key:
         if k not in allowed:
             if not _KEY_LIKE.fullmatch(k):  # no key a person wrote: not quoted (a mistaken
                 where = f"in {key}" if key else "at the top"  # path may name a password file)
-                raise ConfigError(key, f"expected the keys {', '.join(allowed)}, got one of "
-                                       f"{len(k)} characters that is none {where}")
+                raise ConfigError(
+                    key,
+                    f"expected the keys {', '.join(allowed)}, got one of "
+                    f"{len(k)} characters that is none {where}",
+                )
             path = f"{key}.{k}" if key else k
             raise ConfigError(
                 path,
@@ -707,8 +790,9 @@ def _choice(value: Any, key: str, choices: tuple[Any, ...]) -> Any:
     # type-exact membership: `True in (1, 2)` must not pass
     if not any(type(value) is type(c) and value == c for c in choices):
         raise ConfigError(
-            key, f"expected one of {', '.join(str(c) for c in choices)}, got {_quote(value)}"
-            + (did_you_mean(value, [str(c) for c in choices]) if isinstance(value, str) else "")
+            key,
+            f"expected one of {', '.join(str(c) for c in choices)}, got {_quote(value)}"
+            + (did_you_mean(value, [str(c) for c in choices]) if isinstance(value, str) else ""),
         )
     return value
 
@@ -721,8 +805,9 @@ def _existing_file(value: Any, key: str, base: Path) -> Path:
     p = _path(value, key)
     full = p if p.is_absolute() else base / p
     if not full.is_file():
-        raise ConfigError(key, f"expected an existing file, got {_quote(str(value))} "
-                               f"({_quote(str(full))[1:-1]})")
+        raise ConfigError(
+            key, f"expected an existing file, got {_quote(str(value))} ({_quote(str(full))[1:-1]})"
+        )
     return full
 
 

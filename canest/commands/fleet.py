@@ -59,47 +59,121 @@ HELP = "replay many logs on Dask (one summary row per log); 'fleet report'"
 
 def register(subparsers: Any) -> None:
     p = subparsers.add_parser(
-        "fleet", help=HELP,
+        "fleet",
+        help=HELP,
         description="Replay many recorded logs through the estimator on Dask distributed and "
-                    "write one summary row per log; 'canest fleet report SUMMARY' draws the "
-                    "fleet's figures and lists its outliers.",
-        usage=USAGE, epilog=EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("logs", nargs="+", metavar="LOG_OR_GLOB",
-                   help="logs: paths, globs, fsspec URLs; or 'report SUMMARY'")
-    p.add_argument("--config", type=Path, metavar="FILE.yaml",
-                   help="YAML configuration (default: the packaged canest/data/default.yaml)")
-    add_vehicle_arguments(p)
-    p.add_argument("--estimator", default=None, metavar="NAME",
-                   help="override the configuration's estimator (paper, paper-literal, ekf)")
-    p.add_argument("-o", "--out", default=None, metavar="SUMMARY",
-                   help=f"the summary table: .parquet or .csv, a path or URL (default: "
-                        f"{DEFAULT_SUMMARY}); report: the folder (default: {DEFAULT_REPORT})")
-    p.add_argument("--traces", default=None, metavar="DIR",
-                   help="also write each log's per-step trace into DIR (a path or URL)")
-    g = p.add_argument_group("Dask")
-    g.add_argument("--scheduler", default=None, metavar="ADDRESS",
-                   help="an existing cluster's scheduler, e.g. tcp://HOST:8786 (default: a "
-                        "local cluster)")
-    g.add_argument("--workers", type=int, default=None, metavar="N",
-                   help="worker processes of the local cluster (default: one per core)")
-    g.add_argument("--dashboard", default=":8787", metavar="ADDRESS",
-                   help="the local cluster's dashboard address (default :8787; needs bokeh; "
-                        "'none': no dashboard)")
-    g.add_argument("--no-progress", action="store_true",
-                   help="no progress bar (it is drawn only on a terminal anyway)")
-    p.add_argument("--car", default=None, metavar="REGEX",
-                   help="the car of a log: REGEX's group 'car' (or first group) in its path "
-                        "(default: the log's folder name)")
-    p.add_argument("--exact", action="store_true",
-                   help="replay frame by frame (as canest replay --exact; the same results)")
+        "write one summary row per log; 'canest fleet report SUMMARY' draws the "
+        "fleet's figures and lists its outliers.",
+        usage=USAGE,
+        epilog=EPILOG,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    _add_job_arguments(p)
+    _add_dask_arguments(p.add_argument_group("Dask"))
+    _add_replay_arguments(p)
     r = p.add_argument_group("fleet report")
-    r.add_argument("--z", type=float, default=None, metavar="Z",
-                   help="flag |robust z| above Z as an outlier (default: 3.5)")
+    r.add_argument(
+        "--z",
+        type=float,
+        default=None,
+        metavar="Z",
+        help="flag |robust z| above Z as an outlier (default: 3.5)",
+    )
     p.set_defaults(func=run)
 
 
-RUN_ONLY = ("config", "vehicle", "vehicle_dbc", "estimator", "traces", "scheduler", "workers",
-            "car")
+def _add_job_arguments(p: argparse.ArgumentParser) -> None:
+    """The logs, the configuration and the outputs."""
+    p.add_argument(
+        "logs",
+        nargs="+",
+        metavar="LOG_OR_GLOB",
+        help="logs: paths, globs, fsspec URLs; or 'report SUMMARY'",
+    )
+    p.add_argument(
+        "--config",
+        type=Path,
+        metavar="FILE.yaml",
+        help="YAML configuration (default: the packaged canest/data/default.yaml)",
+    )
+    add_vehicle_arguments(p)
+    p.add_argument(
+        "--estimator",
+        default=None,
+        metavar="NAME",
+        help="override the configuration's estimator (paper, paper-literal, ekf)",
+    )
+    p.add_argument(
+        "-o",
+        "--out",
+        default=None,
+        metavar="SUMMARY",
+        help=f"the summary table: .parquet or .csv, a path or URL (default: "
+        f"{DEFAULT_SUMMARY}); report: the folder (default: {DEFAULT_REPORT})",
+    )
+    p.add_argument(
+        "--traces",
+        default=None,
+        metavar="DIR",
+        help="also write each log's per-step trace into DIR (a path or URL)",
+    )
+
+
+def _add_dask_arguments(g: Any) -> None:
+    """Where the job runs: an existing cluster, or a local one of N workers."""
+    g.add_argument(
+        "--scheduler",
+        default=None,
+        metavar="ADDRESS",
+        help="an existing cluster's scheduler, e.g. tcp://HOST:8786 (default: a local cluster)",
+    )
+    g.add_argument(
+        "--workers",
+        type=int,
+        default=None,
+        metavar="N",
+        help="worker processes of the local cluster (default: one per core)",
+    )
+    g.add_argument(
+        "--dashboard",
+        default=":8787",
+        metavar="ADDRESS",
+        help="the local cluster's dashboard address (default :8787; needs bokeh; "
+        "'none': no dashboard)",
+    )
+    g.add_argument(
+        "--no-progress",
+        action="store_true",
+        help="no progress bar (it is drawn only on a terminal anyway)",
+    )
+
+
+def _add_replay_arguments(p: argparse.ArgumentParser) -> None:
+    """How each log is replayed: its car, frame by frame or vectorised."""
+    p.add_argument(
+        "--car",
+        default=None,
+        metavar="REGEX",
+        help="the car of a log: REGEX's group 'car' (or first group) in its path "
+        "(default: the log's folder name)",
+    )
+    p.add_argument(
+        "--exact",
+        action="store_true",
+        help="replay frame by frame (as canest replay --exact; the same results)",
+    )
+
+
+RUN_ONLY = (
+    "config",
+    "vehicle",
+    "vehicle_dbc",
+    "estimator",
+    "traces",
+    "scheduler",
+    "workers",
+    "car",
+)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -121,27 +195,40 @@ def _job(args: argparse.Namespace) -> int:
     from canest.fleet.summary import error_row
 
     if args.scheduler is not None and args.workers is not None:
-        raise ValueError("--workers sizes the local cluster: give --scheduler or --workers, "
-                         "not both")
+        raise ValueError(
+            "--workers sizes the local cluster: give --scheduler or --workers, not both"
+        )
     config = load(args)
     out = args.out or DEFAULT_SUMMARY
-    job = FleetJob.make(config, traces=args.traces,
-                        trace_format="csv" if is_csv(out) else "parquet", exact=args.exact,
-                        car_pattern=args.car)
+    job = FleetJob.make(
+        config,
+        traces=args.traces,
+        trace_format="csv" if is_csv(out) else "parquet",
+        exact=args.exact,
+        car_pattern=args.car,
+    )
     found = expand(args.logs)
     logs = [name for name, why in found if why is None]
     missing = {name: why for name, why in found if why is not None}
 
     def started(run: FleetRun) -> None:
         where = args.scheduler or "a local cluster"
-        print(f"cluster    {where}: {run.workers} workers, {run.threads} threads"
-              + (f"; dashboard {run.dashboard}" if run.dashboard else ""), flush=True)
+        print(
+            f"cluster    {where}: {run.workers} workers, {run.threads} threads"
+            + (f"; dashboard {run.dashboard}" if run.dashboard else ""),
+            flush=True,
+        )
 
     if logs:
-        result = run_fleet(job, logs, scheduler=args.scheduler, workers=args.workers,
-                           progress=not args.no_progress and sys.stdout.isatty(),
-                           dashboard_address=None if args.dashboard == "none"
-                           else args.dashboard, on_start=started)
+        result = run_fleet(
+            job,
+            logs,
+            scheduler=args.scheduler,
+            workers=args.workers,
+            progress=not args.no_progress and sys.stdout.isatty(),
+            dashboard_address=None if args.dashboard == "none" else args.dashboard,
+            on_start=started,
+        )
         rows, wall = result.rows, result.wall_s
     else:
         rows, wall = [], 0.0
@@ -149,8 +236,10 @@ def _job(args: argparse.Namespace) -> int:
     write_summary(rows, out)
     errors = [r for r in rows if r["error"]]
     replay_s = sum(r["replay_s"] or 0.0 for r in rows)
-    print(f"fleet      {len(rows)} logs: {len(rows) - len(errors)} replayed, {len(errors)} "
-          f"error rows; {wall:.1f} s wall, {replay_s:.1f} s of replays")
+    print(
+        f"fleet      {len(rows)} logs: {len(rows) - len(errors)} replayed, {len(errors)} "
+        f"error rows; {wall:.1f} s wall, {replay_s:.1f} s of replays"
+    )
     for r in errors[:SHOW_ERRORS]:
         print(f"  error    {r['error']}")
     if len(errors) > SHOW_ERRORS:
@@ -165,11 +254,12 @@ def _report(args: argparse.Namespace) -> int:
     given = [f"--{n.replace('_', '-')}" for n in RUN_ONLY if getattr(args, n) is not None]
     given += ["--exact"] if args.exact else []
     if given:
-        raise ValueError(f"canest fleet report SUMMARY: expected only --out and --z, got "
-                         f"{', '.join(given)} (options of the job)")
+        raise ValueError(
+            f"canest fleet report SUMMARY: expected only --out and --z, got "
+            f"{', '.join(given)} (options of the job)"
+        )
     if len(args.logs) != 2:
-        raise ValueError(f"canest fleet report: expected one SUMMARY, got "
-                         f"{len(args.logs) - 1}")
+        raise ValueError(f"canest fleet report: expected one SUMMARY, got {len(args.logs) - 1}")
     from canest.fleet.report import DEFAULT_Z, write_report
 
     out = args.out or DEFAULT_REPORT

@@ -8,7 +8,7 @@ import logging
 import math
 import os
 import threading
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from canest.commands._bus import (
     add_bus_arguments,
@@ -17,6 +17,11 @@ from canest.commands._bus import (
     load,
     open_bus,
 )
+
+if TYPE_CHECKING:  # (imported where used: `canest --help` loads none of them)
+    from canest.config import Config
+    from canest.persist import StateStore
+    from canest.service import Service
 
 log = logging.getLogger("canest.run")
 
@@ -30,30 +35,51 @@ HELP = "the estimator service: read input frames, send estimate frames"
 
 def register(subparsers: Any) -> None:
     p = subparsers.add_parser(
-        "run", help=HELP,
+        "run",
+        help=HELP,
         description="Read yaw rate, a_y, speed and steering frames from a CAN bus, step the "
-                    "estimator at its fixed rate and send the estimate and status frames at "
-                    "their DBC cycle times. Logs a line at start, a summary every minute and "
-                    "a line at the end to stderr. Stops cleanly (saving the learned state) on "
-                    "SIGINT, SIGTERM and SIGHUP.",
+        "estimator at its fixed rate and send the estimate and status frames at "
+        "their DBC cycle times. Logs a line at start, a summary every minute and "
+        "a line at the end to stderr. Stops cleanly (saving the learned state) on "
+        "SIGINT, SIGTERM and SIGHUP.",
         epilog="examples: canest run -i socketcan -c vcan0; canest run -i socketcan -c can0 "
-               "--vehicle toyota-rav4-2018 --vehicle-dbc toyota_2017.dbc (a packaged vehicle "
-               "profile; its DBC from --vehicle-dbc or a folder of CANEST_DBC_PATH)")
+        "--vehicle toyota-rav4-2018 --vehicle-dbc toyota_2017.dbc (a packaged vehicle "
+        "profile; its DBC from --vehicle-dbc or a folder of CANEST_DBC_PATH)",
+    )
     add_bus_arguments(p)
     add_vehicle_arguments(p)
-    p.add_argument("--estimator", default=None, metavar="NAME",
-                   help="override the configuration's estimator (paper, paper-literal, ekf)")
-    p.add_argument("--duration", type=float, default=None, metavar="S",
-                   help="stop after S seconds (default: run until stopped)")
-    p.add_argument("--summary", type=float, default=SUMMARY_S, metavar="S",
-                   help=f"log a one-line summary every S seconds (default: {SUMMARY_S:g}; "
-                        "0: none); the start and stop lines are logged in any case")
-    p.add_argument("--rt-priority", type=_priority, default=None, metavar="N",
-                   help="run at real-time priority N (SCHED_FIFO, 1-99; needs root or "
-                        "CAP_SYS_NICE, as systemd's CPUSchedulingPolicy=fifo): the steps stay "
-                        "on time while other processes load the CPU (BENCHMARKS.md, run G); "
-                        "refused by the system: a warning, and the service runs at normal "
-                        "priority")
+    p.add_argument(
+        "--estimator",
+        default=None,
+        metavar="NAME",
+        help="override the configuration's estimator (paper, paper-literal, ekf)",
+    )
+    p.add_argument(
+        "--duration",
+        type=float,
+        default=None,
+        metavar="S",
+        help="stop after S seconds (default: run until stopped)",
+    )
+    p.add_argument(
+        "--summary",
+        type=float,
+        default=SUMMARY_S,
+        metavar="S",
+        help=f"log a one-line summary every S seconds (default: {SUMMARY_S:g}; "
+        "0: none); the start and stop lines are logged in any case",
+    )
+    p.add_argument(
+        "--rt-priority",
+        type=_priority,
+        default=None,
+        metavar="N",
+        help="run at real-time priority N (SCHED_FIFO, 1-99; needs root or "
+        "CAP_SYS_NICE, as systemd's CPUSchedulingPolicy=fifo): the steps stay "
+        "on time while other processes load the CPU (BENCHMARKS.md, run G); "
+        "refused by the system: a warning, and the service runs at normal "
+        "priority",
+    )
     p.set_defaults(func=run)
 
 
@@ -64,8 +90,7 @@ def _priority(text: str) -> int:
         n = 0
     lo, hi = _priority_range()
     if not lo <= n <= hi:
-        raise argparse.ArgumentTypeError(f"expected a SCHED_FIFO priority {lo}..{hi}, "
-                                         f"got {text!r}")
+        raise argparse.ArgumentTypeError(f"expected a SCHED_FIFO priority {lo}..{hi}, got {text!r}")
     return n
 
 
@@ -93,8 +118,6 @@ def run(args: argparse.Namespace) -> int:
     import can
 
     from canest.live import install_stop_signals, run_live
-    from canest.persist import StateStore
-    from canest.service import Service
 
     if not getattr(args, "verbose", 0):
         log.setLevel(logging.INFO)  # its own lines (start, summaries, stop) even without -v
@@ -103,22 +126,12 @@ def run(args: argparse.Namespace) -> int:
     config = load(args)
     if args.rt_priority is not None:
         _realtime(args.rt_priority)
-    service = Service.from_config(config)
-    store = StateStore(config) if config.state.path is not None else None
-    if store is not None:
-        learned = store.load()
-        if learned is not None:
-            service.restore(learned)
+    service, store = _restored_service(config)
     kw = bus_kwargs(args, config)
     stop = threading.Event()
     install_stop_signals(stop)
     bus = open_bus(kw)
-    log.info("running %s at dt %g s on %s %s; inputs %s; outputs %s; input protection: %s",
-             service.estimator.name, service.dt, kw["interface"], kw["channel"],
-             ", ".join(f"{i:#x}" for i in sorted(service.input_ids)),
-             ", ".join(f"{i:#x}" for i in sorted(service.output_ids)),
-             ", ".join(f"{i:#x} {service.inputs.protection.get(i, 'none')}"
-                       for i in sorted(service.input_ids)))
+    _log_start(service, kw)
     c = service.counters
 
     def save(now: float | None = None) -> None:
@@ -142,24 +155,67 @@ def run(args: argparse.Namespace) -> int:
 
     last: can.BusABC | None = bus
     try:
-        last = run_live(service, bus, stop, duration=args.duration, reopen=reopen,
-                        on_tick=on_tick)
+        last = run_live(service, bus, stop, duration=args.duration, reopen=reopen, on_tick=on_tick)
     finally:
         if last is not None:
             last.shutdown()  # (a bus the loop replaced was shut down by the loop)
         if store is not None:
             save()  # on SIGTERM/SIGINT (stop set) and at the end of --duration
-    from canest.replay.result import rejected_text
-
-    log.info("input messages: %s", "; ".join(
-        f"{m['message']} ({m['id']:#x}) {m['protection']}: {m['accepted']} accepted, "
-        f"{sum(m['rejected'].values())} rejected ({rejected_text(m['rejected'])})"
-        for m in service.message_report()))
+    _log_messages(service)
     _log_exit(c)
     if store is not None:
-        log.info("learned state saved %d times to %s (%d failures)", store.saves, store.path,
-                 store.errors)
+        log.info(
+            "learned state saved %d times to %s (%d failures)",
+            store.saves,
+            store.path,
+            store.errors,
+        )
     return 0
+
+
+def _restored_service(config: Config) -> tuple[Service, StateStore | None]:
+    """The service of `config`, with its learned state restored from the state file if the
+    configuration names one (and the store that keeps it; None: no state file)."""
+    from canest.persist import StateStore
+    from canest.service import Service
+
+    service = Service.from_config(config)
+    store = StateStore(config) if config.state.path is not None else None
+    if store is not None:
+        learned = store.load()
+        if learned is not None:
+            service.restore(learned)
+    return service, store
+
+
+def _log_start(service: Service, kw: dict[str, Any]) -> None:
+    """The start line: the estimator, its rate, the bus, the frames in and out."""
+    log.info(
+        "running %s at dt %g s on %s %s; inputs %s; outputs %s; input protection: %s",
+        service.estimator.name,
+        service.dt,
+        kw["interface"],
+        kw["channel"],
+        ", ".join(f"{i:#x}" for i in sorted(service.input_ids)),
+        ", ".join(f"{i:#x}" for i in sorted(service.output_ids)),
+        ", ".join(
+            f"{i:#x} {service.inputs.protection.get(i, 'none')}" for i in sorted(service.input_ids)
+        ),
+    )
+
+
+def _log_messages(service: Service) -> None:
+    """At the stop, per input message: accepted and rejected frames, by reason."""
+    from canest.replay.result import rejected_text
+
+    log.info(
+        "input messages: %s",
+        "; ".join(
+            f"{m['message']} ({m['id']:#x}) {m['protection']}: {m['accepted']} accepted, "
+            f"{sum(m['rejected'].values())} rejected ({rejected_text(m['rejected'])})"
+            for m in service.message_report()
+        ),
+    )
 
 
 def _realtime(priority: int) -> None:
@@ -168,23 +224,44 @@ def _realtime(priority: int) -> None:
     if why is None:
         log.info("real-time priority: SCHED_FIFO %d", priority)
     else:
-        log.warning("cannot run at real-time priority %d: %s; running at normal priority",
-                    priority, why)
+        log.warning(
+            "cannot run at real-time priority %d: %s; running at normal priority", priority, why
+        )
 
 
 def _log_exit(c: Any) -> None:
     """The service's counters at its stop (`canest.service.Counters`): what it did, and the
     faults it saw if there were any."""
-    log.info("stopped: %d steps, %d frames received, %d rejected, %d sent, %d send errors, "
-             "%d overruns", c.steps, c.frames_rx, c.frames_rejected, c.frames_tx, c.tx_errors,
-             c.overruns)
+    log.info(
+        "stopped: %d steps, %d frames received, %d rejected, %d sent, %d send errors, %d overruns",
+        c.steps,
+        c.frames_rx,
+        c.frames_rejected,
+        c.frames_tx,
+        c.tx_errors,
+        c.overruns,
+    )
     rejected = {k: v for k, v in c.rejected_by.items() if v}
-    if (rejected or any(c.spikes) or any(c.stuck) or c.estimator_resets or c.rx_errors
-            or c.clock_jumps):
-        log.info("faults: rejected %s, spikes %s, stuck %s, estimator resets %d, receive errors "
-                 "%d, error frames %d, bus reopens %d, clock jumps %d", rejected, c.spikes,
-                 c.stuck, c.estimator_resets, c.rx_errors, c.error_frames, c.bus_reopens,
-                 c.clock_jumps)
+    if (
+        rejected
+        or any(c.spikes)
+        or any(c.stuck)
+        or c.estimator_resets
+        or c.rx_errors
+        or c.clock_jumps
+    ):
+        log.info(
+            "faults: rejected %s, spikes %s, stuck %s, estimator resets %d, receive errors "
+            "%d, error frames %d, bus reopens %d, clock jumps %d",
+            rejected,
+            c.spikes,
+            c.stuck,
+            c.estimator_resets,
+            c.rx_errors,
+            c.error_frames,
+            c.bus_reopens,
+            c.clock_jumps,
+        )
 
 
 class Summary:
@@ -214,11 +291,23 @@ class Summary:
         counts = (c.steps, c.frames_rx, c.frames_rejected, c.frames_tx)
         d = [a - b for a, b in zip(counts, self.last, strict=True)]
         self.last = counts
-        valid = [n[:-6].lower() for n in ("VY_VALID", "R_VALID", "CF_VALID", "CR_VALID")
-                 if svc.status & Status[n]]
+        valid = [
+            n[:-6].lower()
+            for n in ("VY_VALID", "R_VALID", "CF_VALID", "CR_VALID")
+            if svc.status & Status[n]
+        ]
         health = [n.lower() for n, m in InputHealth.__members__.items() if svc.health & m]
         self.lines += 1
-        log.info("last %g s: %d steps, %d input frames (%d rejected), %d sent; now valid: %s;"
-                 " inputs: %s; C_f %.0f, C_r %.0f N/deg", self.every, d[0], d[1], d[2], d[3],
-                 ", ".join(valid) or "none", ", ".join(health) or "ok", svc.estimator.cf,
-                 svc.estimator.cr)
+        log.info(
+            "last %g s: %d steps, %d input frames (%d rejected), %d sent; now valid: %s;"
+            " inputs: %s; C_f %.0f, C_r %.0f N/deg",
+            self.every,
+            d[0],
+            d[1],
+            d[2],
+            d[3],
+            ", ".join(valid) or "none",
+            ", ".join(health) or "ok",
+            svc.estimator.cf,
+            svc.estimator.cr,
+        )

@@ -63,14 +63,14 @@ class FleetJob:
             try:
                 files[str(p)] = p.read_bytes()
             except OSError as err:
-                raise CanestError(f"DBC {str(p)!r}: cannot be read: "
-                                  f"{err.strerror or err}") from err
+                raise CanestError(f"DBC {str(p)!r}: cannot be read: {err.strerror or err}") from err
         if options.get("car_pattern") is not None:
             try:
                 re.compile(options["car_pattern"])
             except re.error as err:
-                raise ValueError(f"--car: expected a regular expression, got "
-                                 f"{options['car_pattern']!r} ({err})") from None
+                raise ValueError(
+                    f"--car: expected a regular expression, got {options['car_pattern']!r} ({err})"
+                ) from None
         return cls(config, files, **options)
 
     def local_config(self) -> Config:
@@ -97,9 +97,14 @@ class FleetJob:
         if not moved:
             return cfg
         dbc = cfg.dbc
-        return replace(cfg, dbc=replace(
-            dbc, path=Path(moved.get(str(dbc.path), dbc.path)),
-            vehicle=Path(moved.get(str(dbc.vehicle), dbc.vehicle))))
+        return replace(
+            cfg,
+            dbc=replace(
+                dbc,
+                path=Path(moved.get(str(dbc.path), dbc.path)),
+                vehicle=Path(moved.get(str(dbc.vehicle), dbc.vehicle)),
+            ),
+        )
 
 
 def run_task(name: str, index: int, job: FleetJob) -> dict[str, Any]:
@@ -114,12 +119,14 @@ def run_task(name: str, index: int, job: FleetJob) -> dict[str, Any]:
 
         config = job.local_config()  # a compare of the DBCs' bytes: well under a ms
         with local_copy(name) as path:
-            result = summarize_log(config, path, name=name, car=car,
-                                   trace=job.traces is not None, exact=job.exact)
+            result = summarize_log(
+                config, path, name=name, car=car, trace=job.traces is not None, exact=job.exact
+            )
         row = result.row
         if job.traces is not None and result.trace is not None:
-            row["trace"] = write_trace(result.trace, result.t0, join(
-                job.traces, trace_name(index, name, job.trace_format)))
+            row["trace"] = write_trace(
+                result.trace, result.t0, join(job.traces, trace_name(index, name, job.trace_format))
+            )
         row["task_s"] = time.perf_counter() - started
         return row
     except Exception as err:  # any failure is the row's error, never the job's
@@ -155,10 +162,16 @@ class FleetRun:
         return [r for r in self.rows if r["error"]]
 
 
-def run_fleet(job: FleetJob, logs: Sequence[str], *, scheduler: str | None = None,
-              workers: int | None = None, progress: bool = False,
-              dashboard_address: str | None = ":8787",
-              on_start: Callable[[FleetRun], None] | None = None) -> FleetRun:
+def run_fleet(
+    job: FleetJob,
+    logs: Sequence[str],
+    *,
+    scheduler: str | None = None,
+    workers: int | None = None,
+    progress: bool = False,
+    dashboard_address: str | None = ":8787",
+    on_start: Callable[[FleetRun], None] | None = None,
+) -> FleetRun:
     """Run `job` over `logs` (names: paths or URLs, globs expanded already) on Dask.
 
     `scheduler`: an existing cluster's address; else a LocalCluster of `workers` processes
@@ -174,27 +187,9 @@ def run_fleet(job: FleetJob, logs: Sequence[str], *, scheduler: str | None = Non
     cluster = None
     try:
         if scheduler is not None:
-            try:
-                client = distributed.Client(scheduler, timeout=CONNECT_TIMEOUT_S)
-            except (OSError, TimeoutError, ValueError) as err:
-                raise CanestError(f"--scheduler {scheduler}: expected a running Dask "
-                                  f"scheduler, got {error_text(err)}") from err
+            client = _connect(scheduler)
         else:
-            n = workers if workers is not None else cores()
-            if n < 1:
-                raise ValueError(f"--workers: expected at least 1, got {n}")
-            try:
-                import dask
-
-                # The workers' statistical profiler samples the running task's stack every
-                # 10 ms (for the dashboard's profile page): a job of replays needs none of it.
-                with dask.config.set({"distributed.worker.profile.enabled": False}):
-                    cluster = distributed.LocalCluster(
-                        n_workers=n, threads_per_worker=1, processes=True,
-                        dashboard_address=dashboard_address if _has_bokeh() else None,
-                        silence_logs=_worker_log_level())
-            except OSError as err:  # a port already taken, no room for the workers
-                raise CanestError(f"cannot start a local Dask cluster: {err}") from err
+            cluster = _local_cluster(workers, dashboard_address)
             client = distributed.Client(cluster)
         with client:
             info = client.scheduler_info()
@@ -203,28 +198,74 @@ def run_fleet(job: FleetJob, logs: Sequence[str], *, scheduler: str | None = Non
             # The scheduler's HTTP server is its "dashboard" service even when it serves no
             # dashboard (no bokeh, or none asked for): a local cluster's link only if it does.
             up = "dashboard" in info.get("services", {}) and (
-                cluster is None or (dashboard_address is not None and _has_bokeh()))
+                cluster is None or (dashboard_address is not None and _has_bokeh())
+            )
             link = client.dashboard_link if up else None
             start_s = time.perf_counter() - started
             if on_start is not None:
                 on_start(FleetRun([], n_workers, threads, 0.0, start_s, link))
             mapped = time.perf_counter()
-            spec = client.scatter(job, broadcast=True, hash=False)
-            futures = client.map(run_task, list(logs), range(len(logs)), job=spec, pure=False)
-            if progress:
-                distributed.progress(futures, multi=False)
-            distributed.wait(futures)
-            done = [f for f in futures if f.status == "finished"]
-            got = dict(zip((f.key for f in done), client.gather(done), strict=True))  # at once
-            rows = [got[f.key] if f.key in got else _error_of(f, name)
-                    for f, name in zip(futures, logs, strict=True)]
+            rows = _map(client, job, logs, progress)
             map_s = time.perf_counter() - mapped
-            client.cancel(futures)
     finally:
         if cluster is not None:
             cluster.close()
-    return FleetRun(rows, n_workers, threads, time.perf_counter() - started, start_s, link,
-                    map_s)
+    return FleetRun(rows, n_workers, threads, time.perf_counter() - started, start_s, link, map_s)
+
+
+def _connect(scheduler: str) -> Any:
+    """A Dask client of the running scheduler at `scheduler`; a one-line error if none."""
+    import distributed
+
+    try:
+        return distributed.Client(scheduler, timeout=CONNECT_TIMEOUT_S)
+    except (OSError, TimeoutError, ValueError) as err:
+        raise CanestError(
+            f"--scheduler {scheduler}: expected a running Dask scheduler, got {error_text(err)}"
+        ) from err
+
+
+def _local_cluster(workers: int | None, dashboard_address: str | None) -> Any:
+    """A LocalCluster of `workers` single-threaded processes (None: one per core)."""
+    import dask
+    import distributed
+
+    n = workers if workers is not None else cores()
+    if n < 1:
+        raise ValueError(f"--workers: expected at least 1, got {n}")
+    try:
+        # The workers' statistical profiler samples the running task's stack every
+        # 10 ms (for the dashboard's profile page): a job of replays needs none of it.
+        with dask.config.set({"distributed.worker.profile.enabled": False}):
+            return distributed.LocalCluster(
+                n_workers=n,
+                threads_per_worker=1,
+                processes=True,
+                dashboard_address=dashboard_address if _has_bokeh() else None,
+                silence_logs=_worker_log_level(),
+            )
+    except OSError as err:  # a port already taken, no room for the workers
+        raise CanestError(f"cannot start a local Dask cluster: {err}") from err
+
+
+def _map(client: Any, job: FleetJob, logs: Sequence[str], progress: bool) -> list[dict[str, Any]]:
+    """One task per log on `client`'s cluster; the rows in the logs' order (a task that failed
+    in Dask itself is an error row)."""
+    import distributed
+
+    spec = client.scatter(job, broadcast=True, hash=False)
+    futures = client.map(run_task, list(logs), range(len(logs)), job=spec, pure=False)
+    if progress:
+        distributed.progress(futures, multi=False)
+    distributed.wait(futures)
+    done = [f for f in futures if f.status == "finished"]
+    got = dict(zip((f.key for f in done), client.gather(done), strict=True))  # at once
+    rows = [
+        got[f.key] if f.key in got else _error_of(f, name)
+        for f, name in zip(futures, logs, strict=True)
+    ]
+    client.cancel(futures)
+    return rows
 
 
 def _error_of(future: Any, name: str) -> dict[str, Any]:
@@ -234,8 +275,11 @@ def _error_of(future: Any, name: str) -> dict[str, Any]:
     except Exception as exc:  # cancelled: exception() raises it
         err = exc
     if type(err).__name__ == "KilledWorker":
-        return error_row(name, "its worker died while replaying it, as many times as the "
-                               "scheduler allows (out of memory?)")
+        return error_row(
+            name,
+            "its worker died while replaying it, as many times as the "
+            "scheduler allows (out of memory?)",
+        )
     return error_row(name, err if err is not None else f"task {future.status}")
 
 
@@ -251,8 +295,11 @@ def _worker_log_level() -> int:
     """The local workers' own log lines: only with ``canest -vv`` (their shut-down races, a
     heartbeat to a scheduler already gone, are logged as errors; a task's failure is its
     row's error anyway)."""
-    return logging.INFO if logging.getLogger().getEffectiveLevel() <= logging.DEBUG \
+    return (
+        logging.INFO
+        if logging.getLogger().getEffectiveLevel() <= logging.DEBUG
         else logging.CRITICAL
+    )
 
 
 def cores() -> int:

@@ -78,8 +78,9 @@ class Field:
         return (1 << self.length) - 1
 
     def get(self, data: bytes | bytearray) -> int:
-        return int.from_bytes(data, "big" if self.big_endian else "little") >> self.shift \
-            & self.mask
+        return (
+            int.from_bytes(data, "big" if self.big_endian else "little") >> self.shift & self.mask
+        )
 
     def keep(self, n: int) -> bytes:
         """Per byte of an n-byte payload, the bits that are not this field's."""
@@ -101,7 +102,7 @@ class Field:
         n = rows.shape[1]
         wide = np.zeros((len(rows), 8), dtype=np.uint8)
         if self.big_endian:
-            wide[:, 8 - n:] = rows
+            wide[:, 8 - n :] = rows
             x = wide.view(">u8")[:, 0].astype(np.uint64)
         else:
             wide[:, :n] = rows
@@ -141,75 +142,88 @@ def _id_nibbles(frame_id: int) -> int:
     return s
 
 
-def _toyota(fid: int, ext: bool, d: bytes, keep: tuple[int, ...], c: int,
-            ids: tuple[int, ...]) -> int:
+def _toyota(
+    fid: int, ext: bool, d: bytes, keep: tuple[int, ...], c: int, ids: tuple[int, ...]
+) -> int:
     return (len(d) + _id_bytes(fid) + sum(d)) & 0xFF
 
 
-def _toyota_a(fid: int, ext: bool, rows: Any, keep: tuple[int, ...], c: Any,
-              ids: tuple[int, ...]) -> Any:
+def _toyota_a(
+    fid: int, ext: bool, rows: Any, keep: tuple[int, ...], c: Any, ids: tuple[int, ...]
+) -> Any:
     return (rows.shape[1] + _id_bytes(fid) + rows.astype("int64").sum(axis=1)) & 0xFF
 
 
-def _honda(fid: int, ext: bool, d: bytes, keep: tuple[int, ...], c: int,
-           ids: tuple[int, ...]) -> int:
+def _honda(
+    fid: int, ext: bool, d: bytes, keep: tuple[int, ...], c: int, ids: tuple[int, ...]
+) -> int:
     s = _id_nibbles(fid) + sum((b & 0xF) + (b >> 4) for b in d)
     return (8 - s + (3 if ext else 0)) & 0xF
 
 
-def _honda_a(fid: int, ext: bool, rows: Any, keep: tuple[int, ...], c: Any,
-             ids: tuple[int, ...]) -> Any:
+def _honda_a(
+    fid: int, ext: bool, rows: Any, keep: tuple[int, ...], c: Any, ids: tuple[int, ...]
+) -> Any:
     r = rows.astype("int64")
     s = _id_nibbles(fid) + ((r & 0xF) + (r >> 4)).sum(axis=1)
     return (8 - s + (3 if ext else 0)) & 0xF
 
 
-def _subaru(fid: int, ext: bool, d: bytes, keep: tuple[int, ...], c: int,
-            ids: tuple[int, ...]) -> int:
+def _subaru(
+    fid: int, ext: bool, d: bytes, keep: tuple[int, ...], c: int, ids: tuple[int, ...]
+) -> int:
     return (_id_bytes(fid) + sum(d)) & 0xFF
 
 
-def _subaru_a(fid: int, ext: bool, rows: Any, keep: tuple[int, ...], c: Any,
-              ids: tuple[int, ...]) -> Any:
+def _subaru_a(
+    fid: int, ext: bool, rows: Any, keep: tuple[int, ...], c: Any, ids: tuple[int, ...]
+) -> Any:
     return (_id_bytes(fid) + rows.astype("int64").sum(axis=1)) & 0xFF
 
 
-def _xor(fid: int, ext: bool, d: bytes, keep: tuple[int, ...], c: int,
-         ids: tuple[int, ...]) -> int:
+def _xor(fid: int, ext: bool, d: bytes, keep: tuple[int, ...], c: int, ids: tuple[int, ...]) -> int:
     x = 0
     for b in d:
         x ^= b
     return x
 
 
-def _xor_a(fid: int, ext: bool, rows: Any, keep: tuple[int, ...], c: Any,
-           ids: tuple[int, ...]) -> Any:
+def _xor_a(
+    fid: int, ext: bool, rows: Any, keep: tuple[int, ...], c: Any, ids: tuple[int, ...]
+) -> Any:
     import numpy as np
 
-    return np.bitwise_xor.reduce(rows.astype("int64"), axis=1) if rows.shape[1] else \
-        np.zeros(len(rows), dtype=np.int64)
+    return (
+        np.bitwise_xor.reduce(rows.astype("int64"), axis=1)
+        if rows.shape[1]
+        else np.zeros(len(rows), dtype=np.int64)
+    )
 
 
-def _hyundai_nibble(fid: int, ext: bool, d: bytes, keep: tuple[int, ...], c: int,
-                    ids: tuple[int, ...]) -> int:
+def _hyundai_nibble(
+    fid: int, ext: bool, d: bytes, keep: tuple[int, ...], c: int, ids: tuple[int, ...]
+) -> int:
     s = sum((b & 0xF) + (b >> 4) for b in d)
     return (16 - s % 16) % 16
 
 
-def _hyundai_nibble_a(fid: int, ext: bool, rows: Any, keep: tuple[int, ...], c: Any,
-                      ids: tuple[int, ...]) -> Any:
+def _hyundai_nibble_a(
+    fid: int, ext: bool, rows: Any, keep: tuple[int, ...], c: Any, ids: tuple[int, ...]
+) -> Any:
     r = rows.astype("int64")
     s = ((r & 0xF) + (r >> 4)).sum(axis=1)
     return (16 - s % 16) % 16
 
 
-def _hyundai_sum(fid: int, ext: bool, d: bytes, keep: tuple[int, ...], c: int,
-                 ids: tuple[int, ...]) -> int:
+def _hyundai_sum(
+    fid: int, ext: bool, d: bytes, keep: tuple[int, ...], c: int, ids: tuple[int, ...]
+) -> int:
     return sum(d) & 0xFF
 
 
-def _hyundai_sum_a(fid: int, ext: bool, rows: Any, keep: tuple[int, ...], c: Any,
-                   ids: tuple[int, ...]) -> Any:
+def _hyundai_sum_a(
+    fid: int, ext: bool, rows: Any, keep: tuple[int, ...], c: Any, ids: tuple[int, ...]
+) -> Any:
     return rows.astype("int64").sum(axis=1) & 0xFF
 
 
@@ -228,27 +242,31 @@ def _crc8_a(table: Any, init: Any, rows: Any, keep: tuple[int, ...]) -> Any:
     return crc
 
 
-def _hyundai_crc8(fid: int, ext: bool, d: bytes, keep: tuple[int, ...], c: int,
-                  ids: tuple[int, ...]) -> int:
+def _hyundai_crc8(
+    fid: int, ext: bool, d: bytes, keep: tuple[int, ...], c: int, ids: tuple[int, ...]
+) -> int:
     return _crc8(J1850_TABLE, 0xFD ^ 0xDF, [d[k] for k in keep]) ^ 0xDF
 
 
-def _hyundai_crc8_a(fid: int, ext: bool, rows: Any, keep: tuple[int, ...], c: Any,
-                    ids: tuple[int, ...]) -> Any:
+def _hyundai_crc8_a(
+    fid: int, ext: bool, rows: Any, keep: tuple[int, ...], c: Any, ids: tuple[int, ...]
+) -> Any:
     import numpy as np
 
     init = np.full(len(rows), 0xFD ^ 0xDF, dtype=np.int64)
     return _crc8_a(_np_table("j1850"), init, rows, keep) ^ 0xDF
 
 
-def _profile2(fid: int, ext: bool, d: bytes, keep: tuple[int, ...], c: int,
-              ids: tuple[int, ...]) -> int:
+def _profile2(
+    fid: int, ext: bool, d: bytes, keep: tuple[int, ...], c: int, ids: tuple[int, ...]
+) -> int:
     crc = _crc8(CRC8H2F_TABLE, 0xFF, [d[k] for k in keep])
     return CRC8H2F_TABLE[crc ^ ids[c % len(ids)]] ^ 0xFF
 
 
-def _profile2_a(fid: int, ext: bool, rows: Any, keep: tuple[int, ...], c: Any,
-                ids: tuple[int, ...]) -> Any:
+def _profile2_a(
+    fid: int, ext: bool, rows: Any, keep: tuple[int, ...], c: Any, ids: tuple[int, ...]
+) -> Any:
     import numpy as np
 
     table = _np_table("h2f")
@@ -257,15 +275,16 @@ def _profile2_a(fid: int, ext: bool, rows: Any, keep: tuple[int, ...], c: Any,
     return table.take(crc ^ data_id) ^ 0xFF
 
 
-def _profile1(fid: int, ext: bool, d: bytes, keep: tuple[int, ...], c: int,
-              ids: tuple[int, ...]) -> int:
+def _profile1(
+    fid: int, ext: bool, d: bytes, keep: tuple[int, ...], c: int, ids: tuple[int, ...]
+) -> int:
     data_id = ids[0]
-    return _crc8(J1850_TABLE, 0x00, [data_id & 0xFF, data_id >> 8 & 0xFF,
-                                     *(d[k] for k in keep)])
+    return _crc8(J1850_TABLE, 0x00, [data_id & 0xFF, data_id >> 8 & 0xFF, *(d[k] for k in keep)])
 
 
-def _profile1_a(fid: int, ext: bool, rows: Any, keep: tuple[int, ...], c: Any,
-                ids: tuple[int, ...]) -> Any:
+def _profile1_a(
+    fid: int, ext: bool, rows: Any, keep: tuple[int, ...], c: Any, ids: tuple[int, ...]
+) -> Any:
     import numpy as np
 
     data_id = ids[0]
@@ -280,22 +299,23 @@ def _crc16(crc: int, data: Sequence[int]) -> int:
     return crc
 
 
-def _profile5(fid: int, ext: bool, d: bytes, keep: tuple[int, ...], c: int,
-              ids: tuple[int, ...]) -> int:
+def _profile5(
+    fid: int, ext: bool, d: bytes, keep: tuple[int, ...], c: int, ids: tuple[int, ...]
+) -> int:
     data_id = ids[0]
     return _crc16(0xFFFF, [*(d[k] for k in keep), data_id & 0xFF, data_id >> 8 & 0xFF])
 
 
-def _profile5_a(fid: int, ext: bool, rows: Any, keep: tuple[int, ...], c: Any,
-                ids: tuple[int, ...]) -> Any:
+def _profile5_a(
+    fid: int, ext: bool, rows: Any, keep: tuple[int, ...], c: Any, ids: tuple[int, ...]
+) -> Any:
     import numpy as np
 
     t = _np_table("ccitt")
     crc = np.full(len(rows), 0xFFFF, dtype=np.int64)
     data_id = ids[0]
     cols = [rows[:, k].astype(np.int64) for k in keep]
-    for col in [*cols, np.full(len(rows), data_id & 0xFF), np.full(len(rows),
-                                                                     data_id >> 8 & 0xFF)]:
+    for col in [*cols, np.full(len(rows), data_id & 0xFF), np.full(len(rows), data_id >> 8 & 0xFF)]:
         crc = ((crc << 8) & 0xFFFF) ^ t.take((crc >> 8) ^ col)
     return crc
 
@@ -341,27 +361,68 @@ def _byte1_low(n: int) -> Field:
     return byte_field(1, n, 4)
 
 
-SCHEMES: dict[str, Scheme] = {s.name: s for s in (
-    Scheme("counter", "alive counter", None, None),
-    Scheme("toyota", "Toyota checksum", _toyota, _toyota_a, checksum_at=_last_byte),
-    Scheme("honda", "Honda checksum", _honda, _honda_a,
-           checksum_at=lambda n: byte_field(n - 1, n, 4)),
-    Scheme("subaru", "Subaru checksum", _subaru, _subaru_a, checksum_at=_first_byte),
-    Scheme("xor", "XOR checksum", _xor, _xor_a),
-    Scheme("hyundai_crc8", "Hyundai/Kia CRC8", _hyundai_crc8, _hyundai_crc8_a, crc=True),
-    Scheme("hyundai_nibble", "Hyundai/Kia nibble sum", _hyundai_nibble, _hyundai_nibble_a),
-    Scheme("hyundai_sum", "Hyundai/Kia byte sum", _hyundai_sum, _hyundai_sum_a),
-    Scheme("vw_mqb", "VW MQB CRC8 (E2E profile 2)", _profile2, _profile2_a, crc=True,
-           checksum_at=_first_byte, counter_at=_byte1_low, data_ids=16),
-    Scheme("autosar_p1", "AUTOSAR E2E profile 1", _profile1, _profile1_a, crc=True,
-           checksum_at=_first_byte, counter_at=_byte1_low, counter_modulo=15, data_ids=1,
-           id_bits=16),
-    Scheme("autosar_p2", "AUTOSAR E2E profile 2", _profile2, _profile2_a, crc=True,
-           checksum_at=_first_byte, counter_at=_byte1_low, data_ids=16),
-    Scheme("autosar_p5", "AUTOSAR E2E profile 5", _profile5, _profile5_a, crc=True,
-           checksum_at=lambda n: Field(0, 16), counter_at=lambda n: byte_field(2, n),
-           data_ids=1, id_bits=16),
-)}
+SCHEMES: dict[str, Scheme] = {
+    s.name: s
+    for s in (
+        Scheme("counter", "alive counter", None, None),
+        Scheme("toyota", "Toyota checksum", _toyota, _toyota_a, checksum_at=_last_byte),
+        Scheme(
+            "honda",
+            "Honda checksum",
+            _honda,
+            _honda_a,
+            checksum_at=lambda n: byte_field(n - 1, n, 4),
+        ),
+        Scheme("subaru", "Subaru checksum", _subaru, _subaru_a, checksum_at=_first_byte),
+        Scheme("xor", "XOR checksum", _xor, _xor_a),
+        Scheme("hyundai_crc8", "Hyundai/Kia CRC8", _hyundai_crc8, _hyundai_crc8_a, crc=True),
+        Scheme("hyundai_nibble", "Hyundai/Kia nibble sum", _hyundai_nibble, _hyundai_nibble_a),
+        Scheme("hyundai_sum", "Hyundai/Kia byte sum", _hyundai_sum, _hyundai_sum_a),
+        Scheme(
+            "vw_mqb",
+            "VW MQB CRC8 (E2E profile 2)",
+            _profile2,
+            _profile2_a,
+            crc=True,
+            checksum_at=_first_byte,
+            counter_at=_byte1_low,
+            data_ids=16,
+        ),
+        Scheme(
+            "autosar_p1",
+            "AUTOSAR E2E profile 1",
+            _profile1,
+            _profile1_a,
+            crc=True,
+            checksum_at=_first_byte,
+            counter_at=_byte1_low,
+            counter_modulo=15,
+            data_ids=1,
+            id_bits=16,
+        ),
+        Scheme(
+            "autosar_p2",
+            "AUTOSAR E2E profile 2",
+            _profile2,
+            _profile2_a,
+            crc=True,
+            checksum_at=_first_byte,
+            counter_at=_byte1_low,
+            data_ids=16,
+        ),
+        Scheme(
+            "autosar_p5",
+            "AUTOSAR E2E profile 5",
+            _profile5,
+            _profile5_a,
+            crc=True,
+            checksum_at=lambda n: Field(0, 16),
+            counter_at=lambda n: byte_field(2, n),
+            data_ids=1,
+            id_bits=16,
+        ),
+    )
+}
 """Every scheme by its configuration name (``integrity.MESSAGE.kind``)."""
 
 
@@ -370,10 +431,18 @@ class MessageIntegrity:
     alive counter (if it has one). `check` per frame; `check_array`, `take_array` over a
     payload matrix; never raises per frame."""
 
-    def __init__(self, scheme: Scheme, frame_id: int, extended: bool, length: int,
-                 checksum: Field | None, counter: Field | None,
-                 data_ids: Sequence[int] = (), max_delta: int = DEFAULT_MAX_DELTA,
-                 label: str = "") -> None:
+    def __init__(
+        self,
+        scheme: Scheme,
+        frame_id: int,
+        extended: bool,
+        length: int,
+        checksum: Field | None,
+        counter: Field | None,
+        data_ids: Sequence[int] = (),
+        max_delta: int = DEFAULT_MAX_DELTA,
+        label: str = "",
+    ) -> None:
         self.scheme = scheme
         self.frame_id = frame_id
         self.extended = extended
@@ -388,8 +457,9 @@ class MessageIntegrity:
             keep_mask = checksum.keep(length)
             self._keep_mask = keep_mask
             covered = checksum.whole_bytes(length)
-            self._kept = tuple(i for i in range(length)
-                               if not scheme.crc or covered is None or i not in covered)
+            self._kept = tuple(
+                i for i in range(length) if not scheme.crc or covered is None or i not in covered
+            )
         else:
             self._keep_mask = b"\xff" * length
             self._kept = tuple(range(length))
@@ -450,23 +520,29 @@ class MessageIntegrity:
         if rows.ndim != 2 or rows.shape[1] != self.length:
             return np.zeros(n, dtype=np.int64), np.zeros(n, dtype=bool)
         if self.length > 8:  # beyond the uint64 view: row by row, the per-frame rules
-            counters = np.array([self.counter.get(bytes(r)) if self.counter else 0
-                                 for r in rows], dtype=np.int64)
-            ok = np.array([(not self.counter or int(c) < self.modulo)
-                           and self._good(bytes(r), int(c)) for r, c in zip(rows, counters,
-                                                                          strict=True)],
-                          dtype=bool)
+            counters = np.array(
+                [self.counter.get(bytes(r)) if self.counter else 0 for r in rows], dtype=np.int64
+            )
+            ok = np.array(
+                [
+                    (not self.counter or int(c) < self.modulo) and self._good(bytes(r), int(c))
+                    for r, c in zip(rows, counters, strict=True)
+                ],
+                dtype=bool,
+            )
             return counters, ok
-        counters = (self.counter.get_array(rows) if self.counter is not None
-                    else np.zeros(n, dtype=np.int64))
+        counters = (
+            self.counter.get_array(rows)
+            if self.counter is not None
+            else np.zeros(n, dtype=np.int64)
+        )
         ok = np.ones(n, dtype=bool)
         if self.counter is not None:
             ok &= counters < self.modulo
         fn = self.scheme.array
         if fn is not None and self.checksum is not None:
             masked = rows & np.frombuffer(self._keep_mask, dtype=np.uint8)
-            want = fn(self.frame_id, self.extended, masked, self._kept, counters,
-                      self.data_ids)
+            want = fn(self.frame_id, self.extended, masked, self._kept, counters, self.data_ids)
             ok &= want == self.checksum.get_array(rows)
         return counters, ok
 
@@ -485,8 +561,15 @@ class MessageIntegrity:
         delta = (counter - prev) % self.modulo
         status = np.select(
             [~ok, prev < 0, delta == 1, delta == 0, delta <= self.max_delta],
-            [E2EStatus.CRC_ERROR, E2EStatus.INITIAL, E2EStatus.OK, E2EStatus.REPEATED,
-             E2EStatus.OK_SOME_LOST], E2EStatus.WRONG_SEQUENCE)
+            [
+                E2EStatus.CRC_ERROR,
+                E2EStatus.INITIAL,
+                E2EStatus.OK,
+                E2EStatus.REPEATED,
+                E2EStatus.OK_SOME_LOST,
+            ],
+            E2EStatus.WRONG_SEQUENCE,
+        )
         return status.astype(np.int8)
 
     def take_array(self, data: Any) -> None:
@@ -519,8 +602,10 @@ class MessageIntegrity:
 def _put(data: bytes, f: Field, value: int) -> bytes:
     """`data` with field f set to value."""
     big = f.big_endian
-    x = int.from_bytes(data, "big" if big else "little") & ~(f.mask << f.shift) \
+    x = (
+        int.from_bytes(data, "big" if big else "little") & ~(f.mask << f.shift)
         | (value & f.mask) << f.shift
+    )
     return x.to_bytes(len(data), "big" if big else "little")
 
 
@@ -547,77 +632,134 @@ COUNTER_NAMES = ("COUNTER",)
 def build(spec: IntegritySpec, message: Any, key: str) -> MessageIntegrity:
     """The check of `message` (a cantools message) by `spec`; ConfigError naming `key`
     (``integrity.MESSAGE``) when the message cannot carry it."""
+    from canest.errors import ConfigError
+
+    scheme = SCHEMES[spec.kind]
+    checksum = _checksum_field(scheme, spec, message, key)
+    counter = _counter_field(scheme, spec, message, key)
+    modulo = scheme.counter_modulo or (1 << counter.length if counter else 0)
+    if counter is not None and not 1 <= spec.max_delta < modulo:
+        raise ConfigError(
+            f"{key}.max_delta",
+            f"expected a counter step from 1 to {modulo - 1}, got {spec.max_delta}",
+        )
+    ids = _data_ids(scheme, spec, key)
+    return MessageIntegrity(
+        scheme,
+        int(message.frame_id),
+        bool(message.is_extended_frame),
+        int(message.length),
+        checksum,
+        counter,
+        ids,
+        spec.max_delta,
+    )
+
+
+def _signal_field(message: Any, name: str, key: str) -> Field:
+    """The bit field of `message`'s signal `name`; ConfigError naming `key` if it has none."""
     from canest.errors import ConfigError, DbcError
     from canest.frames.codec import SignalLayout, did_you_mean
 
-    scheme = SCHEMES[spec.kind]
-    n = int(message.length)
     by_name = {s.name: s for s in message.signals}
+    if name not in by_name:
+        raise ConfigError(
+            key,
+            f"expected a signal of message {message.name} "
+            f"({', '.join(by_name)}), got {name!r}"
+            f"{did_you_mean(name, by_name)}",
+        )
+    try:
+        lay = SignalLayout.from_cantools(by_name[name], int(message.length), message.name)
+    except DbcError as err:
+        raise ConfigError(key, str(err)) from None
+    return Field(lay.shift, lay.length, lay.big_endian)
 
-    def field_of(name: str, sub: str) -> Field:
-        if name not in by_name:
-            raise ConfigError(f"{key}.{sub}", f"expected a signal of message {message.name} "
-                                              f"({', '.join(by_name)}), got {name!r}"
-                                              f"{did_you_mean(name, by_name)}")
-        try:
-            lay = SignalLayout.from_cantools(by_name[name], n, message.name)
-        except DbcError as err:
-            raise ConfigError(f"{key}.{sub}", str(err)) from None
-        return Field(lay.shift, lay.length, lay.big_endian)
 
-    checksum: Field | None = None
-    if scheme.frame is not None:
-        if spec.checksum_signal is not None:
-            checksum = field_of(spec.checksum_signal, "checksum_signal")
+def _checksum_field(scheme: Scheme, spec: IntegritySpec, message: Any, key: str) -> Field | None:
+    """Where the checksum sits: the signal the spec names, else CHECKSUM (or CRC), else the
+    scheme's own place; None for a scheme without one. A CRC must fill whole bytes."""
+    from canest.errors import ConfigError
+
+    if scheme.frame is None:
+        return None
+    n = int(message.length)
+    names = {s.name for s in message.signals}
+    sub = f"{key}.checksum_signal"
+    if spec.checksum_signal is not None:
+        checksum = _signal_field(message, spec.checksum_signal, sub)
+    else:
+        named = next((c for c in CHECKSUM_NAMES if c in names), None)
+        if named is not None:
+            checksum = _signal_field(message, named, sub)
+        elif scheme.checksum_at is not None:
+            checksum = scheme.checksum_at(n)
         else:
-            named = next((c for c in CHECKSUM_NAMES if c in by_name), None)
-            if named is not None:
-                checksum = field_of(named, "checksum_signal")
-            elif scheme.checksum_at is not None:
-                checksum = scheme.checksum_at(n)
-            else:
-                raise ConfigError(f"{key}.checksum_signal",
-                                  f"expected the name of the checksum signal of {message.name} "
-                                  f"(it has no {' or '.join(CHECKSUM_NAMES)}), got none")
-        if scheme.crc:
-            whole = checksum.whole_bytes(n)
-            if not whole or checksum.length not in (8, 16):
-                raise ConfigError(f"{key}.checksum_signal",
-                                  f"expected a CRC of whole bytes for {spec.kind}, got "
-                                  f"{checksum.length} bits from bit {checksum.shift}")
+            raise ConfigError(
+                sub,
+                f"expected the name of the checksum signal of {message.name} "
+                f"(it has no {' or '.join(CHECKSUM_NAMES)}), got none",
+            )
+    if scheme.crc:
+        whole = checksum.whole_bytes(n)
+        if not whole or checksum.length not in (8, 16):
+            raise ConfigError(
+                sub,
+                f"expected a CRC of whole bytes for {spec.kind}, got "
+                f"{checksum.length} bits from bit {checksum.shift}",
+            )
+    return checksum
+
+
+def _counter_field(scheme: Scheme, spec: IntegritySpec, message: Any, key: str) -> Field | None:
+    """Where the alive counter sits: the signal the spec names ("": none), else COUNTER, else
+    the scheme's own place (if any); at most 16 bits, and needed by the counter-only kind."""
+    from canest.errors import ConfigError
+
+    names = {s.name for s in message.signals}
+    sub = f"{key}.counter_signal"
     counter: Field | None = None
     if spec.counter_signal is None:
-        named = next((c for c in COUNTER_NAMES if c in by_name), None)
+        named = next((c for c in COUNTER_NAMES if c in names), None)
         if named is not None:
-            counter = field_of(named, "counter_signal")
+            counter = _signal_field(message, named, sub)
         elif scheme.counter_at is not None:
-            counter = scheme.counter_at(n)
+            counter = scheme.counter_at(int(message.length))
     elif spec.counter_signal:
-        counter = field_of(spec.counter_signal, "counter_signal")
+        counter = _signal_field(message, spec.counter_signal, sub)
     if scheme.frame is None and counter is None:
-        raise ConfigError(f"{key}.counter_signal", f"expected the alive counter's signal of "
-                                                   f"{message.name} (kind counter), got none")
+        raise ConfigError(
+            sub, f"expected the alive counter's signal of {message.name} (kind counter), got none"
+        )
     if counter is not None and counter.length > 16:
-        raise ConfigError(f"{key}.counter_signal", f"expected a counter of at most 16 bits, "
-                                                   f"got {counter.length}")
-    modulo = scheme.counter_modulo or (1 << counter.length if counter else 0)
-    if counter is not None and not 1 <= spec.max_delta < modulo:
-        raise ConfigError(f"{key}.max_delta", f"expected a counter step from 1 to "
-                                              f"{modulo - 1}, got {spec.max_delta}")
+        raise ConfigError(sub, f"expected a counter of at most 16 bits, got {counter.length}")
+    return counter
+
+
+def _data_ids(scheme: Scheme, spec: IntegritySpec, key: str) -> tuple[int, ...]:
+    """The spec's data IDs, as many as the scheme takes (none, one, or one or 16), each of
+    the scheme's bits."""
+    from canest.errors import ConfigError
+
     ids = spec.data_ids
     top = (1 << scheme.id_bits) - 1
     if scheme.data_ids == 0 and ids:
-        raise ConfigError(f"{key}.data_id", f"expected none ({spec.kind} takes no data ID), "
-                                            f"got {len(ids)}")
+        raise ConfigError(
+            f"{key}.data_id", f"expected none ({spec.kind} takes no data ID), got {len(ids)}"
+        )
     if scheme.data_ids == 1 and len(ids) != 1:
-        raise ConfigError(f"{key}.data_id", f"expected one data ID (0..{top}) for {spec.kind}, "
-                                            f"got {len(ids) or 'none'}")
+        raise ConfigError(
+            f"{key}.data_id",
+            f"expected one data ID (0..{top}) for {spec.kind}, got {len(ids) or 'none'}",
+        )
     if scheme.data_ids == 16 and len(ids) not in (1, 16):
-        raise ConfigError(f"{key}.data_id", f"expected one data ID or a list of 16 (indexed by "
-                                            f"the counter) for {spec.kind}, got "
-                                            f"{len(ids) or 'none'}")
+        raise ConfigError(
+            f"{key}.data_id",
+            f"expected one data ID or a list of 16 (indexed by "
+            f"the counter) for {spec.kind}, got "
+            f"{len(ids) or 'none'}",
+        )
     bad = [d for d in ids if not 0 <= d <= top]
     if bad:
         raise ConfigError(f"{key}.data_id", f"expected data IDs from 0 to {top}, got {bad[0]}")
-    return MessageIntegrity(scheme, int(message.frame_id), bool(message.is_extended_frame), n,
-                            checksum, counter, ids, spec.max_delta)
+    return ids
