@@ -27,7 +27,7 @@ is at most `ACCEPT_MAX` (OK, INITIAL, OK_SOME_LOST).
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Iterable, Sequence
 from enum import IntEnum
 from typing import Any
 
@@ -60,15 +60,38 @@ def crc8h2f(data: bytes | bytearray | Sequence[int]) -> int:
     return crc ^ 0xFF
 
 
-def profile2_crc(payload: bytes | bytearray, data_id: int) -> int:
-    """Profile 2 CRC of `payload` (byte 0, the CRC itself, excluded) with one data-ID byte."""
+# The profile 2 CRC has one definition here, per frame and over arrays; canest.frames.integrity's
+# autosar_p2 and vw_mqb schemes (a CRC byte anywhere in the frame) use it too.
+
+
+def profile2_crc_of(protected: Iterable[int], data_id: int) -> int:
+    """Profile 2 CRC: CRC8H2F over the `protected` bytes (the frame's bytes but the CRC's, in
+    order), then the one data-ID byte."""
     t = CRC8H2F_TABLE
     crc = 0xFF
-    it = iter(payload)
-    next(it, None)  # skip byte 0 (no slice: no copy)
-    for b in it:
+    for b in protected:
         crc = t[crc ^ b]
     return t[crc ^ data_id] ^ 0xFF
+
+
+def profile2_crc(payload: bytes | bytearray, data_id: int) -> int:
+    """Profile 2 CRC of `payload` (byte 0, the CRC itself, excluded) with one data-ID byte."""
+    it = iter(payload)
+    next(it, None)  # skip byte 0 (no slice: no copy)
+    return profile2_crc_of(it, data_id)
+
+
+def profile2_crc_array(columns: Iterable[Any], data_ids: Any) -> Any:
+    """`profile2_crc_of` of many frames at once (numpy, imported here only): `columns` are the
+    protected bytes, one uint8 array per byte (a frame per element, in the bytes' order),
+    `data_ids` each frame's data-ID byte; the CRCs as uint8."""
+    import numpy as np
+
+    table = _crc8_array()
+    crc = np.full(len(data_ids), 0xFF, dtype=np.uint8)
+    for col in columns:
+        crc = table.take(crc ^ np.asarray(col, dtype=np.uint8))
+    return table.take(crc ^ np.asarray(data_ids, dtype=np.uint8)) ^ np.uint8(0xFF)
 
 
 def derive_data_ids(frame_id: int) -> tuple[int, ...]:
@@ -181,8 +204,15 @@ class Profile2Checker:
         delta = (counter - prev) & 0x0F
         status = np.select(
             [~crc_ok, prev < 0, delta == 1, delta == 0, delta <= self.max_delta],
-            [E2EStatus.CRC_ERROR, E2EStatus.INITIAL, E2EStatus.OK, E2EStatus.REPEATED,
-             E2EStatus.OK_SOME_LOST], E2EStatus.WRONG_SEQUENCE)
+            [
+                E2EStatus.CRC_ERROR,
+                E2EStatus.INITIAL,
+                E2EStatus.OK,
+                E2EStatus.REPEATED,
+                E2EStatus.OK_SOME_LOST,
+            ],
+            E2EStatus.WRONG_SEQUENCE,
+        )
         return status.astype(np.int8)
 
     def take_array(self, data: Any) -> None:
@@ -198,16 +228,12 @@ class Profile2Checker:
         """Each row's alive counter, and whether its CRC (and length) is right."""
         import numpy as np
 
-        table = _crc8_array()
         rows = np.ascontiguousarray(np.asarray(data, dtype=np.uint8).T)
         counter = rows[1] & 0x0F if len(rows) > 1 else np.zeros(rows.shape[1], np.uint8)
         if rows.shape[0] != self.length:
             return counter, np.zeros(rows.shape[1], dtype=bool)
-        crc = np.full(rows.shape[1], 0xFF, dtype=np.uint8)
-        for k in range(1, rows.shape[0]):
-            crc = table.take(crc ^ rows[k])
         ids = np.array(self._ids, dtype=np.uint8)
-        crc = table.take(crc ^ ids.take(counter)) ^ np.uint8(0xFF)
+        crc = profile2_crc_array(rows[1:], ids.take(counter))
         return counter, crc == rows[0]
 
 

@@ -47,7 +47,13 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any
 
-from canest.frames.e2e import CRC8H2F_TABLE, DEFAULT_MAX_DELTA, E2EStatus, crc8_table
+from canest.frames.e2e import (
+    DEFAULT_MAX_DELTA,
+    E2EStatus,
+    crc8_table,
+    profile2_crc_array,
+    profile2_crc_of,
+)
 
 
 def _table16(poly: int) -> tuple[int, ...]:
@@ -260,8 +266,7 @@ def _hyundai_crc8_a(
 def _profile2(
     fid: int, ext: bool, d: bytes, keep: tuple[int, ...], c: int, ids: tuple[int, ...]
 ) -> int:
-    crc = _crc8(CRC8H2F_TABLE, 0xFF, [d[k] for k in keep])
-    return CRC8H2F_TABLE[crc ^ ids[c % len(ids)]] ^ 0xFF
+    return profile2_crc_of((d[k] for k in keep), ids[c % len(ids)])
 
 
 def _profile2_a(
@@ -269,10 +274,8 @@ def _profile2_a(
 ) -> Any:
     import numpy as np
 
-    table = _np_table("h2f")
-    crc = _crc8_a(table, np.full(len(rows), 0xFF, dtype=np.int64), rows, keep)
     data_id = np.array(ids, dtype=np.int64).take(c % len(ids))
-    return table.take(crc ^ data_id) ^ 0xFF
+    return profile2_crc_array([rows[:, k] for k in keep], data_id).astype(np.int64)
 
 
 def _profile1(
@@ -328,7 +331,7 @@ def _np_table(name: str) -> Any:
     if name not in _NP_TABLES:
         import numpy as np
 
-        src = {"h2f": CRC8H2F_TABLE, "j1850": J1850_TABLE, "ccitt": CCITT_TABLE}[name]
+        src = {"j1850": J1850_TABLE, "ccitt": CCITT_TABLE}[name]
         _NP_TABLES[name] = np.array(src, dtype=np.int64)
     return _NP_TABLES[name]
 

@@ -22,7 +22,7 @@ import pytest
 from cantools.autosar.end_to_end import compute_profile2_crc, compute_profile5_crc
 from crccheck.crc import Crc8Base
 
-from canest.frames.e2e import E2EStatus
+from canest.frames.e2e import E2EStatus, Profile2Checker, profile2_crc
 from canest.frames.integrity import SCHEMES, Field, IntegritySpec, MessageIntegrity, byte_field
 
 
@@ -95,6 +95,45 @@ def test_autosar_profiles_2_and_5_match_cantools() -> None:
         assert p5.check(bytes(payload)) == E2EStatus.INITIAL
         payload[5] ^= 1 << rng.randrange(8)
         assert p5._good(bytes(payload), payload[2]) is False
+
+
+def test_the_profile_2_schemes_and_the_dbc_messages_checker_are_one_crc() -> None:
+    # GIVEN frames of one message, protected by e2e's profile 2 CRC (byte 0), some corrupted,
+    # the counter stepping by 0..9
+    rng = random.Random(3)
+    ids = tuple(rng.randrange(256) for _ in range(16))
+    frames = []
+    counter = 0
+    for _ in range(200):
+        counter = (counter + rng.choice((0, 1, 1, 2, 9))) & 0x0F
+        payload = bytearray(rng.randbytes(8))
+        payload[1] = (payload[1] & 0xF0) | counter
+        payload[0] = profile2_crc(payload, ids[counter])
+        if rng.random() < 0.1:
+            payload[rng.randrange(8)] ^= 1 << rng.randrange(8)
+        frames.append(bytes(payload))
+    rows = np.frombuffer(b"".join(frames), dtype=np.uint8).reshape(-1, 8)
+    # WHEN the configured autosar_p2 scheme and the DBC messages' Profile2Checker check them
+    p2, e2e = checker("autosar_p2", 0x123, ids=ids), Profile2Checker(ids)
+    # THEN both give each frame the same status, per frame and over arrays
+    want = [e2e.check(f) for f in frames]
+    assert [p2.check(f) for f in frames] == want
+    fresh = checker("autosar_p2", 0x123, ids=ids)
+    assert fresh.check_array(rows).tolist() == Profile2Checker(ids).check_array(rows).tolist()
+    assert fresh.check_array(rows).tolist() == [int(s) for s in want]
+    assert E2EStatus.CRC_ERROR in want and E2EStatus.OK in want
+    # AND a CRC in the last byte is the profile 2 CRC of the bytes before it (cantools')
+    last = checker("autosar_p2", 0x123, ids=ids, checksum=byte_field(7, 8))
+    for f in frames[:50]:
+        c = f[1] & 0x0F
+        crc = compute_profile2_crc(bytes([0]) + f[:7], ids[c])
+        assert last.protect(f[:7] + b"\0")[7] == crc
+        assert last.check(f[:7] + bytes([crc])) != E2EStatus.CRC_ERROR
+        assert last.check(f[:7] + bytes([crc ^ 0x10])) == E2EStatus.CRC_ERROR
+    good = np.array([[*f[:7], compute_profile2_crc(bytes([0]) + f[:7], ids[f[1] & 15])]
+                     for f in frames], dtype=np.uint8)
+    assert E2EStatus.CRC_ERROR not in checker("autosar_p2", 0x123, ids=ids,
+                                              checksum=byte_field(7, 8)).check_array(good)
 
 
 def _crccheck(data: bytes, poly: int, init: int, xor: int) -> int:
