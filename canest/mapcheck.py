@@ -83,8 +83,11 @@ class CheckReport:
     stats: dict[str, Any] = field(default_factory=dict)
 
     def summary(self) -> dict[str, Any]:
-        return {"findings": [vars(f) for f in self.findings], "notes": self.notes,
-                "stats": self.stats}
+        return {
+            "findings": [vars(f) for f in self.findings],
+            "notes": self.notes,
+            "stats": self.stats,
+        }
 
 
 def _grid(t: np.ndarray, v: np.ndarray, grid: np.ndarray) -> np.ndarray:
@@ -129,15 +132,7 @@ def check_inputs(config: Config, t: list[np.ndarray], v: list[np.ndarray]) -> Ch
     """The relations of the module docstring on each input's samples: `t[i]`, `v[i]` (s, SI
     as mapped by `config`), in time order."""
     rep = CheckReport()
-    specs = config.inputs.as_tuple()
-    for i, name in enumerate(INPUTS):
-        if len(v[i]) >= 20 and float(np.nanmax(v[i]) - np.nanmin(v[i])) == 0.0:
-            spec = specs[i]
-            rep.findings.append(Finding(
-                f"{name} never changes over the log ({len(v[i])} samples of "
-                f"{spec.message}.{'+'.join(spec.signals)} at {float(v[i][0]):.4g} SI): a signal "
-                f"this car does not fill, or the wrong one", f"inputs.{name}.signal",
-                f"another signal of {spec.message} (or another message)"))
+    _constant_inputs(config, v, rep)
     if any(len(x) < 2 for x in t):
         missing = [n for n, x in zip(INPUTS, t, strict=True) if len(x) < 2]
         rep.notes.append(f"no samples of {', '.join(missing)}: nothing to compare")
@@ -153,24 +148,63 @@ def check_inputs(config: Config, t: list[np.ndarray], v: list[np.ndarray]) -> Ch
     ok = np.isfinite(r) & np.isfinite(ay) & np.isfinite(vx) & np.isfinite(delta)
     moving = ok & (vx > MOVING)
     rep.stats["moving_s"] = float(moving.sum() * GRID_S)
-    p99 = float(np.percentile(np.abs(vx[ok]), 99)) if ok.any() else 0.0
-    rep.stats["vx_p99"] = p99
-    if p99 > 70.0 and config.inputs.vx.unit != "km/h":
-        rep.findings.append(Finding(f"V_x reaches {p99:.0f} m/s ({p99 * 3.6:.0f} km/h): a "
-                                    f"speed in km/h read as {config.inputs.vx.unit}?",
-                                    "inputs.vx.unit", "km/h"))
+    _speed_unit(config, vx[ok], rep)
     vr = vx * r
     turn = moving & ((np.abs(vr) > TURNING) | (np.abs(ay) > TURNING))
     rep.stats["turning_s"] = float(turn.sum() * GRID_S)
     if turn.sum() * GRID_S < MIN_TURN_S:
-        rep.notes.append(f"{rep.stats['turning_s']:.1f} s in turns above {MOVING:g} m/s: too "
-                         f"little to test a_y ≈ V_x·r and the steering")
+        rep.notes.append(
+            f"{rep.stats['turning_s']:.1f} s in turns above {MOVING:g} m/s: too "
+            f"little to test a_y ≈ V_x·r and the steering"
+        )
         return rep
     k, rho = _fit(vr[turn], ay[turn])
     rep.stats["ay_per_vx_r"] = k
     rep.stats["ay_vx_r_corr"] = rho
     _, rho_r = _fit(delta[turn], r[turn])
     rep.stats["r_steer_corr"] = rho_r
+    signs_right = _signs_and_units(config, rep, k, rho, rho_r)
+    if signs_right and rho >= MIN_CORR and rho_r >= MIN_CORR and 1.0 / SLOPE_OK <= k <= SLOPE_OK:
+        _ratio(config, rep, r, ay, vx, delta, turn & (np.abs(ay) < 4.0))
+    return rep
+
+
+def _constant_inputs(config: Config, v: list[np.ndarray], rep: CheckReport) -> None:
+    """A finding per input whose value never changes over the log (20 samples or more)."""
+    specs = config.inputs.as_tuple()
+    for i, name in enumerate(INPUTS):
+        if len(v[i]) >= 20 and float(np.nanmax(v[i]) - np.nanmin(v[i])) == 0.0:
+            spec = specs[i]
+            rep.findings.append(
+                Finding(
+                    f"{name} never changes over the log ({len(v[i])} samples of "
+                    f"{spec.message}.{'+'.join(spec.signals)} at {float(v[i][0]):.4g} SI): "
+                    f"a signal this car does not fill, or the wrong one",
+                    f"inputs.{name}.signal",
+                    f"another signal of {spec.message} (or another message)",
+                )
+            )
+
+
+def _speed_unit(config: Config, vx: np.ndarray, rep: CheckReport) -> None:
+    """V_x's 99th percentile (its finite samples `vx`); above 70 m/s, a speed in km/h?"""
+    p99 = float(np.percentile(np.abs(vx), 99)) if len(vx) else 0.0
+    rep.stats["vx_p99"] = p99
+    if p99 > 70.0 and config.inputs.vx.unit != "km/h":
+        rep.findings.append(
+            Finding(
+                f"V_x reaches {p99:.0f} m/s ({p99 * 3.6:.0f} km/h): a "
+                f"speed in km/h read as {config.inputs.vx.unit}?",
+                "inputs.vx.unit",
+                "km/h",
+            )
+        )
+
+
+def _signs_and_units(config: Config, rep: CheckReport, k: float, rho: float, rho_r: float) -> bool:
+    """The findings of the fits in turns (a_y ≈ k·V_x·r with correlation rho; the yaw rate
+    against the steering, correlation rho_r): a wrong sign of a_y, of the yaw rate or of the
+    steering, a unit off by a factor. True if no sign is found wrong."""
     yaw_sign_wrong = False
     steer_sign_wrong = False
     if abs(rho) >= MIN_CORR and math.isfinite(k):
@@ -178,27 +212,36 @@ def check_inputs(config: Config, t: list[np.ndarray], v: list[np.ndarray]) -> Ch
             if rho_r < -MIN_CORR:  # the yaw rate disagrees with both: it is the yaw rate
                 yaw_sign_wrong = True
             else:
-                rep.findings.append(Finding(
-                    f"a_y ≈ {k:.2f}·V_x·r: a_y has the opposite sign (positive left expected)",
-                    "inputs.ay.sign", f"{-config.inputs.ay.sign:g}"))
+                rep.findings.append(
+                    Finding(
+                        f"a_y ≈ {k:.2f}·V_x·r: a_y has the opposite sign (positive left expected)",
+                        "inputs.ay.sign",
+                        f"{-config.inputs.ay.sign:g}",
+                    )
+                )
         mag = abs(k)
         if not 1.0 / SLOPE_OK <= mag <= SLOPE_OK:
             rep.findings.extend(_unit_findings(config, mag))
     if rho_r < -MIN_CORR and not yaw_sign_wrong:
         steer_sign_wrong = True
-        rep.findings.append(Finding(
-            f"the yaw rate falls as the steering angle grows (correlation {rho_r:.2f}): the "
-            f"steering has the opposite sign (positive left expected)", "inputs.steer.sign",
-            f"{-config.inputs.steer.sign:g}"))
+        rep.findings.append(
+            Finding(
+                f"the yaw rate falls as the steering angle grows (correlation {rho_r:.2f}): the "
+                f"steering has the opposite sign (positive left expected)",
+                "inputs.steer.sign",
+                f"{-config.inputs.steer.sign:g}",
+            )
+        )
     if yaw_sign_wrong:
-        rep.findings.append(Finding(
-            f"the yaw rate has the opposite sign (a_y ≈ {k:.2f}·V_x·r and correlation with "
-            f"the steering {rho_r:.2f}; positive left expected)", "inputs.yaw_rate.sign",
-            f"{-config.inputs.yaw_rate.sign:g}"))
-    if not steer_sign_wrong and not yaw_sign_wrong and rho >= MIN_CORR \
-            and rho_r >= MIN_CORR and 1.0 / SLOPE_OK <= k <= SLOPE_OK:
-        _ratio(config, rep, r, ay, vx, delta, turn & (np.abs(ay) < 4.0))
-    return rep
+        rep.findings.append(
+            Finding(
+                f"the yaw rate has the opposite sign (a_y ≈ {k:.2f}·V_x·r and correlation with "
+                f"the steering {rho_r:.2f}; positive left expected)",
+                "inputs.yaw_rate.sign",
+                f"{-config.inputs.yaw_rate.sign:g}",
+            )
+        )
+    return not steer_sign_wrong and not yaw_sign_wrong
 
 
 def _unit_findings(config: Config, mag: float) -> list[Finding]:
@@ -206,29 +249,53 @@ def _unit_findings(config: Config, mag: float) -> list[Finding]:
     out = []
     for name, factor in UNIT_FACTORS:
         for power in (1, -1):
-            if not _near(mag, factor ** power):
+            if not _near(mag, factor**power):
                 continue
             # a_y too large by f: a_y's unit factor is f too large; r or V_x too large by f
             # make a_y / (V_x·r) small by f
             too_large = (power == 1) == (name == "ay")
             current = getattr(config.inputs, name).unit
             unit = _other_unit(name, current, 1.0 / factor if too_large else factor)
-            what = (f"a_y ≈ {mag:.3g}·V_x·r: {name} reads {factor:.3g}× too "
-                    f"{'large' if too_large else 'small'}")
+            what = (
+                f"a_y ≈ {mag:.3g}·V_x·r: {name} reads {factor:.3g}× too "
+                f"{'large' if too_large else 'small'}"
+            )
             if unit is not None:
-                out.append(Finding(f"{what} (a signal in {unit} given as {current})",
-                                   f"inputs.{name}.unit", unit))
+                out.append(
+                    Finding(
+                        f"{what} (a signal in {unit} given as {current})",
+                        f"inputs.{name}.unit",
+                        unit,
+                    )
+                )
             else:
-                out.append(Finding(f"{what}, and no other unit of {name} fits",
-                                   f"inputs.{name}.unit", "(check the DBC's scale)"))
+                out.append(
+                    Finding(
+                        f"{what}, and no other unit of {name} fits",
+                        f"inputs.{name}.unit",
+                        "(check the DBC's scale)",
+                    )
+                )
     if not out:
-        out.append(Finding(f"a_y ≈ {mag:.3g}·V_x·r, no unit mistake explains it: a wrong signal "
-                           f"or scale", "inputs.ay.signal", "(check each input's signal)"))
+        out.append(
+            Finding(
+                f"a_y ≈ {mag:.3g}·V_x·r, no unit mistake explains it: a wrong signal or scale",
+                "inputs.ay.signal",
+                "(check each input's signal)",
+            )
+        )
     return out
 
 
-def _ratio(config: Config, rep: CheckReport, r: np.ndarray, ay: np.ndarray, vx: np.ndarray,
-           delta: np.ndarray, sel: np.ndarray) -> None:
+def _ratio(
+    config: Config,
+    rep: CheckReport,
+    r: np.ndarray,
+    ay: np.ndarray,
+    vx: np.ndarray,
+    delta: np.ndarray,
+    sel: np.ndarray,
+) -> None:
     """The steering ratio from δ_f ≈ L·r/V_x + K·a_y (module docstring)."""
     p = config.params
     wheelbase = p.vehicle.lf + p.vehicle.lr
@@ -252,12 +319,19 @@ def _ratio(config: Config, rep: CheckReport, r: np.ndarray, ay: np.ndarray, vx: 
         rep.notes.append(f"steering ratio: no estimate (correlation {rho:.2f})")
         return
     est = c * ratio
-    rep.notes.append(f"steering ratio ≈ {est:.1f} from the kinematics (configured {ratio:g}; "
-                     f"understeer {k_us / DEG * 9.80665:.1f} deg/g)")
+    rep.notes.append(
+        f"steering ratio ≈ {est:.1f} from the kinematics (configured {ratio:g}; "
+        f"understeer {k_us / DEG * 9.80665:.1f} deg/g)"
+    )
     if not 1.0 / RATIO_OK <= c <= RATIO_OK:
-        rep.findings.append(Finding(
-            f"the steering and the yaw rate agree for a steering ratio of {est:.1f}, not "
-            f"{ratio:g}", "inputs.steer.steering_ratio", f"{est:.1f}"))
+        rep.findings.append(
+            Finding(
+                f"the steering and the yaw rate agree for a steering ratio of {est:.1f}, not "
+                f"{ratio:g}",
+                "inputs.steer.steering_ratio",
+                f"{est:.1f}",
+            )
+        )
 
 
 def check_log(config: Config, path: str | Path) -> CheckReport:
@@ -294,17 +368,22 @@ def check_log(config: Config, path: str | Path) -> CheckReport:
     return rep
 
 
-def _rates(config: Config, mapper: InputMapper, times: dict[int, list[float]],
-           rep: CheckReport) -> None:
+def _rates(
+    config: Config, mapper: InputMapper, times: dict[int, list[float]], rep: CheckReport
+) -> None:
     """Each mapped message's frame period against its DBC cycle time and its inputs' timeouts."""
     specs = config.inputs.as_tuple()
     for fid, codec in mapper.codecs.items():
         t = np.asarray(times[fid])
         inputs = [INPUTS[i] for i in range(N_INPUTS) if specs[i].message == codec.name]
         if len(t) < 10:
-            rep.findings.append(Finding(f"{codec.name} ({fid:#x}): {len(t)} frames in the log",
-                                        f"inputs.{inputs[0]}.message",
-                                        "a message this bus carries"))
+            rep.findings.append(
+                Finding(
+                    f"{codec.name} ({fid:#x}): {len(t)} frames in the log",
+                    f"inputs.{inputs[0]}.message",
+                    "a message this bus carries",
+                )
+            )
             continue
         gaps = np.diff(t)
         period = float(np.median(gaps))
@@ -312,17 +391,25 @@ def _rates(config: Config, mapper: InputMapper, times: dict[int, list[float]],
         rep.stats[f"period_ms.{codec.name}"] = period * 1e3
         cycle = codec.cycle_time_s
         if cycle and not 1.0 / RATE_TOL <= period / cycle <= RATE_TOL:
-            rep.findings.append(Finding(
-                f"{codec.name} comes every {period * 1e3:.1f} ms, its DBC cycle time is "
-                f"{cycle * 1e3:g} ms (the timeouts are 5 cycles)", f"timeouts.{inputs[0]}",
-                f"{5 * period:.3g}"))
+            rep.findings.append(
+                Finding(
+                    f"{codec.name} comes every {period * 1e3:.1f} ms, its DBC cycle time is "
+                    f"{cycle * 1e3:g} ms (the timeouts are 5 cycles)",
+                    f"timeouts.{inputs[0]}",
+                    f"{5 * period:.3g}",
+                )
+            )
         for name in inputs:
             timeout = mapper.timeouts[INPUTS.index(name)]
             if longest > timeout:
-                rep.findings.append(Finding(
-                    f"{codec.name}: gaps of {longest * 1e3:.0f} ms (99.9th percentile) exceed "
-                    f"the {name} timeout of {timeout * 1e3:g} ms: the input goes stale",
-                    f"timeouts.{name}", f"{1.5 * longest:.3g}"))
+                rep.findings.append(
+                    Finding(
+                        f"{codec.name}: gaps of {longest * 1e3:.0f} ms (99.9th percentile) exceed "
+                        f"the {name} timeout of {timeout * 1e3:g} ms: the input goes stale",
+                        f"timeouts.{name}",
+                        f"{1.5 * longest:.3g}",
+                    )
+                )
 
 
 def check_trace(config: Config, trace: Any) -> CheckReport:
@@ -330,5 +417,6 @@ def check_trace(config: Config, trace: Any) -> CheckReport:
     t = np.asarray(trace.t)
     cols = [np.asarray(getattr(trace, c)) for c in ("yaw_rate", "ay", "vx", "delta")]
     keep = [np.isfinite(c) for c in cols]
-    return check_inputs(config, [t[k] for k in keep], [c[k] for c, k in zip(cols, keep,
-                                                                         strict=True)])
+    return check_inputs(
+        config, [t[k] for k in keep], [c[k] for c, k in zip(cols, keep, strict=True)]
+    )
