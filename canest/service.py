@@ -25,7 +25,8 @@ from __future__ import annotations
 import logging
 import math
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
+from contextlib import contextmanager
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
@@ -82,16 +83,34 @@ STALE_BITS = 0x0F
 """InputHealth STALE bits (bit i = input i)."""
 
 REJECT_REASONS: tuple[str, ...] = (
-    "dlc", "crc", "repeated", "wrong_sequence", "out_of_range", "non_finite", "time_backwards",
-    "spoofed", "remote", "bad_time", "other",
+    "dlc",
+    "crc",
+    "repeated",
+    "wrong_sequence",
+    "out_of_range",
+    "non_finite",
+    "time_backwards",
+    "spoofed",
+    "remote",
+    "bad_time",
+    "other",
 )
 """Why a frame was rejected: the keys of `Counters.rejected_by` (remote: a remote frame
 (RTR) of an input's ID, which carries no data; bad_time: a time stamp that is not a finite
 number within ±MAX_TIME_S)."""
 REJECT_CODES: dict[str, int] = {
     # reason -> the status frame's REJECT_REASON value (the DBC's value table)
-    "dlc": 1, "crc": 2, "repeated": 3, "wrong_sequence": 4, "out_of_range": 5,
-    "non_finite": 5, "time_backwards": 6, "spoofed": 7, "remote": 1, "bad_time": 6, "other": 1,
+    "dlc": 1,
+    "crc": 2,
+    "repeated": 3,
+    "wrong_sequence": 4,
+    "out_of_range": 5,
+    "non_finite": 5,
+    "time_backwards": 6,
+    "spoofed": 7,
+    "remote": 1,
+    "bad_time": 6,
+    "other": 1,
 }
 GAP_S = 1.0
 """s: when the clock is this far past the step schedule (a silent bus or a stalled loop live,
@@ -184,8 +203,11 @@ class Dbcs:
 def load_dbcs(config: Config) -> Dbcs:
     """Read and compile the DBCs `config.dbc` names (DbcError, one line, if one is bad)."""
     vehicle = load_vehicle_dbc(config.dbc.vehicle, config.dbc.strict)
-    own = vehicle if config.dbc.vehicle == config.dbc.path else dbcache.load(config.dbc.path,
-                                                                              strict=True)
+    own = (
+        vehicle
+        if config.dbc.vehicle == config.dbc.path
+        else dbcache.load(config.dbc.path, strict=True)
+    )
     return Dbcs(vehicle, own)
 
 
@@ -203,13 +225,17 @@ def check_outputs(config: Config, own_db: Any, input_ids: dict[int, str]) -> Non
         msg = by_name.get(name)
         where = Path(config.dbc.path).name
         if msg is None:
-            raise ConfigError(key, f"expected a message of {where}, got {name!r}"
-                                   f"{did_you_mean(name, by_name)}")
+            raise ConfigError(
+                key, f"expected a message of {where}, got {name!r}{did_you_mean(name, by_name)}"
+            )
         senders = list(msg.senders or [])
         if OUTPUT_SENDER not in senders:
-            raise ConfigError(key, f"expected a message canest sends (sender {OUTPUT_SENDER} "
-                                   f"in {where}), got {name} (sent by "
-                                   f"{', '.join(senders) or 'nobody'})")
+            raise ConfigError(
+                key,
+                f"expected a message canest sends (sender {OUTPUT_SENDER} "
+                f"in {where}), got {name} (sent by "
+                f"{', '.join(senders) or 'nobody'})",
+            )
         signals = {sg.name for sg in msg.signals} - {"CRC", "COUNTER"}
         if kind in OUTPUT_SIGNALS:
             want = set(OUTPUT_SIGNALS[kind])
@@ -220,25 +246,34 @@ def check_outputs(config: Config, own_db: Any, input_ids: dict[int, str]) -> Non
             ok = signals <= known and {"VY_VALID", "ESTIMATOR"} <= signals
             expected = "status bits, input health bits and ESTIMATOR (as CANEST_STATUS)"
         if not ok:
-            raise ConfigError(key, f"expected a {kind} message with {expected}, got {name} "
-                                   f"with {', '.join(sorted(signals)) or 'none'}")
+            raise ConfigError(
+                key,
+                f"expected a {kind} message with {expected}, got {name} "
+                f"with {', '.join(sorted(signals)) or 'none'}",
+            )
         if msg.is_extended_frame or msg.frame_id > CAN_SFF_MASK or msg.length > 8:
-            raise ConfigError(key, f"expected a classic standard frame of at most 8 bytes, got "
-                                   f"{name} ({msg.frame_id:#x}, {msg.length} bytes)")
+            raise ConfigError(
+                key,
+                f"expected a classic standard frame of at most 8 bytes, got "
+                f"{name} ({msg.frame_id:#x}, {msg.length} bytes)",
+            )
         if msg.frame_id in seen:
-            raise ConfigError(key, f"expected a message of its own, got {name}, already "
-                                   f"outputs.{seen[msg.frame_id]}")
+            raise ConfigError(
+                key,
+                f"expected a message of its own, got {name}, already outputs.{seen[msg.frame_id]}",
+            )
         seen[msg.frame_id] = kind
         if msg.frame_id in input_ids:
             inp = input_ids[msg.frame_id]
-            raise ConfigError(f"inputs.{inp}.message",
-                              f"expected a message canest does not send, got "
-                              f"{getattr(config.inputs, inp).message} ({msg.frame_id:#x}), "
-                              f"the ID of outputs.{kind} {name}")
+            raise ConfigError(
+                f"inputs.{inp}.message",
+                f"expected a message canest does not send, got "
+                f"{getattr(config.inputs, inp).message} ({msg.frame_id:#x}), "
+                f"the ID of outputs.{kind} {name}",
+            )
 
 
-def _mapped_integrity(config: Config, db: Any, mapper: InputMapper
-                      ) -> dict[str, IntegritySpec]:
+def _mapped_integrity(config: Config, db: Any, mapper: InputMapper) -> dict[str, IntegritySpec]:
     """`config.integrity` for the messages the inputs map: a message of the DBC the inputs do
     not map (a profile's check of a message an input was moved off) is left out; a name that is
     no message of the DBC is a ConfigError (a typo would leave a message unchecked)."""
@@ -246,10 +281,31 @@ def _mapped_integrity(config: Config, db: Any, mapper: InputMapper
     mapped = {c.name for c in mapper.codecs.values()}
     for name in config.integrity:
         if name not in names:
-            raise ConfigError(f"integrity.{name}",
-                              f"expected a message of {Path(config.dbc.vehicle).name}, got "
-                              f"{name!r}{did_you_mean(name, mapped)}")
+            raise ConfigError(
+                f"integrity.{name}",
+                f"expected a message of {Path(config.dbc.vehicle).name}, got "
+                f"{name!r}{did_you_mean(name, mapped)}",
+            )
     return {k: v for k, v in config.integrity.items() if k in mapped}
+
+
+def _input_ids(config: Config, vehicle_db: Any) -> dict[int, str]:
+    """Bus ID -> the (first) input mapped onto that message."""
+    by_input: dict[int, str] = {}
+    for inp in INPUTS:
+        m = vehicle_db.get_message_by_name(getattr(config.inputs, inp).message)
+        by_input.setdefault(bus_id(m.frame_id, m.is_extended_frame), inp)
+    return by_input
+
+
+@contextmanager
+def _naming_the_file(config: Config) -> Iterator[None]:
+    """A ConfigError raised inside names the configuration's file (if it came from one)."""
+    try:
+        yield
+    except ConfigError as err:
+        src = str(config.source) if config.source is not None else None
+        raise ConfigError(err.key, err.detail, src) from None
 
 
 class Service:
@@ -257,42 +313,39 @@ class Service:
     `dbcs` are the compiled DBCs; `from_config` reads them)."""
 
     @classmethod
-    def from_config(cls, config: Config, estimator: Estimator | None = None,
-                    checks: InputChecks | None = None) -> Service:
+    def from_config(
+        cls, config: Config, estimator: Estimator | None = None, checks: InputChecks | None = None
+    ) -> Service:
         """The service of `config`, its DBCs read from the files it names."""
         return cls(config, load_dbcs(config), estimator, checks)
 
-    def __init__(self, config: Config, dbcs: Dbcs, estimator: Estimator | None = None,
-                 checks: InputChecks | None = None) -> None:
+    def __init__(
+        self,
+        config: Config,
+        dbcs: Dbcs,
+        estimator: Estimator | None = None,
+        checks: InputChecks | None = None,
+    ) -> None:
         self.config = config
         vehicle_db, own_db = dbcs.vehicle, dbcs.own
         params = replace(config.params, dt=config.estimator.dt)
         self.dt = params.dt
         self.estimator = estimator or make_estimator(config.estimator.name, params)
         self.mapper = InputMapper(vehicle_db, config.inputs, config.timeouts.as_tuple())
-        by_input: dict[int, str] = {}
-        for inp in INPUTS:
-            m = vehicle_db.get_message_by_name(getattr(config.inputs, inp).message)
-            by_input.setdefault(bus_id(m.frame_id, m.is_extended_frame), inp)
-        try:
-            check_outputs(config, own_db, by_input)
-        except ConfigError as err:
-            src = str(config.source) if config.source is not None else None
-            raise ConfigError(err.key, err.detail, src) from None
+        with _naming_the_file(config):
+            check_outputs(config, own_db, _input_ids(config, vehicle_db))
         out = config.outputs
-        self.codec = Codec(own_db, [out.state, out.stiffness, out.grip, out.handling,
-                                     out.status])
-        self.estimator_id = _enum_value(self.codec[out.status], "ESTIMATOR",
-                                        self.estimator.name)
+        self.codec = Codec(own_db, [out.state, out.stiffness, out.grip, out.handling, out.status])
+        self.estimator_id = _enum_value(self.codec[out.status], "ESTIMATOR", self.estimator.name)
         ch = self.checks = checks if checks is not None else config.checks
-        try:
-            self.inputs = InputChecker(self.mapper, ch, params.guards,
-                                       integrity=_mapped_integrity(config, vehicle_db,
-                                                                   self.mapper),
-                                       require_protection=config.dbc.require_protection)
-        except ConfigError as err:
-            src = str(config.source) if config.source is not None else None
-            raise ConfigError(err.key, err.detail, src) from None
+        with _naming_the_file(config):
+            self.inputs = InputChecker(
+                self.mapper,
+                ch,
+                params.guards,
+                integrity=_mapped_integrity(config, vehicle_db, self.mapper),
+                require_protection=config.dbc.require_protection,
+            )
         # spikes and stuck: the checker's own counts (it alone writes them), shown here too
         self.counters = Counters(spikes=self.inputs.spikes, stuck=self.inputs.stuck)
         self._by_message = self.counters.by_message
@@ -304,35 +357,23 @@ class Service:
         self._next_step: float | None = None
         self._steps_run = 0  # steps since start (the phase lock corrects once per step)
         self._phase_mark = -1  # the step count at the last phase correction
-        # where each value goes in its message (by signal name: the DBC is the truth)
-        self._state_at = tuple(self.codec[out.state].index(n) for n in OUTPUT_SIGNALS["state"])
-        self._stiffness_at = tuple(self.codec[out.stiffness].index(n)
-                                   for n in OUTPUT_SIGNALS["stiffness"])
-        self._grip_at = tuple(self.codec[out.grip].index(n) for n in OUTPUT_SIGNALS["grip"])
-        self._handling_at = tuple(self.codec[out.handling].index(n)
-                                  for n in OUTPUT_SIGNALS["handling"])
-        self._v_char_max = self.codec[out.handling].signal("V_CHAR").maximum
-        # a σ goes out saturated at its signal's maximum (the maximum also says "unknown")
-        self._std_max = {n: self.codec[getattr(out, kind)].signal(n).maximum
-                         for kind, n in (("state", "VY_STD"), ("state", "YAW_RATE_STD"),
-                                         ("stiffness", "CF_STD"), ("stiffness", "CR_STD"),
-                                         ("grip", "MU_STD"), ("handling", "K_US_STD"),
-                                         ("handling", "V_CHAR_STD"), ("handling", "IZ_M_STD"))}
-        self._outputs = [
-            _Output(self.codec[out.state], self._fill_state),
-            _Output(self.codec[out.stiffness], self._fill_stiffness),
-            _Output(self.codec[out.grip], self._fill_grip),
-            _Output(self.codec[out.handling], self._fill_handling),
-            _Output(self.codec[out.status], self._status_filler(self.codec[out.status])),
-        ]
+        self._outputs = self._make_outputs()
         self.output_ids = frozenset(o.codec.frame_id for o in self._outputs)
         self.input_ids = self.mapper.frame_ids
-        self._lengths = {i: int(m.length) for m in vehicle_db.messages
-                         if (i := bus_id(m.frame_id, m.is_extended_frame)) in self.input_ids}
+        self._lengths = {
+            i: int(m.length)
+            for m in vehicle_db.messages
+            if (i := bus_id(m.frame_id, m.is_extended_frame)) in self.input_ids
+        }
         # The yaw-rate message paces the step phase (see `receive`).
         yaw = vehicle_db.get_message_by_name(config.inputs.yaw_rate.message)
         self._phase_id = bus_id(yaw.frame_id, yaw.is_extended_frame)
         self.phase_lock = True
+        self.on_step: Callable[[float], None] | None = None
+        """Called with t (s) at the start of every step, before it reads the held samples;
+        `on_sent` with each output frame once `send` has taken it. For measurements from
+        outside (tools/bench_service.py's probes of step lateness and latency); None: none."""
+        self.on_sent: SendFn | None = None
 
         self._last_reason = 0  # REJECT_REASON code since the last status frame
         self._good_since = math.inf  # since when every input is healthy (inf: not now)
@@ -340,6 +381,45 @@ class Service:
         # Last good learned stiffness (both valid, finite): what a reset returns to.
         self.last_good: Learned | None = None
         self._gcf = self._gcr = self._gvf = self._gvr = math.nan
+
+    def _make_outputs(self) -> list[_Output]:
+        """The output messages, each with its filler; where each value goes in its message
+        (by signal name: the DBC is the truth) and each σ's saturation."""
+        out = self.config.outputs
+        codec = self.codec
+        self._state_at = tuple(codec[out.state].index(n) for n in OUTPUT_SIGNALS["state"])
+        self._stiffness_at = tuple(
+            codec[out.stiffness].index(n) for n in OUTPUT_SIGNALS["stiffness"]
+        )
+        self._grip_at = tuple(codec[out.grip].index(n) for n in OUTPUT_SIGNALS["grip"])
+        self._handling_at = tuple(codec[out.handling].index(n) for n in OUTPUT_SIGNALS["handling"])
+        self._v_char_max = codec[out.handling].signal("V_CHAR").maximum
+        # a σ goes out saturated at its signal's maximum (the maximum also says "unknown")
+        self._std_max = {
+            n: codec[getattr(out, kind)].signal(n).maximum
+            for kind, n in (
+                ("state", "VY_STD"),
+                ("state", "YAW_RATE_STD"),
+                ("stiffness", "CF_STD"),
+                ("stiffness", "CR_STD"),
+                ("grip", "MU_STD"),
+                ("handling", "K_US_STD"),
+                ("handling", "V_CHAR_STD"),
+                ("handling", "IZ_M_STD"),
+            )
+        }
+        return [
+            _Output(codec[out.state], self._fill_state),
+            _Output(codec[out.stiffness], self._fill_stiffness),
+            _Output(codec[out.grip], self._fill_grip),
+            _Output(codec[out.handling], self._fill_handling),
+            _Output(codec[out.status], self._status_filler(codec[out.status])),
+        ]
+
+    @property
+    def phase_id(self) -> int:
+        """The bus ID of the message that paces the step phase: the yaw rate's (`receive`)."""
+        return self._phase_id
 
     # --- frames in -------------------------------------------------------------------------
 
@@ -373,8 +453,12 @@ class Service:
         else:
             self._by_message[frame_id]["accepted"] += 1
         t = self.inputs.last_time  # (a frame just before the last one is taken at its time)
-        if (frame_id == self._phase_id and self.phase_lock and self._next_step is not None
-                and self._phase_mark != self._steps_run):
+        if (
+            frame_id == self._phase_id
+            and self.phase_lock
+            and self._next_step is not None
+            and self._phase_mark != self._steps_run
+        ):
             # At most one correction per step: a yaw sender faster than the step (or a
             # babbling one) must not drag the schedule along with it.
             self._phase_mark = self._steps_run
@@ -412,9 +496,13 @@ class Service:
         c.clock_jumps += 1
         if c.clock_jumps == 1 or c.clock_jumps % 100 == 0:
             n, t0 = self.inputs.backwards_run
-            log.warning("the frames' clock went back by %.3f s (%d frames in a row): "
-                        "re-anchored on the new time line (%d clock jumps so far)",
-                        self.inputs.last_time - t0, n, c.clock_jumps)
+            log.warning(
+                "the frames' clock went back by %.3f s (%d frames in a row): "
+                "re-anchored on the new time line (%d clock jumps so far)",
+                self.inputs.last_time - t0,
+                n,
+                c.clock_jumps,
+            )
         if self._next_step is not None:
             self._next_step += d
             for o in self._outputs:
@@ -469,9 +557,12 @@ class Service:
         c.gaps += 1
         c.gap_s += now - self._next_step
         if c.gaps == 1 or c.gaps % 100 == 0:
-            log.warning("the clock went %.3f s past the step schedule: those steps skipped, "
-                        "the estimator held over the gap (%d gaps so far)",
-                        now - self._next_step, c.gaps)
+            log.warning(
+                "the clock went %.3f s past the step schedule: those steps skipped, "
+                "the estimator held over the gap (%d gaps so far)",
+                now - self._next_step,
+                c.gaps,
+            )
         self._next_step = now
         self._good_since = math.inf  # v_y, r: valid again recover_s after the gap
 
@@ -490,7 +581,7 @@ class Service:
             return 0, p.why
         import numpy as np
 
-        t = frames.t[:p.end]
+        t = frames.t[: p.end]
         steps = self._block_steps(t)
         if steps:
             at = np.array(steps)
@@ -530,8 +621,13 @@ class Service:
             k0 = k
         return out
 
-    def run_steps(self, times: Sequence[float], health: Sequence[int],
-                  inputs: Sequence[Sequence[float]], send: SendFn) -> int:
+    def run_steps(
+        self,
+        times: Sequence[float],
+        health: Sequence[int],
+        inputs: Sequence[Sequence[float]],
+        send: SendFn,
+    ) -> int:
         """Run the steps at `times` (s) as `advance` would, each with the given input samples
         (SI, in input order, NaN before the first) and InputHealth word (no STUCK_* bits):
         `take_block`, which has checked that no frame between the steps would be rejected or
@@ -549,10 +645,13 @@ class Service:
         dt = self.dt
         due = min([o.due for o in outputs])
         nxt = self._next_step
+        on_step = self.on_step
         for t, h, v0, v1, v2, v3 in zip(times, health, *inputs, strict=True):
             if nxt is not None and t - nxt > GAP_S:  # as advance: a gap skipped
                 self._skip_gap(t)
             nxt = t + dt
+            if on_step is not None:
+                on_step(t)
             step(t, h, v0, v1, v2, v3)
             self._next_step = t + dt
             if t + ADVANCE_EPS >= due:  # what _send_due would find: some output is due
@@ -568,10 +667,16 @@ class Service:
         for fid, codec in sorted(self.mapper.codecs.items()):
             counts = self.counters.by_message.get(fid, {})
             rejected = {k: n for k, n in counts.items() if k != "accepted" and n}
-            out.append({"message": codec.name, "id": fid,
-                        "protection": self.inputs.protection.get(fid, "none"),
-                        "frames": sum(counts.values()), "accepted": counts.get("accepted", 0),
-                        "rejected": rejected})
+            out.append(
+                {
+                    "message": codec.name,
+                    "id": fid,
+                    "protection": self.inputs.protection.get(fid, "none"),
+                    "frames": sum(counts.values()),
+                    "accepted": counts.get("accepted", 0),
+                    "rejected": rejected,
+                }
+            )
         return out
 
     @property
@@ -582,29 +687,36 @@ class Service:
         """Every plain value of the service's state, by name: its own, its outputs', its input
         checker's (`InputChecker.state`), the counters and the estimator's outputs (to compare
         two services: what the next frame and step would see)."""
+
         def plain(v: Any) -> bool:
             if isinstance(v, list | tuple):
                 return all(plain(x) for x in v)
             return isinstance(v, bool | int | float | str | None)
 
         out: dict[str, Any] = {k: v for k, v in vars(self).items() if plain(v)}
-        out["outputs"] = [(o.due, o.counter.value, o.clamped, list(o.values))
-                          for o in self._outputs]
+        out["outputs"] = [
+            (o.due, o.counter.value, o.clamped, list(o.values)) for o in self._outputs
+        ]
         out["inputs"] = self.inputs.state()
         counters = asdict(self.counters)
         counters.pop("step_s")  # wall time
         out["counters"] = counters
         est = self.estimator
-        out["estimator"] = {n: getattr(est, n) for n in ("vy", "r", "cf", "cr", "var_cf",
-                                                         "var_cr", "status", "nis_ay")}
+        out["estimator"] = {
+            n: getattr(est, n)
+            for n in ("vy", "r", "cf", "cr", "var_cf", "var_cr", "status", "nis_ay")
+        }
         return out
 
     def _step(self, t: float) -> None:
+        if self.on_step is not None:
+            self.on_step(t)
         v = self.inputs.value
         self._step_health(t, self.inputs.health(t), v[0], v[1], v[2], v[3])
 
-    def _step_health(self, t: float, health: int, v0: float, v1: float, v2: float,
-                     v3: float) -> None:
+    def _step_health(
+        self, t: float, health: int, v0: float, v1: float, v2: float, v3: float
+    ) -> None:
         """One step at t (s) with its InputHealth word (`InputChecker.health`, STUCK_NOW and
         STUCK_FOUND besides) and the held samples."""
         est = self.estimator
@@ -642,8 +754,14 @@ class Service:
             c.steps += 1
             # Guard: any non-finite output is a divergence the estimator did not catch.
             vy, r, cf, cr, var_cf, var_cr = est.vy, est.r, est.cf, est.cr, est.var_cf, est.var_cr
-            if not (vy - vy == 0.0 and r - r == 0.0 and cf - cf == 0.0 and cr - cr == 0.0
-                    and var_cf - var_cf == 0.0 and var_cr - var_cr == 0.0):
+            if not (
+                vy - vy == 0.0
+                and r - r == 0.0
+                and cf - cf == 0.0
+                and cr - cr == 0.0
+                and var_cf - var_cf == 0.0
+                and var_cr - var_cr == 0.0
+            ):
                 word = self._reset_estimator("estimator output not finite")
             elif word & _CF_CR_VALID == _CF_CR_VALID and not word & _RESET:
                 self._gcf = cf
@@ -665,8 +783,12 @@ class Service:
             if t - self._good_since < self.checks.recover_s - 1e-9:
                 word &= ~_VY_R_VALID
         if health != self.health and log.isEnabledFor(logging.DEBUG):
-            log.debug("t %.3f: input health %s -> %s", t, InputHealth(self.health).name,
-                      InputHealth(health).name)
+            log.debug(
+                "t %.3f: input health %s -> %s",
+                t,
+                InputHealth(self.health).name,
+                InputHealth(health).name,
+            )
         self.health = health
         self.status = word
 
@@ -687,8 +809,9 @@ class Service:
         self.counters.estimator_resets += 1
         n = self.counters.estimator_resets
         if n == 1 or n % 100 == 0:
-            log.warning("%s: estimator reset to the last good learned stiffness (%d resets so "
-                        "far)", why, n)
+            log.warning(
+                "%s: estimator reset to the last good learned stiffness (%d resets so far)", why, n
+            )
         est.reset()
         good = self.good_learned()
         if good is not None:
@@ -708,6 +831,8 @@ class Service:
                     o.clamped += 1
                 send(o.codec.frame_id, data)
                 c.frames_tx += 1
+                if self.on_sent is not None:
+                    self.on_sent(o.codec.frame_id, data)
 
     def _std(self, var: float, signal: str) -> float:
         """σ of a variance, saturated at its signal's maximum, which a NaN (unknown) sends."""

@@ -3,12 +3,12 @@
 
     bench_service.py serve -c vcan0 --out FILE.json [--ready FILE] [--config Y] [--dt S]
         `canest.service.Service` + `run_live` exactly as `canest run` drives them, with
-        probes that wrap Service methods and add no system call nor any work per frame: the
-        monotonic lateness of every step (actual start − scheduled time, around
-        `Service._step`) and, per CANEST_STATE frame sent, the receive time of the yaw-rate
+        probes on the Service's measurement hooks that add no system call nor any work per
+        frame: the monotonic lateness of every step (actual start − scheduled time,
+        `Service.on_step`) and, per CANEST_STATE frame sent, the receive time of the yaw-rate
         sample its step used (the mapper's stamp: the frame's kernel time stamp as run_live
         mapped it onto the monotonic clock) and the monotonic time the frame was handed to
-        the socket (around `Service._send_due`). `--loop proposed` runs the prototype receive
+        the socket (`Service.on_sent`). `--loop proposed` runs the prototype receive
         loop of BENCHMARKS.md's proposed fix instead of run_live (its yaw frame is found by
         alive counter in candump's recording).
         Runs until SIGTERM (or --duration), then writes the counters, the probes and
@@ -32,7 +32,7 @@
         The jitter baseline: a bare periodic sleep loop's wake-up lateness, until SIGTERM
         (with --fifo under SCHED_FIFO, the floor of a service run so).
 
-Nothing here changes the service: the probes wrap its methods from outside.
+Nothing here changes the service: the probes are its public hooks (`on_step`, `on_sent`).
 """
 
 from __future__ import annotations
@@ -96,7 +96,7 @@ def proposed_loop(svc: Any, bus: Any, stop: threading.Event, on_state: Any) -> N
     recv, sock_send = sock.recv, sock.send
     unpack = CAN_FRAME.unpack_from
     headers: dict[int, bytes] = {}
-    yaw_id = svc._phase_id
+    yaw_id = svc.phase_id
     state_id = on_state.state_id
     c = svc.counters
 
@@ -191,7 +191,6 @@ def serve(args: argparse.Namespace) -> int:
     sent_at: list[tuple[float, float]] = []
     clock = time.monotonic
     wall_offset = _wall_offset()
-    inner_step, inner_send_due = svc._step, svc._send_due
     stamps = svc.inputs.stamp
     step_stamp = [math.nan]
 
@@ -203,7 +202,6 @@ def serve(args: argparse.Namespace) -> int:
         if args.cpu_trace:
             cpu.append(time.process_time())
         step_stamp[0] = stamps[YAW_RATE]  # the yaw-rate sample this step uses
-        inner_step(t)
 
     if args.cpu_trace:
         import gc
@@ -218,18 +216,14 @@ def serve(args: argparse.Namespace) -> int:
 
         gc.callbacks.append(on_gc)
 
-    def probed_send_due(t: float, send: Any) -> None:
-        def probed_send(frame_id: int, data: bytes) -> None:
-            send(frame_id, data)
-            if frame_id == state_id:
-                stamp = step_stamp[0]
-                sent_at.append((stamp, clock()))
-                used.append((stamp + wall_offset, -1, data[1] & 0x0F))
+    def probed_sent(frame_id: int, data: bytes) -> None:
+        if frame_id == state_id:
+            stamp = step_stamp[0]
+            sent_at.append((stamp, clock()))
+            used.append((stamp + wall_offset, -1, data[1] & 0x0F))
 
-        inner_send_due(t, probed_send)
-
-    svc._step = probed_step  # type: ignore[method-assign]
-    svc._send_due = probed_send_due  # type: ignore[method-assign]
+    svc.on_step = probed_step
+    svc.on_sent = probed_sent
     if args.fifo:
         os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(args.fifo))
     if args.ready:
@@ -309,10 +303,13 @@ def flood(args: argparse.Namespace) -> int:
     ]
     if args.filler > 0:
         n_f = int(args.filler * args.seconds)
-        fill = [(
-            (k + 0.5) / args.filler,
-            CAN_FRAME.pack(FILLER_IDS[k % len(FILLER_IDS)], 8, k.to_bytes(8, "little")),
-        ) for k in range(n_f)]
+        fill = [
+            (
+                (k + 0.5) / args.filler,
+                CAN_FRAME.pack(FILLER_IDS[k % len(FILLER_IDS)], 8, k.to_bytes(8, "little")),
+            )
+            for k in range(n_f)
+        ]
         sched = sorted(sched + fill, key=lambda x: x[0])
     sock = socket.socket(socket.AF_CAN, socket.SOCK_RAW, socket.CAN_RAW)
     sock.bind((args.channel,))
@@ -339,8 +336,16 @@ def flood(args: argparse.Namespace) -> int:
                 time.sleep(min(wait, 0.001))
     elapsed = clock() - start
     sock.close()
-    print(json.dumps({"sent": sent, "retries": retries, "elapsed_s": elapsed,
-                      "rate": sent / elapsed if elapsed > 0 else 0.0}))
+    print(
+        json.dumps(
+            {
+                "sent": sent,
+                "retries": retries,
+                "elapsed_s": elapsed,
+                "rate": sent / elapsed if elapsed > 0 else 0.0,
+            }
+        )
+    )
     return 0
 
 
@@ -353,32 +358,16 @@ def hostloop(args: argparse.Namespace) -> int:
     import resource
 
     import can
-    from can.interfaces.socketcan.socketcan import SocketcanBus
 
     from canest.config import load_config
     from canest.live import run_live
+    from canest.service import Service
 
     inputs = [CAN_FRAME.pack(fid, len(d), d) for fid, d in _read_inputs(Path(args.log))]
     svc_sock, feed_sock = socket.socketpair(socket.AF_UNIX, socket.SOCK_DGRAM)
     svc_sock.setsockopt(socket.SOL_SOCKET, 35, 1)  # SO_TIMESTAMPNS, as python-can sets it
-    pid = os.fork()
-    if pid == 0:  # the producer
-        svc_sock.close()
-        try:
-            k = 0
-            while True:
-                feed_sock.send(inputs[k])
-                k = (k + 1) % len(inputs)
-        except OSError:
-            os._exit(0)
-    bus: Any = object.__new__(SocketcanBus)  # a python-can SocketCAN bus around the socketpair
-    bus.socket = svc_sock
-    bus.channel = "vcan0"
-    bus._is_filtered = True
-    bus._filters = None
-    bus._is_shutdown = True
-    bus.set_filters = lambda filters=None: None  # Unix sockets have no CAN_RAW_FILTER
-    from canest.service import Service
+    pid = _producer(inputs, feed_sock, svc_sock)
+    bus = _socketpair_bus(svc_sock)
 
     svc = Service.from_config(load_config())
     # A yaw-rate flood far above the step rate would let the phase lock postpone the steps
@@ -406,13 +395,57 @@ def hostloop(args: argparse.Namespace) -> int:
     os.waitpid(pid, 0)
     n = svc.counters.frames_rx
     cpu = (r1.ru_utime - r0.ru_utime) + (r1.ru_stime - r0.ru_stime)
-    print(json.dumps({"loop": args.loop, "frames": n, "wall_s": w1 - w0, "cpu_s": cpu,
-                      "us_per_frame": cpu / max(n, 1) * 1e6, "frames_per_s": n / (w1 - w0),
-                      "rejected": svc.counters.frames_rejected, "steps": svc.counters.steps,
-                      "spikes": svc.counters.spikes, "stuck": svc.counters.stuck,
-                      "health": svc.health,
-                      "python_can": can.__version__}))
+    print(
+        json.dumps(
+            {
+                "loop": args.loop,
+                "frames": n,
+                "wall_s": w1 - w0,
+                "cpu_s": cpu,
+                "us_per_frame": cpu / max(n, 1) * 1e6,
+                "frames_per_s": n / (w1 - w0),
+                "rejected": svc.counters.frames_rejected,
+                "steps": svc.counters.steps,
+                "spikes": svc.counters.spikes,
+                "stuck": svc.counters.stuck,
+                "health": svc.health,
+                "python_can": can.__version__,
+            }
+        )
+    )
     return 0
+
+
+def _producer(frames: list[bytes], feed_sock: socket.socket, svc_sock: socket.socket) -> int:
+    """Fork a child that sends `frames` round and round into `feed_sock` until the other end
+    closes; returns its pid."""
+    pid = os.fork()
+    if pid == 0:  # the producer
+        svc_sock.close()
+        try:
+            k = 0
+            while True:
+                feed_sock.send(frames[k])
+                k = (k + 1) % len(frames)
+        except OSError:
+            os._exit(0)
+    return pid
+
+
+def _socketpair_bus(sock: socket.socket) -> Any:
+    """A python-can SocketCAN bus around one end of a Unix socketpair. python-can has no
+    constructor for a socket it did not open, so the bus's own fields are set here (its
+    private ones too: the one place outside canest's own objects where that is done)."""
+    from can.interfaces.socketcan.socketcan import SocketcanBus
+
+    bus: Any = object.__new__(SocketcanBus)
+    bus.socket = sock
+    bus.channel = "vcan0"
+    bus._is_filtered = True
+    bus._filters = None
+    bus._is_shutdown = True
+    bus.set_filters = lambda filters=None: None  # Unix sockets have no CAN_RAW_FILTER
+    return bus
 
 
 def ticker(args: argparse.Namespace) -> int:
@@ -460,8 +493,15 @@ def phaselock(args: argparse.Namespace) -> int:
                 svc.receive(fid, data, t + j * per / 4)
             t += per
             svc.advance(t, lambda i, d: None)
-        print(json.dumps({"input_rate_hz": rate, "steps_per_s": svc.counters.steps / args.seconds,
-                          "expected": 1.0 / svc.dt}))
+        print(
+            json.dumps(
+                {
+                    "input_rate_hz": rate,
+                    "steps_per_s": svc.counters.steps / args.seconds,
+                    "expected": 1.0 / svc.dt,
+                }
+            )
+        )
     return 0
 
 
@@ -476,13 +516,25 @@ def main(argv: list[str] | None = None) -> int:
     s.add_argument("--duration", type=float, default=None)
     s.add_argument("--out", type=Path, required=True)
     s.add_argument("--ready", type=Path, default=None)
-    s.add_argument("--loop", choices=("run_live", "proposed"), default="run_live",
-                   help="canest.service.run_live (default) or the prototype of the proposed fix")
+    s.add_argument(
+        "--loop",
+        choices=("run_live", "proposed"),
+        default="run_live",
+        help="canest.service.run_live (default) or the prototype of the proposed fix",
+    )
     s.add_argument("--profile", type=Path, default=None, help="cProfile table (tottime) to FILE")
-    s.add_argument("--fifo", type=int, default=0, metavar="PRIO",
-                   help="run with SCHED_FIFO priority PRIO (root): the scheduling floor")
-    s.add_argument("--cpu-trace", action="store_true",
-                   help="record the CPU time at each step (a clock read per step) and GC pauses")
+    s.add_argument(
+        "--fifo",
+        type=int,
+        default=0,
+        metavar="PRIO",
+        help="run with SCHED_FIFO priority PRIO (root): the scheduling floor",
+    )
+    s.add_argument(
+        "--cpu-trace",
+        action="store_true",
+        help="record the CPU time at each step (a clock read per step) and GC pauses",
+    )
     s.set_defaults(func=serve)
     f = sub.add_parser("flood")
     f.add_argument("-c", "--channel", default="vcan0")
@@ -499,14 +551,22 @@ def main(argv: list[str] | None = None) -> int:
     k = sub.add_parser("ticker")
     k.add_argument("--period", type=float, default=0.01)
     k.add_argument("--out", type=Path, required=True)
-    k.add_argument("--fifo", type=int, default=0, metavar="PRIO",
-                   help="run with SCHED_FIFO priority PRIO (root), as the service beside it")
+    k.add_argument(
+        "--fifo",
+        type=int,
+        default=0,
+        metavar="PRIO",
+        help="run with SCHED_FIFO priority PRIO (root), as the service beside it",
+    )
     k.set_defaults(func=ticker)
     q = sub.add_parser("phaselock")
     q.add_argument("--log", type=Path, required=True)
     q.add_argument("--seconds", type=float, default=2.0)
-    q.add_argument("--rates", type=lambda x: [float(v) for v in x.split(",")],
-                   default=[100, 200, 500, 1000, 2000, 5000, 10000])
+    q.add_argument(
+        "--rates",
+        type=lambda x: [float(v) for v in x.split(",")],
+        default=[100, 200, 500, 1000, 2000, 5000, 10000],
+    )
     q.set_defaults(func=phaselock)
     args = p.parse_args(argv)
     return int(args.func(args))

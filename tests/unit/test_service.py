@@ -868,3 +868,41 @@ def test_the_handling_figures_go_out_decodable_saturated_and_unknown_as_such(con
     svc.advance(2.0, lambda i, d: sent.__setitem__(i, d))
     h = msg.decode(sent[0x304])
     assert h["K_US"] == 0.0 and h["V_CHAR"] == 0.0
+
+
+def _hooked_run(config, hooked: bool):
+    """A second of test1 through a service (with the measurement hooks set, if `hooked`):
+    the service, the frames it sent, and what its hooks saw."""
+    svc = Service.from_config(config)
+    svc.phase_lock = False  # (the steps exactly dt apart)
+    steps: list[float] = []
+    seen: list[tuple[int, bytes]] = []
+    if hooked:
+        svc.on_step = steps.append
+        svc.on_sent = lambda i, d: seen.append((i, d))
+    sent: list[tuple[int, bytes]] = []
+
+    def send(i: int, d: bytes) -> None:
+        sent.append((i, d))
+
+    car = _Car(config)
+    for k in range(100):
+        t = k * 0.01
+        for fid, data in car.frames(t):
+            svc.receive(fid, data, t)
+        svc.advance(t, send)
+    return svc, sent, steps, seen
+
+
+def test_the_measurement_hooks_see_every_step_and_sent_frame_and_change_nothing(config):
+    # GIVEN two services on the same frames, one with the public hooks a benchmark probes with
+    # WHEN both are driven for a second
+    plain, plain_sent, _, _ = _hooked_run(config, False)
+    svc, sent, steps, seen = _hooked_run(config, True)
+    # THEN the hooks saw each step's time and each frame sent, and the frames are the same
+    assert len(steps) == svc.counters.steps == plain.counters.steps > 90
+    assert steps == pytest.approx([steps[0] + k * svc.dt for k in range(len(steps))])
+    assert seen == sent == plain_sent
+    assert len(sent) == svc.counters.frames_tx > 0
+    # AND the message that paces the step phase is the yaw rate's
+    assert svc.phase_id == _Car(config).ids["IMU_YAW_RATE"]
