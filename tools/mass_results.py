@@ -70,8 +70,10 @@ G = 9.80665
 GRID = (0.8, 1.0, 1.2)
 RECORD = ("var_cf", "var_cr", "k_us", "var_k_us", "v_char", "var_v_char", "iz_m", "var_iz_m")
 IZ_TAIL = 5.0  # s, I_z/m is the mean over the run's last IZ_TAIL seconds
-VARIANTS: dict[str, dict[str, Any]] = {"learned": {"learn_inertia": True},
-                                       "held": {"learn_inertia": False}}
+VARIANTS: dict[str, dict[str, Any]] = {
+    "learned": {"learn_inertia": True},
+    "held": {"learn_inertia": False},
+}
 
 
 def grid_params(plant: str, fm: float, fi: float, tuning: dict[str, Any]) -> Params:
@@ -126,21 +128,39 @@ def _job(args: tuple[str, str, str, float, float, int, dict[str, Any]]) -> dict[
             return float(np.mean(x[sel]))
 
         ctf, ctr = mean(tr.cf_true), mean(tr.cr_true)
-        segs.append({
-            "name": seg.name, "cf": mean(tr.cf_est), "cr": mean(tr.cr_est),
-            "var_cf": mean(ex["var_cf"]), "var_cr": mean(ex["var_cr"]),
-            "cf_true": ctf, "cr_true": ctr,
-            "kus_bicycle": kus_of(v.m, v.lf, v.lr, ctf, ctr),
-            "k_us": mean(ex["k_us"]), "var_k_us": mean(ex["var_k_us"]),
-            "v_char": mean(ex["v_char"]), "var_v_char": mean(ex["var_v_char"]),
-        })
+        segs.append(
+            {
+                "name": seg.name,
+                "cf": mean(tr.cf_est),
+                "cr": mean(tr.cr_est),
+                "var_cf": mean(ex["var_cf"]),
+                "var_cr": mean(ex["var_cr"]),
+                "cf_true": ctf,
+                "cr_true": ctr,
+                "kus_bicycle": kus_of(v.m, v.lf, v.lr, ctf, ctr),
+                "k_us": mean(ex["k_us"]),
+                "var_k_us": mean(ex["var_k_us"]),
+                "v_char": mean(ex["v_char"]),
+                "var_v_char": mean(ex["var_v_char"]),
+            }
+        )
     tail = tr.t >= tr.t[-1] - IZ_TAIL
-    return {"variant": variant, "plant": plant, "scenario": scenario, "fm": fm, "fi": fi,
-            "seed": seed,
-            "segments": segs, "iz_m": float(np.mean(ex["iz_m"][tail])),
-            "var_iz_m": float(np.mean(ex["var_iz_m"][tail])), "iz_m_true": v.iz / v.m,
-            "lf": v.lf, "lr": v.lr, "m": v.m,
-            "inertia_s": float(est.learner.inertia_steps * est.learner.h)}
+    return {
+        "variant": variant,
+        "plant": plant,
+        "scenario": scenario,
+        "fm": fm,
+        "fi": fi,
+        "seed": seed,
+        "segments": segs,
+        "iz_m": float(np.mean(ex["iz_m"][tail])),
+        "var_iz_m": float(np.mean(ex["var_iz_m"][tail])),
+        "iz_m_true": v.iz / v.m,
+        "lf": v.lf,
+        "lr": v.lr,
+        "m": v.m,
+        "inertia_s": float(est.learner.inertia_steps * est.learner.h),
+    }
 
 
 @cache
@@ -160,15 +180,40 @@ def crb_of(scenario: str) -> dict[str, float]:
 
 def evaluate(rows: list[dict[str, Any]]) -> dict[str, Any]:
     """Per (plant, scenario): errors per run and segment, their percentiles and the NEES."""
-    ref = {(r["variant"], r["plant"], r["scenario"], r["seed"]): r for r in rows
-           if r["fm"] == 1.0 and r["fi"] == 1.0}
     kus_mb = plant_kus() if any(r["plant"] == "mb" for r in rows) else math.nan
+    summary: dict[str, Any] = {key: _summary(acc) for key, acc in _errors(rows, kus_mb).items()}
+    summary["_kus_mb"] = kus_mb
+    return summary
+
+
+def _errors(rows: list[dict[str, Any]], kus_mb: float) -> dict[str, dict[str, Any]]:
+    """Per "variant: plant scenario": the |relative errors| of every run and segment (C,
+    K_us, v_ch; I_z/m per run) and their NEES terms, against the truth (the MB plant's: the
+    stiffness of the run with exact m0, I_z0, of the same seed; K_us `kus_mb`)."""
+    ref = {
+        (r["variant"], r["plant"], r["scenario"], r["seed"]): r
+        for r in rows
+        if r["fm"] == 1.0 and r["fi"] == 1.0
+    }
     out: dict[str, Any] = {}
     for r in rows:
         key = f"{r['variant']}: {r['plant']} {r['scenario']}"
-        acc = out.setdefault(key, {"c": [], "kus": [], "kus_abs": [], "izm": [], "nees_c": [],
-                                   "nees_k": [], "nees_i": [], "vch": [], "inertia_s": [],
-                                   "plant": r["plant"], "scenario": r["scenario"]})
+        acc = out.setdefault(
+            key,
+            {
+                "c": [],
+                "kus": [],
+                "kus_abs": [],
+                "izm": [],
+                "nees_c": [],
+                "nees_k": [],
+                "nees_i": [],
+                "vch": [],
+                "inertia_s": [],
+                "plant": r["plant"],
+                "scenario": r["scenario"],
+            },
+        )
         base = ref.get((r["variant"], r["plant"], r["scenario"], r["seed"]))
         for i, s in enumerate(r["segments"]):
             if r["plant"] == "mb":
@@ -190,48 +235,68 @@ def evaluate(rows: list[dict[str, Any]]) -> dict[str, Any]:
             acc["vch"].append(abs(s["v_char"] / vt - 1.0))
         ei = r["iz_m"] / r["iz_m_true"] - 1.0
         acc["izm"].append(abs(ei))
-        acc["nees_i"].append((r["iz_m"] - r["iz_m_true"]) ** 2 / r["var_iz_m"]
-                             if r["var_iz_m"] > 0.0 else math.nan)
+        acc["nees_i"].append(
+            (r["iz_m"] - r["iz_m_true"]) ** 2 / r["var_iz_m"] if r["var_iz_m"] > 0.0 else math.nan
+        )
         acc["inertia_s"].append(r["inertia_s"])
-    summary: dict[str, Any] = {}
-    for key, acc in out.items():
-        def pct(x: list[float], q: float) -> float:
-            return 100.0 * float(np.percentile(x, q)) if x else math.nan
+    return out
 
-        def nees(x: list[float]) -> float:
-            y = [v for v in x if math.isfinite(v)]
-            return float(np.mean(y)) if y else math.nan
 
-        crb = (crb_of(acc["scenario"]) if acc["plant"] == "bicycle"
-               else {"c": math.nan, "k_us": math.nan, "iz_m": math.nan})
-        summary[key] = {
-            "n": len(acc["izm"]),
-            "crb_c": 100.0 * crb["c"], "crb_k": 100.0 * crb["k_us"],
-            "crb_i": 100.0 * crb["iz_m"],
-            "kus_abs_p90": float(np.percentile(acc["kus_abs"], 90)),
-            "c_p50": pct(acc["c"], 50), "c_p90": pct(acc["c"], 90), "c_max": pct(acc["c"], 100),
-            "kus_p50": pct(acc["kus"], 50), "kus_p90": pct(acc["kus"], 90),
-            "kus_max": pct(acc["kus"], 100),
-            "vch_p50": pct(acc["vch"], 50), "vch_p90": pct(acc["vch"], 90),
-            "izm_p50": pct(acc["izm"], 50), "izm_p90": pct(acc["izm"], 90),
-            "izm_max": pct(acc["izm"], 100),
-            "nees_c": nees(acc["nees_c"]), "nees_k": nees(acc["nees_k"]),
-            "nees_i": nees(acc["nees_i"]),
-            "inertia_s": float(np.median(acc["inertia_s"])),
-        }
-    summary["_kus_mb"] = kus_mb
-    return summary
+def _summary(acc: dict[str, Any]) -> dict[str, Any]:
+    """The percentiles (in %), mean NEES and the CRB (the bicycle's) of one key's errors."""
+
+    def pct(x: list[float], q: float) -> float:
+        return 100.0 * float(np.percentile(x, q)) if x else math.nan
+
+    def nees(x: list[float]) -> float:
+        y = [v for v in x if math.isfinite(v)]
+        return float(np.mean(y)) if y else math.nan
+
+    crb = (
+        crb_of(acc["scenario"])
+        if acc["plant"] == "bicycle"
+        else {"c": math.nan, "k_us": math.nan, "iz_m": math.nan}
+    )
+    return {
+        "n": len(acc["izm"]),
+        "crb_c": 100.0 * crb["c"],
+        "crb_k": 100.0 * crb["k_us"],
+        "crb_i": 100.0 * crb["iz_m"],
+        "kus_abs_p90": float(np.percentile(acc["kus_abs"], 90)),
+        "c_p50": pct(acc["c"], 50),
+        "c_p90": pct(acc["c"], 90),
+        "c_max": pct(acc["c"], 100),
+        "kus_p50": pct(acc["kus"], 50),
+        "kus_p90": pct(acc["kus"], 90),
+        "kus_max": pct(acc["kus"], 100),
+        "vch_p50": pct(acc["vch"], 50),
+        "vch_p90": pct(acc["vch"], 90),
+        "izm_p50": pct(acc["izm"], 50),
+        "izm_p90": pct(acc["izm"], 90),
+        "izm_max": pct(acc["izm"], 100),
+        "nees_c": nees(acc["nees_c"]),
+        "nees_k": nees(acc["nees_k"]),
+        "nees_i": nees(acc["nees_i"]),
+        "inertia_s": float(np.median(acc["inertia_s"])),
+    }
 
 
 def markdown(summary: dict[str, Any], meta: dict[str, Any]) -> str:
     lines = [
-        START, "",
-        "## The mass and the yaw inertia unknown: what is identifiable", "",
-        "Generated by `tools/mass_results.py`; do not edit by hand. Re-generate with:", "",
-        "```", meta["command"], "```", "",
+        START,
+        "",
+        "## The mass and the yaw inertia unknown: what is identifiable",
+        "",
+        "Generated by `tools/mass_results.py`; do not edit by hand. Re-generate with:",
+        "",
+        "```",
+        meta["command"],
+        "```",
+        "",
         f"- {meta['runs']} runs in {meta['wall_s']:.0f} s on {meta['machine']} (load average "
         f"{meta['load']}); seeds 0–{meta['seeds'] - 1}",
-        "- the grid: m0/m and I_z0/I_z each in " + ", ".join(f"{g:g}" for g in meta["grid"])
+        "- the grid: m0/m and I_z0/I_z each in "
+        + ", ".join(f"{g:g}" for g in meta["grid"])
         + f" ({len(meta['grid']) ** 2} combinations), realistic noise with bias, dt 10 ms",
         f"- MB car 1's linear-range K_us from its ISO 4138 ramp: {summary['_kus_mb']:.3f} deg/g",
         "",
@@ -254,7 +319,8 @@ def markdown(summary: dict[str, Any], meta: dict[str, Any]) -> str:
             f"{s['vch_p50']:.1f} / {s['vch_p90']:.1f} | "
             f"{s['izm_p50']:.1f} / {s['izm_p90']:.1f} / {s['izm_max']:.1f} | "
             f"{_f(s['crb_i'])} | "
-            f"{s['inertia_s']:.0f} | {s['nees_c']:.2f} / {s['nees_k']:.2f} / {s['nees_i']:.2f} |")
+            f"{s['inertia_s']:.0f} | {s['nees_c']:.2f} / {s['nees_k']:.2f} / {s['nees_i']:.2f} |"
+        )
     lines += ["", END]
     return "\n".join(lines)
 
@@ -278,39 +344,58 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--plants", default="bicycle,mb")
     ap.add_argument("--scenarios", default="test1,test2")
     ap.add_argument("--grid", default=",".join(f"{g:g}" for g in GRID))
-    ap.add_argument("--variants", default=",".join(VARIANTS),
-                    help="learned (learn_inertia true), held (the default tuning)")
-    ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
-                    help="an EkfTuning field for every run (repeatable)")
+    ap.add_argument(
+        "--variants",
+        default=",".join(VARIANTS),
+        help="learned (learn_inertia true), held (the default tuning)",
+    )
+    ap.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="an EkfTuning field for every run (repeatable)",
+    )
     ap.add_argument("--jobs", type=int, default=os.cpu_count() or 1)
     ap.add_argument("--out", type=Path, help="write the section into this Markdown file")
     ap.add_argument("--json", type=Path, help="write every run's figures here")
     args = ap.parse_args(argv)
     grid = [float(g) for g in args.grid.split(",")]
     tuning = {k: _value(v) for k, v in (s.split("=", 1) for s in args.set)}
-    jobs = [(var, p, sc, fm, fi, seed, tuning) for var in args.variants.split(",")
-            for p in args.plants.split(",")
-            for sc in args.scenarios.split(",") for fm in grid for fi in grid
-            for seed in range(args.seeds)]
+    jobs = [
+        (var, p, sc, fm, fi, seed, tuning)
+        for var in args.variants.split(",")
+        for p in args.plants.split(",")
+        for sc in args.scenarios.split(",")
+        for fm in grid
+        for fi in grid
+        for seed in range(args.seeds)
+    ]
     t0 = time.time()
     if "mb" in args.plants.split(","):
         plant_kus()  # the MB truth runs once, before the pool (cached on disk)
     with multiprocessing.Pool(args.jobs) as pool:
         rows = pool.map(_job, jobs, chunksize=1)
     summary = evaluate(rows)
-    meta = {"command": "python tools/mass_results.py " + shlex.join(argv or sys.argv[1:]),
-            "wall_s": time.time() - t0, "seeds": args.seeds, "grid": grid, "runs": len(rows),
-            "machine": f"{platform.machine()} {os.cpu_count()} CPUs, CPython "
-                       f"{platform.python_version()}",
-            "load": " ".join(f"{x:.1f}" for x in os.getloadavg())}
+    meta = {
+        "command": "python tools/mass_results.py " + shlex.join(argv or sys.argv[1:]),
+        "wall_s": time.time() - t0,
+        "seeds": args.seeds,
+        "grid": grid,
+        "runs": len(rows),
+        "machine": f"{platform.machine()} {os.cpu_count()} CPUs, CPython "
+        f"{platform.python_version()}",
+        "load": " ".join(f"{x:.1f}" for x in os.getloadavg()),
+    }
     section = markdown(summary, meta)
     print(section)
     if args.out:
         write_section(args.out, section, START, END)
     if args.json:
         args.json.parent.mkdir(parents=True, exist_ok=True)
-        args.json.write_text(json.dumps({"meta": meta, "summary": summary, "runs": rows},
-                                        indent=1), encoding="utf-8")
+        args.json.write_text(
+            json.dumps({"meta": meta, "summary": summary, "runs": rows}, indent=1), encoding="utf-8"
+        )
     return 0
 
 

@@ -41,6 +41,7 @@ def scenario_names() -> list[str]:
     """The paper's seven (the scenarios at the limit are tools/limit_results.py's)."""
     return list(PAPER_SCENARIOS)
 
+
 ROOT = Path(__file__).resolve().parent.parent
 ESTIMATORS = ("paper", "paper-literal", "ekf")
 NOISES = ("none", "paper", "realistic")
@@ -90,14 +91,15 @@ def run_job(job: Job) -> dict[str, Any]:
         params = sim_params(job.dt, job.noise, job.bias, job.nominal)
         scenario = get_scenario(job.scenario, params.vehicle)
         trace = simulate(scenario, make_estimator(job.estimator, params), params, seed=SEED)
-        rep = report(trace, job.estimator, job.noise, job.nominal, params, bias=job.bias,
-                     seed=SEED)
+        rep = report(trace, job.estimator, job.noise, job.nominal, params, bias=job.bias, seed=SEED)
         base = trace_errors(trace, params)
-        rep["baselines"] = {name: base[name]["all"] for name in ("zero", "open_loop",
-                                                                 "linear_kf")}
+        rep["baselines"] = {name: base[name]["all"] for name in ("zero", "open_loop", "linear_kf")}
     except Exception as err:  # reported in the table and on stderr, never swallowed
-        return {"job": asdict(job), "error": f"{type(err).__name__}: {err}",
-                "wall_s": time.perf_counter() - start}
+        return {
+            "job": asdict(job),
+            "error": f"{type(err).__name__}: {err}",
+            "wall_s": time.perf_counter() - start,
+        }
     rep["wall_s"] = time.perf_counter() - start
     return rep
 
@@ -105,8 +107,15 @@ def run_job(job: Job) -> dict[str, Any]:
 def _key(job: Job | dict[str, Any]) -> tuple[Any, ...]:
     d = asdict(job) if isinstance(job, Job) else job
     est = ESTIMATORS.index(d["estimator"]) if d["estimator"] in ESTIMATORS else len(ESTIMATORS)
-    return (scenario_names().index(d["scenario"]), est, d["estimator"], d["dt"],
-            NOISES.index(d["noise"]), NOMINALS.index(d["nominal"]), d["bias"])
+    return (
+        scenario_names().index(d["scenario"]),
+        est,
+        d["estimator"],
+        d["dt"],
+        NOISES.index(d["noise"]),
+        NOMINALS.index(d["nominal"]),
+        d["bias"],
+    )
 
 
 def _job_of(rep: dict[str, Any]) -> dict[str, Any]:
@@ -126,15 +135,23 @@ def machine() -> dict[str, str]:
         pass
     import numpy
 
-    return {"platform": platform.platform(), "cpu": cpu,
-            "python": f"{platform.python_implementation()} {platform.python_version()}",
-            "numpy": numpy.__version__}
+    return {
+        "platform": platform.platform(),
+        "cpu": cpu,
+        "python": f"{platform.python_implementation()} {platform.python_version()}",
+        "numpy": numpy.__version__,
+    }
 
 
 def _git_rev() -> str | None:
     try:
-        done = subprocess.run(["git", "-C", str(ROOT), "rev-parse", "--short", "HEAD"],
-                              capture_output=True, text=True, timeout=10, check=False)
+        done = subprocess.run(
+            ["git", "-C", str(ROOT), "rev-parse", "--short", "HEAD"],
+            capture_output=True,
+            text=True,
+            timeout=10,
+            check=False,
+        )
     except OSError:
         return None
     return done.stdout.strip() if done.returncode == 0 else None
@@ -146,18 +163,24 @@ def _f(x: float | None, fmt: str, none: str = "–") -> str:
 
 def _row(rep: dict[str, Any]) -> str:
     job = _job_of(rep)
-    head = (f"| {job['estimator']} | {job['noise']} | {job['nominal']} | "
-            f"{'yes' if job['bias'] else ''} | {job['dt'] * 1e3:g} |")
+    head = (
+        f"| {job['estimator']} | {job['noise']} | {job['nominal']} | "
+        f"{'yes' if job['bias'] else ''} | {job['dt'] * 1e3:g} |"
+    )
     if "error" in rep:
         return head + f" error: {rep['error']} |" + " |" * 9
     s = summary(rep)
     cells = [
-        _f(s["cf_err_pct"], "+.1f"), _f(s["cr_err_pct"], "+.1f"),
-        _f(s["cf_err_ident_pct"], "+.1f"), _f(s["cr_err_ident_pct"], "+.1f"),
+        _f(s["cf_err_pct"], "+.1f"),
+        _f(s["cr_err_pct"], "+.1f"),
+        _f(s["cf_err_ident_pct"], "+.1f"),
+        _f(s["cr_err_ident_pct"], "+.1f"),
         _f(s["t10_max"], ".1f", "never"),
         _f(None if s["vy_rms"] is None else s["vy_rms"] * 1e3, ".2f", "diverged"),
-        " / ".join(_f(None if b is None else b * 1e3, ".2f")
-                   for b in rep.get("baselines", {}).values()) or "–",
+        " / ".join(
+            _f(None if b is None else b * 1e3, ".2f") for b in rep.get("baselines", {}).values()
+        )
+        or "–",
         _f(None if s["r_rms"] is None else s["r_rms"] * 1e3, ".3f", "diverged"),
         _f(s["step_us"], ".1f"),
     ]
@@ -233,7 +256,11 @@ def _glance(reports: list[dict[str, Any]]) -> list[str]:
     for rep in reports:
         job = _job_of(rep)
         if (job["noise"], job["nominal"], job["bias"], job["dt"]) != (
-                "realistic", "paper", False, 0.001):
+            "realistic",
+            "paper",
+            False,
+            0.001,
+        ):
             continue
         if job["estimator"] not in ests:
             ests.append(job["estimator"])
@@ -242,7 +269,8 @@ def _glance(reports: list[dict[str, Any]]) -> list[str]:
             continue
         s = summary(rep)
         cells[job["scenario"], job["estimator"]] = (
-            f"{_f(s['cf_err_ident_pct'], '+.1f')} / {_f(s['cr_err_ident_pct'], '+.1f')}")
+            f"{_f(s['cf_err_ident_pct'], '+.1f')} / {_f(s['cr_err_ident_pct'], '+.1f')}"
+        )
     if not cells:
         return []
     ests.sort(key=lambda e: ESTIMATORS.index(e) if e in ESTIMATORS else len(ESTIMATORS))
@@ -257,16 +285,19 @@ def _glance(reports: list[dict[str, Any]]) -> list[str]:
     ]
     for scen in scenario_names():
         if any((scen, e) in cells for e in ests):
-            lines.append(f"| {scen} | " + " | ".join(cells.get((scen, e), "") for e in ests)
-                         + " |")
+            lines.append(f"| {scen} | " + " | ".join(cells.get((scen, e), "") for e in ests) + " |")
     return [*lines, ""]
 
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0] if __doc__ else None)
     ap.add_argument("--quick", action="store_true", help="a small subset, to check the pipeline")
-    ap.add_argument("--out", type=Path, default=ROOT / "docs" / "results.md",
-                    help="markdown output (default: docs/results.md)")
+    ap.add_argument(
+        "--out",
+        type=Path,
+        default=ROOT / "docs" / "results.md",
+        help="markdown output (default: docs/results.md)",
+    )
     ap.add_argument("--json", type=Path, help="also write every report to this JSON file")
     ap.add_argument("-j", "--jobs", type=int, default=2, help="processes (default: 2)")
     args = ap.parse_args(argv)
@@ -285,11 +316,49 @@ def main(argv: list[str] | None = None) -> int:
     jobs.sort(key=lambda j: -get_scenario(j.scenario).duration / j.dt)
 
     start = time.perf_counter()
+    reports = _run_all(jobs, args.jobs)
+    wall = time.perf_counter() - start
+
+    cmd = "python tools/results.py" + "".join(
+        f" {shlex.quote(a)}" for a in (sys.argv[1:] if argv is None else argv)
+    )
+    meta = {
+        "command": cmd,
+        "date": datetime.now(UTC).strftime("%Y-%m-%d %H:%M UTC"),
+        "commit": _git_rev(),
+        "machine": machine(),
+        "estimators": estimators,
+        "missing": missing,
+        "runs": len(jobs),
+        "jobs": args.jobs,
+        "wall_s": wall,
+    }
+    _write_markdown(args.out, markdown(reports, meta))
+    print(f"results: {len(jobs)} runs in {wall:.0f} s -> {args.out}", file=sys.stderr)
+    if args.json is not None:
+        args.json.parent.mkdir(parents=True, exist_ok=True)
+        args.json.write_text(
+            json.dumps(
+                {"meta": meta, "runs": sorted(reports, key=lambda r: _key(_job_of(r)))},
+                indent=1,
+                allow_nan=False,
+            )
+            + "\n",
+            encoding="utf-8",
+        )
+    return 1 if any("error" in r for r in reports) else 0
+
+
+def _run_all(jobs: list[Job], processes: int) -> list[dict[str, Any]]:
+    """Every job on a pool of `processes`, with a progress bar on a terminal (else a line
+    per run); the reports in the order they ended."""
     reports: list[dict[str, Any]] = []
     tty = sys.stderr.isatty()
     ctx = multiprocessing.get_context("fork" if sys.platform != "win32" else "spawn")
-    with ProgressBar("results", unit="runs", enabled=tty) as bar, \
-            ctx.Pool(processes=max(1, args.jobs)) as pool:
+    with (
+        ProgressBar("results", unit="runs", enabled=tty) as bar,
+        ctx.Pool(processes=max(1, processes)) as pool,
+    ):
         for i, rep in enumerate(pool.imap_unordered(run_job, jobs), 1):
             reports.append(rep)
             job = _job_of(rep)
@@ -298,31 +367,24 @@ def main(argv: list[str] | None = None) -> int:
             if tty:
                 bar(i, len(jobs))
             else:
-                print(f"[{i:3d}/{len(jobs)}] {job['scenario']:<11} {job['estimator']:<13} "
-                      f"{job['noise']:<9} {job['nominal']:<5} {'bias ' if job['bias'] else ''}"
-                      f"{job['dt'] * 1e3:g} ms  {rep['wall_s']:.1f} s", file=sys.stderr,
-                      flush=True)
-    wall = time.perf_counter() - start
+                print(
+                    f"[{i:3d}/{len(jobs)}] {job['scenario']:<11} {job['estimator']:<13} "
+                    f"{job['noise']:<9} {job['nominal']:<5} {'bias ' if job['bias'] else ''}"
+                    f"{job['dt'] * 1e3:g} ms  {rep['wall_s']:.1f} s",
+                    file=sys.stderr,
+                    flush=True,
+                )
+    return reports
 
-    cmd = "python tools/results.py" + "".join(
-        f" {shlex.quote(a)}" for a in (sys.argv[1:] if argv is None else argv))
-    meta = {"command": cmd, "date": datetime.now(UTC).strftime("%Y-%m-%d %H:%M UTC"),
-            "commit": _git_rev(), "machine": machine(), "estimators": estimators,
-            "missing": missing, "runs": len(jobs), "jobs": args.jobs, "wall_s": wall}
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    text = markdown(reports, meta)
-    old = args.out.read_text(encoding="utf-8") if args.out.exists() else ""
+
+def _write_markdown(out: Path, text: str) -> None:
+    """`text` to `out`, keeping the section tools/limit_results.py wrote there."""
+    out.parent.mkdir(parents=True, exist_ok=True)
+    old = out.read_text(encoding="utf-8") if out.exists() else ""
     if LIMIT_START in old and LIMIT_END in old:  # keep tools/limit_results.py's section
         section = LIMIT_START + old.split(LIMIT_START, 1)[1].split(LIMIT_END, 1)[0] + LIMIT_END
         text = text.rstrip("\n") + "\n\n" + section + "\n"
-    args.out.write_text(text, encoding="utf-8")
-    print(f"results: {len(jobs)} runs in {wall:.0f} s -> {args.out}", file=sys.stderr)
-    if args.json is not None:
-        args.json.parent.mkdir(parents=True, exist_ok=True)
-        args.json.write_text(json.dumps({"meta": meta, "runs": sorted(
-            reports, key=lambda r: _key(_job_of(r)))}, indent=1, allow_nan=False) + "\n",
-            encoding="utf-8")
-    return 1 if any("error" in r for r in reports) else 0
+    out.write_text(text, encoding="utf-8")
 
 
 if __name__ == "__main__":

@@ -20,7 +20,7 @@ from canest.core.params import Nominal, Params, Vehicle
 from canest.sim.plants import PlantSpec
 from canest.sim.scenarios import Scenario
 from canest.sim.sensors import BIAS, NOISE_LEVELS, Mounting, default_mounting
-from canest.sim.vehicle import VehicleSim
+from canest.sim.vehicle import Sample, VehicleSim
 
 Progress = Callable[[int, int], None]  # (steps done, steps total)
 
@@ -68,8 +68,9 @@ PAPER_NOMINAL_RATIO = (Nominal().m0 / Vehicle().m, Nominal().iz0 / Vehicle().iz)
 """The paper's nominal m0/m and Iz0/Iz (1155/1270, 1550/1537): `nominal paper` on another car."""
 
 
-def sim_params(dt: float, noise: str, bias: bool, nominal: str,
-               plant: PlantSpec | None = None) -> Params:
+def sim_params(
+    dt: float, noise: str, bias: bool, nominal: str, plant: PlantSpec | None = None
+) -> Params:
     """The parameters of a simulator run: `noise` (a `NOISE_LEVELS` name), `bias` (`BIAS`),
     `nominal` "paper" (m0, Iz0 as printed) or "exact" (the plant's m, Iz).
 
@@ -85,19 +86,33 @@ def sim_params(dt: float, noise: str, bias: bool, nominal: str,
     params = Params(dt=dt, sensors=sensors)
     if plant is not None and plant.kind != "bicycle":
         v = plant.vehicle()
-        params = replace(params, vehicle=v, nominal=Nominal(
-            m0=v.m * PAPER_NOMINAL_RATIO[0], iz0=v.iz * PAPER_NOMINAL_RATIO[1],
-            imu_x=default_mounting(plant.kind).imu_x))
+        params = replace(
+            params,
+            vehicle=v,
+            nominal=Nominal(
+                m0=v.m * PAPER_NOMINAL_RATIO[0],
+                iz0=v.iz * PAPER_NOMINAL_RATIO[1],
+                imu_x=default_mounting(plant.kind).imu_x,
+            ),
+        )
     else:
         params = replace(params, ekf=replace(params.ekf, tire="linear"))
     return params.with_exact_nominal() if nominal == "exact" else params
 
 
-def simulate(scenario: Scenario, estimator: Estimator, params: Params, seed: int = 0,
-             progress: Progress | None = None, steering_ratio: float | None = None,
-             plant: PlantSpec | None = None, mounting: Mounting | None = None,
-             record: Sequence[str] = (), plant_progress: Progress | None = None,
-             car: VehicleSim | None = None) -> SimTrace:
+def simulate(
+    scenario: Scenario,
+    estimator: Estimator,
+    params: Params,
+    seed: int = 0,
+    progress: Progress | None = None,
+    steering_ratio: float | None = None,
+    plant: PlantSpec | None = None,
+    mounting: Mounting | None = None,
+    record: Sequence[str] = (),
+    plant_progress: Progress | None = None,
+    car: VehicleSim | None = None,
+) -> SimTrace:
     """Run `scenario` for its duration at the estimator's dt (params.dt).
 
     `steering_ratio` is the ratio the estimator's input mapping assumes (default: the
@@ -109,18 +124,12 @@ def simulate(scenario: Scenario, estimator: Estimator, params: Params, seed: int
     """
     dt = params.dt
     if car is None:
-        car = VehicleSim(scenario, params, dt, seed, plant=plant, mounting=mounting,
-                         progress=plant_progress)
+        car = VehicleSim(
+            scenario, params, dt, seed, plant=plant, mounting=mounting, progress=plant_progress
+        )
     n = car.n
     est_ratio = scenario.steering_ratio if steering_ratio is None else steering_ratio
-    names = ("t", "vx", "delta", "steer_meas", "r_meas", "ay_meas", "vy_true", "r_true",
-             "cf_true", "cr_true", "vy_est", "r_est", "cf_est", "cr_est")
-    cols = {name: np.zeros(n) for name in names}
-    truth_names = ("vx_meas", "ay_true", "roll", "mu", "util_f", "util_r")
-    truth = {name: np.zeros(n) for name in truth_names}
-    limit = np.zeros(n, dtype=np.int64)
-    extra = {name: np.full(n, math.nan) for name in record}
-    status = np.zeros(n, dtype=np.int64)
+    rec = _Recorder(n, record)
     spent = 0.0
     every = max(1, n // 200)
     clock = time.perf_counter
@@ -129,25 +138,81 @@ def simulate(scenario: Scenario, estimator: Estimator, params: Params, seed: int
         t0 = clock()
         word = estimator.step(s.t, s.r_meas, s.ay_meas, s.vx_meas, s.steer_meas / est_ratio)
         spent += clock() - t0
+        rec.put(k, s, estimator, word)
+        if progress is not None and (k % every == 0 or k == n - 1):
+            progress(k + 1, n)
+    return SimTrace(
+        scenario=scenario,
+        dt=dt,
+        status=rec.status,
+        step_us=spent / max(n, 1) * 1e6,
+        limit=rec.limit,
+        extra=rec.extra,
+        plant=car.spec.label(),
+        ended=car.ended,
+        **rec.cols,
+        **rec.truth,
+    )
+
+
+class _Recorder:
+    """The columns of a `SimTrace`, filled one step at a time."""
+
+    NAMES = (
+        "t",
+        "vx",
+        "delta",
+        "steer_meas",
+        "r_meas",
+        "ay_meas",
+        "vy_true",
+        "r_true",
+        "cf_true",
+        "cr_true",
+        "vy_est",
+        "r_est",
+        "cf_est",
+        "cr_est",
+    )
+    TRUTH_NAMES = ("vx_meas", "ay_true", "roll", "mu", "util_f", "util_r")
+
+    def __init__(self, n: int, record: Sequence[str]) -> None:
+        self.cols = {name: np.zeros(n) for name in self.NAMES}
+        self.truth = {name: np.zeros(n) for name in self.TRUTH_NAMES}
+        self.limit = np.zeros(n, dtype=np.int64)
+        self.extra = {name: np.full(n, math.nan) for name in record}
+        self.status = np.zeros(n, dtype=np.int64)
+
+    def put(self, k: int, s: Sample, estimator: Estimator, word: int) -> None:
+        """Step k: the car's sample `s`, the estimator after its step, its status word."""
+        cols, truth = self.cols, self.truth
         for name, value in (
-            ("t", s.t), ("vx", s.vx), ("delta", s.delta), ("steer_meas", s.steer_meas),
-            ("r_meas", s.r_meas), ("ay_meas", s.ay_meas), ("vy_true", s.vy_true),
-            ("r_true", s.r_true), ("cf_true", s.cf_true), ("cr_true", s.cr_true),
-            ("vy_est", estimator.vy), ("r_est", estimator.r), ("cf_est", estimator.cf),
+            ("t", s.t),
+            ("vx", s.vx),
+            ("delta", s.delta),
+            ("steer_meas", s.steer_meas),
+            ("r_meas", s.r_meas),
+            ("ay_meas", s.ay_meas),
+            ("vy_true", s.vy_true),
+            ("r_true", s.r_true),
+            ("cf_true", s.cf_true),
+            ("cr_true", s.cr_true),
+            ("vy_est", estimator.vy),
+            ("r_est", estimator.r),
+            ("cf_est", estimator.cf),
             ("cr_est", estimator.cr),
         ):
             cols[name][k] = value
         for name, value in (
-            ("vx_meas", s.vx_meas), ("ay_true", s.ay_true), ("roll", s.roll), ("mu", s.mu),
-            ("util_f", s.util_f), ("util_r", s.util_r),
+            ("vx_meas", s.vx_meas),
+            ("ay_true", s.ay_true),
+            ("roll", s.roll),
+            ("mu", s.mu),
+            ("util_f", s.util_f),
+            ("util_r", s.util_r),
         ):
             truth[name][k] = value
-        limit[k] = s.limit
-        for name, arr in extra.items():
+        self.limit[k] = s.limit
+        for name, arr in self.extra.items():
             arr[k] = getattr(estimator, name, math.nan)
-        status[k] = word
-        if progress is not None and (k % every == 0 or k == n - 1):
-            progress(k + 1, n)
-    return SimTrace(scenario=scenario, dt=dt, status=status, step_us=spent / max(n, 1) * 1e6,
-                    limit=limit, extra=extra, plant=car.spec.label(), ended=car.ended,
-                    **cols, **truth)
+        self.status[k] = word
