@@ -91,12 +91,14 @@ class _Transient(PaperEstimator):
         return super().step(t, scratch[-1], ay, vx, delta)
 
 
-# bytes: a few dozen objects at most. Not growth: the number of distinct float objects the
-# estimator's attributes hold goes up and down by a few dozen (24 B each) as values that were
-# one shared constant (0.0) become distinct, or the tuple free list keeps a few tuples; the
-# ekf measures ~1 kB over 10,000 steps and again ~1 kB over the next 12,000 (not 2 kB). A
-# leak of even one 8-byte object per step would show as 80 kB here (`_Leaky`).
-ALLOWED = 4096
+# bytes: a few float objects (24 B each), not growth. Measured (Python 3.11) over this test's
+# 10,000 steps: net 0 B for every estimator, peak 144 B for the ekf and 48 B for the paper's.
+# Over other windows (up to 78,000 steps) the ekf's net reaches ~300 B, peak ~440 B: CPython
+# replacing float objects made before tracing started (at construction, in the untraced
+# warm-up) by traced ones; the count of allocated blocks (sys.getallocatedblocks) stays flat
+# over 85,000 steps. A leak of even one 8-byte object per step would show as 80 kB here
+# (`_Leaky`), a per-step scratch list of 1,024 items as 8 kB (`_Transient`).
+ALLOWED = 1024
 
 
 @pytest.mark.parametrize("name", NAMES)
