@@ -3,6 +3,9 @@ tests/unit/test_service.py and test_service_checks_clock.py)."""
 
 from __future__ import annotations
 
+import time
+
+import can
 import pytest
 
 from canest.commands._bus import sim_params
@@ -66,3 +69,39 @@ def drive(svc: Service, car: Car, t0: float, t1: float, dt: float = 0.01,
         svc.advance(t, lambda i, d: sent.append((i, d)))
         out.append((t, svc.status, svc.health))
     return out
+
+
+class FlakyBus:
+    """A python-can-like bus whose receive and send fail as told; records what it sent."""
+
+    def __init__(self, recv_errors=(), send_error=None, frames=()):
+        self.recv_errors = list(recv_errors)  # exceptions raised by the first recv calls
+        self.send_error = send_error
+        self.frames = list(frames)  # messages returned by recv after the errors
+        self.sent = []
+        self.shut = False
+
+    def set_filters(self, filters):
+        self.filters = filters
+
+    def recv(self, timeout=None):
+        if self.recv_errors:
+            raise self.recv_errors.pop(0)
+        if self.frames:
+            return self.frames.pop(0)
+        time.sleep(min(timeout or 0.0, 0.005))
+        return None
+
+    def send(self, msg, timeout=None):
+        if self.send_error is not None:
+            raise self.send_error
+        self.sent.append(msg)
+
+    def shutdown(self):
+        self.shut = True
+
+
+def down(code):
+    import errno
+
+    return can.CanOperationError("Failed to receive: Network is down", getattr(errno, code))

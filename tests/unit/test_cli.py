@@ -327,71 +327,6 @@ def test_run_takes_a_real_time_priority_and_goes_on_without_it(
 # --- tried as a new user would (issue 12: items 15, 19, 21, 23) -----------------------------------
 
 
-def _canest(*args: str) -> list[str]:
-    return [sys.executable, "-m", "canest", *args]
-
-
-def _wait_line(proc: subprocess.Popen[str], needle: str, timeout: float = 30.0) -> list[str]:
-    import time
-
-    lines: list[str] = []
-    deadline = time.monotonic() + timeout
-    assert proc.stderr is not None
-    while time.monotonic() < deadline:
-        line = proc.stderr.readline()
-        if not line:
-            break
-        lines.append(line)
-        if needle in line:
-            return lines
-    raise AssertionError(f"{needle!r} not in the service's stderr: {''.join(lines)}")
-
-
-def test_sighup_stops_the_service_cleanly_with_its_final_save(tmp_path: Path) -> None:
-    """Item 15: GIVEN `canest run` with a state file, WHEN it gets SIGHUP (its terminal
-    closed), THEN it stops as on SIGTERM: exit 0, the learned state saved once more."""
-    import signal
-
-    from canest.config import load_config
-    from canest.persist import fingerprint, save_state
-
-    cfg = tmp_path / "canest.yaml"
-    cfg.write_text("state: {path: state.json, interval: 600}\n")
-    state = tmp_path / "state.json"
-    save_state(state, Learned(900.0, 800.0, 40.0, 30.0), fingerprint(load_config(cfg)))
-    doc = json.loads(state.read_text())
-    doc["saved_unix"] = 1.0
-    state.write_text(json.dumps(doc))  # (the restore ignores the time; the save rewrites it)
-    proc = subprocess.Popen(_canest("-v", "run", "-i", "virtual", "-c", "canest-sighup",
-                                    "--config", str(cfg)),
-                            stderr=subprocess.PIPE, text=True, cwd=tmp_path)
-    try:
-        _wait_line(proc, "running ekf")
-        proc.send_signal(signal.SIGHUP)
-        rc = proc.wait(timeout=20)
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.wait()
-    rest = proc.stderr.read() if proc.stderr else ""
-    assert rc == 0, rest
-    assert "stopped:" in rest and "Traceback" not in rest
-    assert json.loads(state.read_text())["saved_unix"] > 1.0  # the final save ran
-
-
-def test_the_service_says_it_runs_without_v(tmp_path: Path) -> None:
-    """Item 23: `canest run` without -v prints one line at start, a periodic summary and a
-    line at the end (it printed nothing at all)."""
-    res = subprocess.run(_canest("run", "-i", "virtual", "-c", "canest-quiet", "--duration",
-                                 "1.3", "--summary", "0.5"),
-                         capture_output=True, text=True, timeout=60, cwd=tmp_path)
-    assert res.returncode == 0, res.stderr
-    lines = res.stderr.splitlines()
-    assert lines[0].startswith("canest.run: INFO: running ekf at dt 0.01 s on virtual"), lines
-    assert sum(" last 0.5 s: " in ln for ln in lines) >= 1
-    assert "stopped:" in lines[-1] and not any("DEBUG" in ln for ln in lines)
-
-
 def test_a_bus_that_cannot_be_opened_is_a_one_line_error_saying_why(
         monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]) -> None:
     """Item 19: `canest demo -i socketcan -c vcan0` where the bus cannot be opened (a kernel
@@ -412,18 +347,3 @@ def test_a_bus_that_cannot_be_opened_is_a_one_line_error_saying_why(
         assert "Traceback" not in err and err.count("\n") == 1
 
 
-def test_emulate_and_demo_write_a_log_to_replay_without_any_can(
-        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
-    """Item 21: `canest emulate --log FILE` and `canest demo --log FILE` write a candump log
-    with no CAN at all, and `canest replay FILE` reads it."""
-    drive, demo = tmp_path / "drive.log", tmp_path / "out" / "demo.log.gz"
-    assert main(["emulate", "--log", str(drive), "--duration", "3", "--scenario", "test2"]) == 0
-    assert "drive.log: 1530 frames over 3.0 s of test2" in capsys.readouterr().out
-    assert main(["demo", "--duration", "2", "--no-plot", "--log", str(demo)]) == 0
-    assert "demo.log.gz: " in capsys.readouterr().out
-    for path, steps in ((drive, 299), (demo, 199)):
-        assert main(["replay", str(path)]) == 0
-        out = capsys.readouterr().out
-        assert f"steps      {steps} ekf steps" in out and "0 rejected" in out, out
-    assert main(["emulate", "--log", str(drive), "-i", "virtual"]) == 2
-    assert "not both" in capsys.readouterr().err

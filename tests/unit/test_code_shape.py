@@ -7,6 +7,7 @@ attributes (outside the listed ones)."""
 from __future__ import annotations
 
 import ast
+from functools import cache
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -29,8 +30,19 @@ LONG = {  # function -> why it may be longer (as in pyproject.toml)
 }
 
 
+@cache
+def _source(path: Path) -> str:
+    return path.read_text(encoding="utf-8")
+
+
+@cache
+def _tree(path: Path) -> ast.Module:
+    """The parsed module (once per test session: the shape tests share it)."""
+    return ast.parse(_source(path))
+
+
 def _functions(path: Path):
-    tree = ast.parse(path.read_text(encoding="utf-8"))
+    tree = _tree(path)
     for node in ast.walk(tree):
         if isinstance(node, ast.FunctionDef | ast.AsyncFunctionDef):
             assert node.end_lineno is not None
@@ -56,7 +68,7 @@ def _module_imports() -> dict[str, set[str]]:
     graph: dict[str, set[str]] = {}
     for name, path in modules.items():
         deps = set()
-        for node in ast.parse(path.read_text(encoding="utf-8")).body:  # module level only
+        for node in _tree(path).body:  # module level only
             if isinstance(node, ast.If):  # (TYPE_CHECKING blocks import nothing at run time)
                 continue
             targets = []
@@ -109,11 +121,7 @@ def _python_files() -> list[Path]:
     out = sorted((ROOT / "canest").rglob("*.py"))
     for path in sorted((ROOT / "tools").iterdir()):
         if path.suffix == ".py" or (
-            path.is_file()
-            and not path.suffix
-            and path.read_text(encoding="utf-8", errors="replace").startswith(
-                "#!/usr/bin/env python"
-            )
+            path.is_file() and not path.suffix and _source(path).startswith("#!/usr/bin/env python")
         ):
             out.append(path)
     return out
@@ -139,11 +147,10 @@ def _own_names(tree: ast.AST) -> set[str]:
     return names
 
 
-def _private_reads(source: str, rel: str) -> list[str]:
-    """Each `X._name` (not a dunder; X anything but `self` or `cls`) in `source` whose name the
+def _private_reads(tree: ast.Module, rel: str) -> list[str]:
+    """Each `X._name` (not a dunder; X anything but `self` or `cls`) in `tree` whose name the
     module does not define itself, as `rel:expression`; getattr/setattr/hasattr with such a
     name too."""
-    tree = ast.parse(source)
     own = _own_names(tree)
     found = []
     for node in ast.walk(tree):
@@ -173,9 +180,7 @@ def test_no_module_reads_another_modules_private_attributes():
     found = {
         hit
         for path in files
-        for hit in _private_reads(
-            path.read_text(encoding="utf-8"), path.relative_to(ROOT).as_posix()
-        )
+        for hit in _private_reads(_tree(path), path.relative_to(ROOT).as_posix())
     }
     assert len(files) > 60
     assert found <= set(PRIVATE_LISTED), sorted(found - set(PRIVATE_LISTED))
@@ -191,4 +196,4 @@ def test_the_private_attribute_rule_finds_another_objects_field_and_spares_own_n
     }
     for source, want in cases.items():
         # WHEN the rule reads them THEN it finds exactly the reads of another's private field
-        assert _private_reads(source, "m") == want, source
+        assert _private_reads(ast.parse(source), "m") == want, source

@@ -355,8 +355,7 @@ def test_the_range_edges_are_accepted(tmp_path: Path) -> None:
 @pytest.mark.parametrize(
     ("content", "expected"),
     [
-        # item 10: nested 2,000 deep: no RecursionError traceback
-        (b"a: " + b"[" * 2000 + b"]" * 2000 + b"\n", "expected YAML nested"),
+        # (nested 2,000 deep, ~1.5 s of parsing: tests/scenario/test_config_nested.py)
         # a 5,000-digit integer: named by its key, not "Exceeds the limit (4300 digits)"
         (b"vehicle: {m: " + b"9" * 5000 + b"}\n",
          "config key 'vehicle.m': expected a finite number, got an integer of 5000 digits"),

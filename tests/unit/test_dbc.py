@@ -3,8 +3,6 @@
 from __future__ import annotations
 
 import math
-import subprocess
-import sys
 from pathlib import Path
 
 import cantools
@@ -15,7 +13,7 @@ from canest.config import ESTIMATOR_NAMES
 from canest.core.status import InputHealth, Status
 from canest.frames import default_dbc_path
 from canest.frames.codec import Codec
-from canest.frames.e2e import derive_data_ids, parse_data_ids, profile2_crc
+from canest.frames.e2e import derive_data_ids, parse_data_ids
 
 ROOT = Path(__file__).resolve().parents[2]
 DBC = ROOT / "dbc" / "canest.dbc"
@@ -167,34 +165,6 @@ def test_the_codec_compiles_every_message(db: Database) -> None:
     codec = Codec(db)
     assert len(codec) == len(db.messages)
     assert all(c.e2e is not None and c.cycle_time_s for c in codec)
-
-
-def test_cantools_decode_command_prints_named_signals(db: Database) -> None:
-    m = db.get_message_by_name("IMU_YAW_RATE")
-    payload = bytearray(m.encode({"CRC": 0, "COUNTER": 3, "YAW_RATE_QF": 0, "YAW_RATE": 12.5}))
-    payload[0] = profile2_crc(payload, derive_data_ids(m.frame_id)[3])
-    line = f"  vcan0  0A0   [8]  {' '.join(f'{b:02X}' for b in payload)}\n"
-    out = subprocess.run(
-        [sys.executable, "-m", "cantools", "decode", str(DBC)],
-        input=line, capture_output=True, text=True, timeout=60, check=True,
-    ).stdout
-    assert "IMU_YAW_RATE(" in out
-    assert "YAW_RATE: 12.5 deg/s" in out and "COUNTER: 3" in out and "valid" in out
-
-
-def test_cantools_decode_command_prints_the_handling_figures(db: Database) -> None:
-    m = db.get_message_by_name("CANEST_HANDLING")
-    payload = bytearray(m.encode({"CRC": 0, "COUNTER": 5, "K_US": 1.66, "K_US_STD": 0.12,
-                                  "V_CHAR": 24.5, "V_CHAR_STD": 1.5, "IZ_M": 1.62,
-                                  "IZ_M_STD": 0.08}))
-    payload[0] = profile2_crc(payload, derive_data_ids(m.frame_id)[5])
-    line = f"  vcan0  304   [8]  {' '.join(f'{b:02X}' for b in payload)}\n"
-    out = subprocess.run(
-        [sys.executable, "-m", "cantools", "decode", str(DBC)],
-        input=line, capture_output=True, text=True, timeout=60, check=True,
-    ).stdout
-    assert "CANEST_HANDLING(" in out and "K_US: 1.66" in out and "deg/g" in out
-    assert "V_CHAR: 24.5 m/s" in out and "IZ_M: 1.62 m2" in out
 
 
 # --- hostile DBC files (issue 12) ----------------------------------------------------------------

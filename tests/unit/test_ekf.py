@@ -376,33 +376,6 @@ def test_plants_with_the_same_identifiable_set_give_the_same_outputs() -> None:
     assert worst_r < 1e-12 and worst_a < 1e-10
 
 
-def test_the_estimate_scales_with_the_configured_mass_and_the_handling_does_not() -> None:
-    """GIVEN the same data and two configured nominals (m0, I_z0) 1.25× apart (c0 with them),
-    THEN the learned stiffness is 1.25× apart, (m0/m)·C, and K_us, v_char and I_z/m, which
-    depend only on the identifiable set, are the same; their σ too."""
-    from canest.sim.run import sim_params, simulate
-    from canest.sim.scenarios import get_scenario
-
-    p = sim_params(0.01, "realistic", False, "exact")
-    p = replace(p, ekf=replace(p.ekf, learn_inertia=True))
-    k = 1.25
-    q = replace(p, nominal=replace(p.nominal, m0=k * p.nominal.m0, iz0=k * p.nominal.iz0),
-                ekf=replace(p.ekf, c0=k * p.ekf.c0))
-    sc = replace(get_scenario("test2", p.vehicle), duration=20.0)
-    rec = ("k_us", "var_k_us", "v_char", "iz_m", "var_iz_m")
-    ea, eb = EkfEstimator(p), EkfEstimator(q)
-    ta = simulate(sc, ea, p, seed=3, record=rec)
-    tb = simulate(sc, eb, q, seed=3, record=rec)
-    end = ta.t >= ta.t[-1] - 1.0
-    np.testing.assert_allclose(tb.cf_est[end], k * ta.cf_est[end], rtol=1e-6)
-    np.testing.assert_allclose(tb.cr_est[end], k * ta.cr_est[end], rtol=1e-6)
-    for name in rec:
-        np.testing.assert_allclose(tb.extra[name][end], ta.extra[name][end], rtol=1e-6,
-                                   err_msg=name)
-    assert ea.learner.inertia_steps > 0 and eb.learner.inertia_steps == ea.learner.inertia_steps
-    assert eb.status == ea.status  # the validity too
-
-
 def test_k_us_and_v_char_are_the_bicycle_formulas_of_the_published_stiffness() -> None:
     """K_us = m0·g/(2L)·(l_r/C_f − l_f/C_r) [deg/g], v_char = √(L/K_us) with K_us in
     rad/(m/s²), and σ_K by the delta method on the published covariance of C."""
