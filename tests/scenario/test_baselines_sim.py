@@ -35,7 +35,8 @@ def test_on_a_linear_plant_with_the_exact_stiffness_the_model_baselines_are_exac
     assert errs["linear_kf"]["all"] < 0.01 * truth_rms
     assert errs["rows"]["all"] == np.count_nonzero(keep)
     assert errs["estimator"]["all"] == pytest.approx(
-        float(np.sqrt(np.mean((tr.vy_est - tr.vy_true)[keep] ** 2))), rel=1e-12)
+        float(np.sqrt(np.mean((tr.vy_est - tr.vy_true)[keep] ** 2))), rel=1e-12
+    )
     line = format_errors(errs)
     assert line.startswith("v_y RMS    estimator") and "open_loop" in line
 
@@ -71,18 +72,51 @@ def test_the_tool_scores_a_replayed_logs_csv(tmp_path) -> None:
         w = csv.writer(f)
         w.writerow(["t", "vy", "yaw_rate_in", "ay_in", "vx_in", "steer_in", "vy_true"])
         for k in range(tr.steps):
-            w.writerow([tr.t[k], tr.vy_est[k], tr.r_meas[k], tr.ay_meas[k], tr.vx_meas[k],
-                        tr.steer_meas[k] / sc.steering_ratio, tr.vy_true[k]])
+            w.writerow(
+                [
+                    tr.t[k],
+                    tr.vy_est[k],
+                    tr.r_meas[k],
+                    tr.ay_meas[k],
+                    tr.vx_meas[k],
+                    tr.steer_meas[k] / sc.steering_ratio,
+                    tr.vy_true[k],
+                ]
+            )
     tool = Path(__file__).resolve().parents[2] / "tools" / "baselines.py"
     out = tmp_path / "b.json"
-    done = subprocess.run([sys.executable, str(tool), "log", str(path), "--cf", "1400",
-                           "--cr", "1746", "--json", str(out)], capture_output=True, text=True,
-                          timeout=120, check=False)
+    done = subprocess.run(
+        [
+            sys.executable,
+            str(tool),
+            "log",
+            str(path),
+            "--cf",
+            "1400",
+            "--cr",
+            "1746",
+            "--json",
+            str(out),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        check=False,
+    )
     assert done.returncode == 0, done.stderr
     got = json.loads(out.read_text())
-    want = vy_errors(tr.t, tr.vy_true, tr.vx_meas, tr.steer_meas / sc.steering_ratio,
-                     tr.r_meas, tr.ay_meas, BaselineCar(1155.0, 1550.0, 1.015, 1.9), 1400.0,
-                     1746.0, vy_est=tr.vy_est)
+    want = vy_errors(
+        tr.t,
+        tr.vy_true,
+        tr.vx_meas,
+        tr.steer_meas / sc.steering_ratio,
+        tr.r_meas,
+        tr.ay_meas,
+        BaselineCar(1155.0, 1550.0, 1.015, 1.9),
+        1400.0,
+        1746.0,
+        vy_est=tr.vy_est,
+    )
     for name in ("estimator", "zero", "open_loop", "linear_kf"):
         assert got[name]["all"] == pytest.approx(want[name]["all"], rel=1e-6), name
     assert "open_loop" in done.stdout

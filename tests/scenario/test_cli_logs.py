@@ -11,7 +11,8 @@ from canest.cli import main
 
 
 def test_emulate_and_demo_write_a_log_to_replay_without_any_can(
-        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
     """Item 21: `canest emulate --log FILE` and `canest demo --log FILE` write a candump log
     with no CAN at all, and `canest replay FILE` reads it."""
     drive, demo = tmp_path / "drive.log", tmp_path / "out" / "demo.log.gz"

@@ -47,9 +47,12 @@ def test_sighup_stops_the_service_cleanly_with_its_final_save(tmp_path: Path) ->
     doc = json.loads(state.read_text())
     doc["saved_unix"] = 1.0
     state.write_text(json.dumps(doc))  # (the restore ignores the time; the save rewrites it)
-    proc = subprocess.Popen(_canest("-v", "run", "-i", "virtual", "-c", "canest-sighup",
-                                    "--config", str(cfg)),
-                            stderr=subprocess.PIPE, text=True, cwd=tmp_path)
+    proc = subprocess.Popen(
+        _canest("-v", "run", "-i", "virtual", "-c", "canest-sighup", "--config", str(cfg)),
+        stderr=subprocess.PIPE,
+        text=True,
+        cwd=tmp_path,
+    )
     try:
         _wait_line(proc, "running ekf")
         proc.send_signal(signal.SIGHUP)
@@ -67,9 +70,15 @@ def test_sighup_stops_the_service_cleanly_with_its_final_save(tmp_path: Path) ->
 def test_the_service_says_it_runs_without_v(tmp_path: Path) -> None:
     """Item 23: `canest run` without -v prints one line at start, a periodic summary and a
     line at the end (it printed nothing at all)."""
-    res = subprocess.run(_canest("run", "-i", "virtual", "-c", "canest-quiet", "--duration",
-                                 "1.3", "--summary", "0.5"),
-                         capture_output=True, text=True, timeout=60, cwd=tmp_path)
+    res = subprocess.run(
+        _canest(
+            "run", "-i", "virtual", "-c", "canest-quiet", "--duration", "1.3", "--summary", "0.5"
+        ),
+        capture_output=True,
+        text=True,
+        timeout=60,
+        cwd=tmp_path,
+    )
     assert res.returncode == 0, res.stderr
     lines = res.stderr.splitlines()
     assert lines[0].startswith("canest.run: INFO: running ekf at dt 0.01 s on virtual"), lines

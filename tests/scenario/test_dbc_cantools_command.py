@@ -37,13 +37,27 @@ def cantools_decoded(db: Database) -> list[str]:
     """`cantools decode canest.dbc` (one process) of a yaw-rate and a handling frame."""
     lines = [
         _candump_line(db, "IMU_YAW_RATE", {"YAW_RATE_QF": 0, "YAW_RATE": 12.5}, 3),
-        _candump_line(db, "CANEST_HANDLING", {"K_US": 1.66, "K_US_STD": 0.12, "V_CHAR": 24.5,
-                                              "V_CHAR_STD": 1.5, "IZ_M": 1.62,
-                                              "IZ_M_STD": 0.08}, 5),
+        _candump_line(
+            db,
+            "CANEST_HANDLING",
+            {
+                "K_US": 1.66,
+                "K_US_STD": 0.12,
+                "V_CHAR": 24.5,
+                "V_CHAR_STD": 1.5,
+                "IZ_M": 1.62,
+                "IZ_M_STD": 0.08,
+            },
+            5,
+        ),
     ]
     out = subprocess.run(
         [sys.executable, "-m", "cantools", "decode", str(DBC)],
-        input="".join(lines), capture_output=True, text=True, timeout=60, check=True,
+        input="".join(lines),
+        capture_output=True,
+        text=True,
+        timeout=60,
+        check=True,
     ).stdout
     frames = out.split("  vcan0  ")[1:]  # each input line echoed, then its decoded signals
     assert len(frames) == 2, out

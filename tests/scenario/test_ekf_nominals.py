@@ -20,8 +20,11 @@ def test_the_estimate_scales_with_the_configured_mass_and_the_handling_does_not(
     p = sim_params(0.01, "realistic", False, "exact")
     p = replace(p, ekf=replace(p.ekf, learn_inertia=True))
     k = 1.25
-    q = replace(p, nominal=replace(p.nominal, m0=k * p.nominal.m0, iz0=k * p.nominal.iz0),
-                ekf=replace(p.ekf, c0=k * p.ekf.c0))
+    q = replace(
+        p,
+        nominal=replace(p.nominal, m0=k * p.nominal.m0, iz0=k * p.nominal.iz0),
+        ekf=replace(p.ekf, c0=k * p.ekf.c0),
+    )
     sc = replace(get_scenario("test2", p.vehicle), duration=20.0)
     rec = ("k_us", "var_k_us", "v_char", "iz_m", "var_iz_m")
     ea, eb = EkfEstimator(p), EkfEstimator(q)
@@ -31,7 +34,8 @@ def test_the_estimate_scales_with_the_configured_mass_and_the_handling_does_not(
     np.testing.assert_allclose(tb.cf_est[end], k * ta.cf_est[end], rtol=1e-6)
     np.testing.assert_allclose(tb.cr_est[end], k * ta.cr_est[end], rtol=1e-6)
     for name in rec:
-        np.testing.assert_allclose(tb.extra[name][end], ta.extra[name][end], rtol=1e-6,
-                                   err_msg=name)
+        np.testing.assert_allclose(
+            tb.extra[name][end], ta.extra[name][end], rtol=1e-6, err_msg=name
+        )
     assert ea.learner.inertia_steps > 0 and eb.learner.inertia_steps == ea.learner.inertia_steps
     assert eb.status == ea.status  # the validity too

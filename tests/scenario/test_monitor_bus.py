@@ -59,8 +59,15 @@ def sender(drive: tuple[Frames, Service]) -> Iterator[str]:
 def test_run_monitor_prints_plain_lines_when_not_a_terminal(config: Config, sender: str) -> None:
     out = io.StringIO()
     with can.Bus(interface="virtual", channel=sender) as bus:
-        seen = run_monitor(bus, Monitor(load_dbc(config.dbc.path)), out, threading.Event(),
-                           tty=False, interval=0.1, duration=0.55)
+        seen = run_monitor(
+            bus,
+            Monitor(load_dbc(config.dbc.path)),
+            out,
+            threading.Event(),
+            tty=False,
+            interval=0.1,
+            duration=0.55,
+        )
     lines = out.getvalue().splitlines()
     assert seen > 0 and 4 <= len(lines) <= 6
     assert all(ln.startswith("t=") and "| state " in ln for ln in lines)
@@ -70,14 +77,22 @@ def test_run_monitor_prints_plain_lines_when_not_a_terminal(config: Config, send
 def test_run_monitor_redraws_in_place_on_a_terminal(config: Config, sender: str) -> None:
     out = io.StringIO()
     with can.Bus(interface="virtual", channel=sender) as bus:
-        run_monitor(bus, Monitor(load_dbc(config.dbc.path)), out, threading.Event(),
-                    tty=True, interval=0.1, duration=0.35)
+        run_monitor(
+            bus,
+            Monitor(load_dbc(config.dbc.path)),
+            out,
+            threading.Event(),
+            tty=True,
+            interval=0.1,
+            duration=0.35,
+        )
     text = out.getvalue()
     assert text.count(CLEAR) >= 3 and "CANEST_STATUS" in text
 
 
 def test_the_command_once_prints_the_view_and_exits_0(
-        sender: str, capsys: pytest.CaptureFixture[str]) -> None:
+    sender: str, capsys: pytest.CaptureFixture[str]
+) -> None:
     assert main(["monitor", "-i", "virtual", "-c", sender, "--once", "--duration", "2"]) == 0
     out = capsys.readouterr().out
     assert out.startswith("canest monitor  virtual " + sender)
@@ -85,16 +100,27 @@ def test_the_command_once_prints_the_view_and_exits_0(
 
 
 def test_the_command_prints_lines_for_a_duration(
-        sender: str, capsys: pytest.CaptureFixture[str]) -> None:
-    argv: list[Any] = ["monitor", "-i", "virtual", "-c", sender, "--duration", "0.35",
-                       "--interval", "0.1"]
+    sender: str, capsys: pytest.CaptureFixture[str]
+) -> None:
+    argv: list[Any] = [
+        "monitor",
+        "-i",
+        "virtual",
+        "-c",
+        sender,
+        "--duration",
+        "0.35",
+        "--interval",
+        "0.1",
+    ]
     assert main(argv) == 0
     lines = capsys.readouterr().out.splitlines()
     assert len(lines) >= 2 and all(ln.startswith("t=") for ln in lines)
 
 
 def test_once_with_a_duration_watches_for_the_whole_duration(
-        sender: str, capsys: pytest.CaptureFixture[str]) -> None:
+    sender: str, capsys: pytest.CaptureFixture[str]
+) -> None:
     """Issue 12, item 23: `monitor --once --duration 2` exited at 0.0 s (as soon as every
     message was seen); it watches the 2 s asked for, so the view shows rates and ages."""
     t0 = time.monotonic()

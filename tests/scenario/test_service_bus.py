@@ -57,13 +57,19 @@ def test_every_recorded_frame_decodes_and_passes_e2e(demo):
     rec = res.recording
     assert rec.undecodable == 0
     assert rec.e2e_errors == {}
-    assert {"CANEST_STATE", "CANEST_STIFFNESS", "CANEST_STATUS", "SIM_TRUTH_STATE",
-            "IMU_YAW_RATE"} <= set(rec.columns)
+    assert {
+        "CANEST_STATE",
+        "CANEST_STIFFNESS",
+        "CANEST_STATUS",
+        "SIM_TRUTH_STATE",
+        "IMU_YAW_RATE",
+    } <= set(rec.columns)
     assert res.service.counters.frames_rejected == 0
 
 
-@pytest.mark.parametrize("name, cycle", [("CANEST_STATE", 0.01), ("CANEST_STIFFNESS", 0.1),
-                                         ("CANEST_STATUS", 0.1)])
+@pytest.mark.parametrize(
+    "name, cycle", [("CANEST_STATE", 0.01), ("CANEST_STIFFNESS", 0.1), ("CANEST_STATUS", 0.1)]
+)
 def test_outputs_at_their_dbc_cycle_time(demo, name, cycle):
     res, _, _ = demo
     t = res.recording.columns[name]["t"]
@@ -78,8 +84,17 @@ def test_bus_adds_only_quantization_to_simulate(demo, config):
     sim_p = replace(params, dt=svc.dt)
     trace = simulate(scenario, make_estimator(svc.estimator.name, est_params), sim_p, seed=3)
     rep_sim = metrics.report(trace, svc.estimator.name, "realistic", "paper", est_params)
-    rep_bus = report_from_recording(res.recording, scenario, svc.estimator.name, "realistic",
-                                    "paper", est_params, None, svc.counters.steps, {})
+    rep_bus = report_from_recording(
+        res.recording,
+        scenario,
+        svc.estimator.name,
+        "realistic",
+        "paper",
+        est_params,
+        None,
+        svc.counters.steps,
+        {},
+    )
     (s_sim,), (s_bus,) = rep_sim["segments"], rep_bus["segments"]
     # CF/CR frames carry 0.1 N/deg; the inputs' LSBs perturb the estimate a little more.
     assert s_bus["cf_est"] == pytest.approx(s_sim["cf_est"], rel=5e-3)
@@ -113,8 +128,11 @@ def test_live_loop_on_virtual_bus_marks_stale_inputs_and_stops(config):
         while (m := listener.recv(timeout=0.0)) is not None:
             frames.append(m)
     db = load_dbc(config.dbc.path)
-    status = [db.decode_message(m.arbitration_id, m.data) for m in frames
-              if m.arbitration_id == db.get_message_by_name("CANEST_STATUS").frame_id]
+    status = [
+        db.decode_message(m.arbitration_id, m.data)
+        for m in frames
+        if m.arbitration_id == db.get_message_by_name("CANEST_STATUS").frame_id
+    ]
     assert len(status) >= 3
     assert all(s["YAW_STALE"] == 1 and s["VY_VALID"] == 0 for s in status)
     state = [m for m in frames if m.arbitration_id == 0x300]
@@ -167,8 +185,11 @@ def _bus_off(klass=0x40):
 
 def _input_messages(config, ticks):
     car = _Car(config)
-    return [can.Message(arbitration_id=i, data=d, is_extended_id=False)
-            for _ in range(ticks) for i, d in car.emu.tick()[1]]
+    return [
+        can.Message(arbitration_id=i, data=d, is_extended_id=False)
+        for _ in range(ticks)
+        for i, d in car.emu.tick()[1]
+    ]
 
 
 def test_a_lasting_bus_off_is_logged_once_and_the_bus_reopened(config, caplog, monkeypatch):
@@ -192,8 +213,9 @@ def test_a_lasting_bus_off_is_logged_once_and_the_bus_reopened(config, caplog, m
     assert len(off.sent) >= 20 and len(fresh.sent) >= 20  # stepping went on throughout
 
 
-def test_a_bus_off_ends_with_the_next_frame_and_a_restart_postpones_the_reopen(config, caplog,
-                                                                             monkeypatch):
+def test_a_bus_off_ends_with_the_next_frame_and_a_restart_postpones_the_reopen(
+    config, caplog, monkeypatch
+):
     """GIVEN a bus-off, then the controller's restart (CAN_ERR_RESTARTED, e.g. restart-ms)
     before BUSOFF_REOPEN_S[0] and frames after it, THEN the bus is not reopened (the kernel
     recovered it) and the episode ends with the first frame."""
@@ -202,12 +224,16 @@ def test_a_bus_off_ends_with_the_next_frame_and_a_restart_postpones_the_reopen(c
     monkeypatch.setattr(loop, "BUSOFF_REOPEN_S", (0.5,))
     svc = Service.from_config(config)
     inputs = _input_messages(config, 3)
-    bus = _TimedBus([(0.0, _bus_off()), (0.3, _bus_off(0x100))]
-                    + [(0.6, m) for m in inputs])
+    bus = _TimedBus([(0.0, _bus_off()), (0.3, _bus_off(0x100))] + [(0.6, m) for m in inputs])
     reopened = []
     with caplog.at_level("INFO", logger="canest.live"):
-        run_live(svc, bus, threading.Event(), duration=1.0,
-                 reopen=lambda: reopened.append(1) or FlakyBus())
+        run_live(
+            svc,
+            bus,
+            threading.Event(),
+            duration=1.0,
+            reopen=lambda: reopened.append(1) or FlakyBus(),
+        )
     c = svc.counters
     assert c.bus_off == 1 and c.error_frames == 2 and c.frames_rx == len(inputs)
     assert not reopened and c.bus_reopens == 0
