@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import math
 import random
+import sys
 import tracemalloc
 from collections.abc import Sequence
 from dataclasses import replace
@@ -55,8 +56,14 @@ def traced_growth(est: Estimator, warmup: Sequence[Sample], samples: Sequence[Sa
     attributes were already allocated while traced: otherwise replacing a float made before
     tracing started by one made after it (when CPython's float free list runs dry) would read
     as growth, bounded by the number of float attributes, without anything leaking.
+
+    A line tracer (coverage's, under `tools/run-tests`) is paused meanwhile: it allocates on
+    its own line events (e.g. an int per line number above 256: a 1-3 kB transient peak over
+    these steps), which is the tracer's memory, not the step's. It is put back as it was.
     """
     step = est.step
+    tracer = sys.gettrace()
+    sys.settrace(None)
     tracemalloc.start()
     try:
         for t, r, ay, vx, delta in warmup:
@@ -68,6 +75,7 @@ def traced_growth(est: Estimator, warmup: Sequence[Sample], samples: Sequence[Sa
         current, peak = tracemalloc.get_traced_memory()
     finally:
         tracemalloc.stop()
+        sys.settrace(tracer)
     return current - start, peak - start
 
 
@@ -91,8 +99,9 @@ class _Transient(PaperEstimator):
         return super().step(t, scratch[-1], ay, vx, delta)
 
 
-# bytes: a few float objects (24 B each), not growth. Measured (Python 3.11) over this test's
-# 10,000 steps: net 0 B for every estimator, peak 144 B for the ekf and 48 B for the paper's.
+# bytes: a few float objects (24 B each), not growth. Measured (Python 3.11, with and without
+# coverage: its tracer is paused) over this test's 10,000 steps: net 0 B for every estimator,
+# peak 144 B for the ekf and 48 B for the paper's.
 # Over other windows (up to 78,000 steps) the ekf's net reaches ~300 B, peak ~440 B: CPython
 # replacing float objects made before tracing started (at construction, in the untraced
 # warm-up) by traced ones; the count of allocated blocks (sys.getallocatedblocks) stays flat
