@@ -178,6 +178,19 @@ class Samples:
     lp: list[float] | None = None  # the low-pass after each sample (`InputChecker._low_pass`)
 
 
+def _before(si: Samples | None, end: int) -> Samples | None:
+    """The samples of frames before `end` (None if none)."""
+    if si is None:
+        return None
+    import numpy as np
+
+    m = int(np.searchsorted(si.frames, end))
+    if m == len(si.frames):
+        return si
+    return None if not m else Samples(si.frames[:m], si.t[:m], si.v[:m],
+                                      None if si.lp is None else si.lp[:m])
+
+
 @dataclass
 class BlockPlan:
     """What `InputChecker.plan` found of a block: frames [0, end) are clean (`why` the frame at
@@ -493,18 +506,16 @@ class InputChecker:
                 samples[i] = Samples(s[0], t[s[0]], s[1])
         end = cut.at
         if end and self._stuck_inputs:
+            # on the samples before the cut only: one past it (a clock jumping back, say) is
+            # not taken, and must not end a run of one value the per-frame path sees go on
+            samples = [_before(si, end) for si in samples]
             t_end = float(t[end - 1])
             for i in self._stuck_inputs:
                 self._stuck_problem(i, samples, t_end, cut)
         end = cut.at
         mapped = 0
         last_t = -math.inf
-        for i in range(N_INPUTS):
-            si = samples[i]
-            if si is not None:
-                m = int(np.searchsorted(si.frames, end))
-                samples[i] = None if not m else Samples(
-                    si.frames[:m], si.t[:m], si.v[:m], None if si.lp is None else si.lp[:m])
+        samples = [_before(si, end) for si in samples]
         by_id: dict[int, int] = {}
         for fid, sel in sels.items():
             m = int(np.searchsorted(sel, end))

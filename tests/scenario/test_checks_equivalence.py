@@ -21,7 +21,7 @@ from typing import Any
 
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
 
 from canest.config import Config, InputChecks, load_config
@@ -161,6 +161,13 @@ def assert_same(fast: ReplayResult, exact: ReplayResult) -> None:
                                  st.integers(0, 3)), max_size=8),
        checks=thresholds(), dt=st.sampled_from((0.01, 0.005, 0.02)),
        chunk=st.integers(1000, 40_000))
+# found by hypothesis: a yaw rate stuck up to a clock jump back; the block's stuck check saw
+# the samples past the jump (not taken) end the run, the per-frame path found it stuck
+@example(seed=1914, cycles=99, faults=[("clock", 75, 1)], dt=0.01, chunk=4618,
+         checks=InputChecks(jump=(1.0, 15.0, 3.0, 0.1), spike_accept=1,
+                            stuck_s=(0.05, 0.5, math.inf, 1.0), stuck_ref=(1, 0, -1, 0),
+                            stuck_move=(0.05, 0.05, math.inf, 0.05), stuck_ref_tau=0.1,
+                            fault_hold_s=0.0, recover_s=0.0, reset_hold_s=0.0))
 def test_a_random_log_replays_the_same_in_blocks_and_frame_by_frame(
         codec: Codec, tmp_path_factory: pytest.TempPathFactory, seed: int, cycles: int,
         faults: list[tuple[str, int, int]], checks: InputChecks, dt: float,
