@@ -64,8 +64,9 @@ class KfTuning:
     r0_std: float = 0.01  # rad/s
 
 
-def _step_matrices(vx: float, cf: float, cr: float, car: BaselineCar, h: float
-                   ) -> tuple[float, float, float, float, float, float]:
+def _step_matrices(
+    vx: float, cf: float, cr: float, car: BaselineCar, h: float
+) -> tuple[float, float, float, float, float, float]:
     """(F11, F12, F21, F22, G1, G2) of x_{k+1} = F·x_k + G·δ_k; C in N/rad per tire."""
     m, iz, lf, lr = car.m, car.iz, car.lf, car.lr
     a11 = -2.0 * (cf + cr) / (m * vx) * h
@@ -79,8 +80,12 @@ def _step_matrices(vx: float, cf: float, cr: float, car: BaselineCar, h: float
     s11, s12, s21, s22 = 1.0 + 0.5 * a11, 0.5 * a12, 0.5 * a21, 1.0 + 0.5 * a22  # Σ (Ah)^k/(k+1)!
     fact = 1.0
     for k in (2, 3, 4):
-        p11, p12, p21, p22 = (p11 * a11 + p12 * a21, p11 * a12 + p12 * a22,
-                              p21 * a11 + p22 * a21, p21 * a12 + p22 * a22)
+        p11, p12, p21, p22 = (
+            p11 * a11 + p12 * a21,
+            p11 * a12 + p12 * a22,
+            p21 * a11 + p22 * a21,
+            p21 * a12 + p22 * a22,
+        )
         fact *= k
         f11 += p11 / fact
         f12 += p12 / fact
@@ -98,8 +103,14 @@ def _per_sample(x: npt.ArrayLike, n: int) -> np.ndarray:
     return np.broadcast_to(np.asarray(x, dtype=float), (n,))
 
 
-def open_loop(t: npt.ArrayLike, vx: npt.ArrayLike, delta: npt.ArrayLike, car: BaselineCar,
-              cf: npt.ArrayLike, cr: npt.ArrayLike) -> tuple[np.ndarray, np.ndarray]:
+def open_loop(
+    t: npt.ArrayLike,
+    vx: npt.ArrayLike,
+    delta: npt.ArrayLike,
+    car: BaselineCar,
+    cf: npt.ArrayLike,
+    cr: npt.ArrayLike,
+) -> tuple[np.ndarray, np.ndarray]:
     """(v_y, r) of the linear model integrated from rest with the inputs held per sample."""
     tt = np.asarray(t, dtype=float).reshape(-1)
     n = tt.size
@@ -114,17 +125,25 @@ def open_loop(t: npt.ArrayLike, vx: npt.ArrayLike, delta: npt.ArrayLike, car: Ba
             vk = float(v[k])
             if not (vk >= VX_MIN and math.isfinite(y + q)):
                 continue
-            f11, f12, f21, f22, g1, g2 = _step_matrices(vk, float(kf[k]), float(kr[k]), car,
-                                                        float(tt[k + 1] - tt[k]))
+            f11, f12, f21, f22, g1, g2 = _step_matrices(
+                vk, float(kf[k]), float(kr[k]), car, float(tt[k + 1] - tt[k])
+            )
             dk = float(d[k])
             y, q = f11 * y + f12 * q + g1 * dk, f21 * y + f22 * q + g2 * dk
     return vy, r
 
 
-def linear_kf(t: npt.ArrayLike, vx: npt.ArrayLike, delta: npt.ArrayLike,
-              r_meas: npt.ArrayLike, ay_meas: npt.ArrayLike, car: BaselineCar,
-              cf: npt.ArrayLike, cr: npt.ArrayLike, tuning: KfTuning | None = None
-              ) -> tuple[np.ndarray, np.ndarray]:
+def linear_kf(
+    t: npt.ArrayLike,
+    vx: npt.ArrayLike,
+    delta: npt.ArrayLike,
+    r_meas: npt.ArrayLike,
+    ay_meas: npt.ArrayLike,
+    car: BaselineCar,
+    cf: npt.ArrayLike,
+    cr: npt.ArrayLike,
+    tuning: KfTuning | None = None,
+) -> tuple[np.ndarray, np.ndarray]:
     """(v_y, r) of a Kalman filter on [v_y, r] with fixed stiffness, fusing r and a_y.
 
     Each step: the update with the sample's r and a_y (H_r = [0, 1];
@@ -140,7 +159,7 @@ def linear_kf(t: npt.ArrayLike, vx: npt.ArrayLike, delta: npt.ArrayLike,
     vy = np.zeros(n)
     r = np.zeros(n)
     x1 = x2 = 0.0
-    p11, p12, p22 = tun.vy0_std ** 2, 0.0, tun.r0_std ** 2
+    p11, p12, p22 = tun.vy0_std**2, 0.0, tun.r0_std**2
     m = car.m
     for k in range(n):
         vk = float(v[k])
@@ -149,7 +168,7 @@ def linear_kf(t: npt.ArrayLike, vx: npt.ArrayLike, delta: npt.ArrayLike,
             c_f, c_r, dk = float(kf[k]), float(kr[k]), float(d[k])
             scale = tun.ref_dt / h
             # Update with r: H = [0, 1]
-            s = p22 + tun.r_noise ** 2 * scale
+            s = p22 + tun.r_noise**2 * scale
             k1, k2 = p12 / s, p22 / s
             e = float(rm[k]) - x2
             x1, x2 = x1 + k1 * e, x2 + k2 * e
@@ -159,7 +178,7 @@ def linear_kf(t: npt.ArrayLike, vx: npt.ArrayLike, delta: npt.ArrayLike,
             h2 = -2.0 * (car.lf * c_f - car.lr * c_r) / (m * vk)
             ph1 = p11 * h1 + p12 * h2
             ph2 = p12 * h1 + p22 * h2
-            s = h1 * ph1 + h2 * ph2 + tun.ay_noise ** 2 * scale
+            s = h1 * ph1 + h2 * ph2 + tun.ay_noise**2 * scale
             k1, k2 = ph1 / s, ph2 / s
             e = float(am[k]) - (h1 * x1 + h2 * x2 + 2.0 * c_f / m * dk)
             x1, x2 = x1 + k1 * e, x2 + k2 * e
@@ -174,9 +193,9 @@ def linear_kf(t: npt.ArrayLike, vx: npt.ArrayLike, delta: npt.ArrayLike,
             a12 = f11 * p12 + f12 * p22
             a21 = f21 * p11 + f22 * p12
             a22 = f21 * p12 + f22 * p22
-            p11 = a11 * f11 + a12 * f12 + tun.q_vy ** 2 * h
+            p11 = a11 * f11 + a12 * f12 + tun.q_vy**2 * h
             p12 = a11 * f21 + a12 * f22
-            p22 = a21 * f21 + a22 * f22 + tun.q_r ** 2 * h
+            p22 = a21 * f21 + a22 * f22 + tun.q_r**2 * h
     return vy, r
 
 
@@ -188,11 +207,20 @@ def rms(err: np.ndarray, mask: np.ndarray) -> float | None:
     return float(np.sqrt(np.mean(e * e)))
 
 
-def vy_errors(t: npt.ArrayLike, vy_true: npt.ArrayLike, vx: npt.ArrayLike,
-              delta: npt.ArrayLike, r_meas: npt.ArrayLike, ay_meas: npt.ArrayLike,
-              car: BaselineCar, cf: npt.ArrayLike, cr: npt.ArrayLike,
-              vy_est: npt.ArrayLike | None = None, tuning: KfTuning | None = None,
-              skip_s: float = SKIP_S) -> dict[str, Any]:
+def vy_errors(
+    t: npt.ArrayLike,
+    vy_true: npt.ArrayLike,
+    vx: npt.ArrayLike,
+    delta: npt.ArrayLike,
+    r_meas: npt.ArrayLike,
+    ay_meas: npt.ArrayLike,
+    car: BaselineCar,
+    cf: npt.ArrayLike,
+    cr: npt.ArrayLike,
+    vy_est: npt.ArrayLike | None = None,
+    tuning: KfTuning | None = None,
+    skip_s: float = SKIP_S,
+) -> dict[str, Any]:
     """v_y RMS error of each baseline (and of `vy_est`, as "estimator"), overall ("all") and
     where |a_y measured| < AY_LOW ("low_ay") after `skip_s`, plus the rows counted."""
     tt = np.asarray(t, dtype=float).reshape(-1)
@@ -208,31 +236,44 @@ def vy_errors(t: npt.ArrayLike, vy_true: npt.ArrayLike, vx: npt.ArrayLike,
     }
     if vy_est is not None:
         answers["estimator"] = _per_sample(vy_est, n)
-    out: dict[str, Any] = {name: {"all": rms(est - truth, keep), "low_ay": rms(est - truth, low)}
-                           for name, est in answers.items()}
+    out: dict[str, Any] = {
+        name: {"all": rms(est - truth, keep), "low_ay": rms(est - truth, low)}
+        for name, est in answers.items()
+    }
     out["rows"] = {"all": int(np.count_nonzero(keep)), "low_ay": int(np.count_nonzero(low))}
     return out
 
 
 def car_of(params: Params) -> BaselineCar:
     """The estimator's nominal car: m0, Iz0 and the vehicle's l_f, l_r."""
-    return BaselineCar(m=params.nominal.m0, iz=params.nominal.iz0, lf=params.vehicle.lf,
-                       lr=params.vehicle.lr)
+    return BaselineCar(
+        m=params.nominal.m0, iz=params.nominal.iz0, lf=params.vehicle.lf, lr=params.vehicle.lr
+    )
 
 
-def trace_errors(trace: SimTrace, params: Params, tuning: KfTuning | None = None
-                 ) -> dict[str, Any]:
+def trace_errors(trace: SimTrace, params: Params, tuning: KfTuning | None = None) -> dict[str, Any]:
     """`vy_errors` of a simulator run: its measured inputs, the estimator's nominal car and
     the plant's own stiffness truth per sample."""
     ratio = trace.scenario.steering_ratio
     vx = trace.vx_meas if trace.vx_meas.size == trace.steps else trace.vx
-    return vy_errors(trace.t, trace.vy_true, vx, trace.steer_meas / ratio, trace.r_meas,
-                     trace.ay_meas, car_of(params), trace.cf_true, trace.cr_true,
-                     vy_est=trace.vy_est, tuning=tuning)
+    return vy_errors(
+        trace.t,
+        trace.vy_true,
+        vx,
+        trace.steer_meas / ratio,
+        trace.r_meas,
+        trace.ay_meas,
+        car_of(params),
+        trace.cf_true,
+        trace.cr_true,
+        vy_est=trace.vy_est,
+        tuning=tuning,
+    )
 
 
 def format_errors(errs: dict[str, Any]) -> str:
     """One line: the estimator's v_y RMS beside the baselines', overall / |a_y| < 4."""
+
     def cell(name: str) -> str:
         e = errs.get(name)
         if e is None:

@@ -17,10 +17,10 @@ from canest.errors import BusError
 
 _HINTS: dict[int, str] = {
     errno.EAFNOSUPPORT: "this kernel has no SocketCAN (the CAN address family is not "
-                        "supported: load the can and can-raw modules, e.g. `modprobe vcan`, or "
-                        "use -i virtual, python-can's in-process bus)",
+    "supported: load the can and can-raw modules, e.g. `modprobe vcan`, or "
+    "use -i virtual, python-can's in-process bus)",
     errno.ENODEV: "there is no such interface (create it, e.g. `ip link add dev vcan0 type "
-                  "vcan && ip link set vcan0 up`)",
+    "vcan && ip link set vcan0 up`)",
     errno.ENXIO: "there is no such interface",
     errno.ENETDOWN: "the interface is down (`ip link set IFACE up`)",
     errno.EPERM: "permission denied",

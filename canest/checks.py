@@ -101,11 +101,16 @@ assumes the stuck check might fire (the rounding of the step times)."""
 _ALL_INPUTS = (1 << N_INPUTS) - 1
 _SET_BITS = tuple(tuple(i for i in range(N_INPUTS) if m >> i & 1) for m in range(1 << N_INPUTS))
 """The input indices whose bits are set, per bit mask."""
-_E2E_REJECT = {E2EStatus.CRC_ERROR: Reject.CRC, E2EStatus.REPEATED: Reject.REPEATED,
-               E2EStatus.WRONG_SEQUENCE: Reject.WRONG_SEQUENCE}
-_E2E_WHY = {E2EStatus.CRC_ERROR: "a bad checksum or CRC",
-            E2EStatus.REPEATED: "a repeated or jumping alive counter",
-            E2EStatus.WRONG_SEQUENCE: "a repeated or jumping alive counter"}
+_E2E_REJECT = {
+    E2EStatus.CRC_ERROR: Reject.CRC,
+    E2EStatus.REPEATED: Reject.REPEATED,
+    E2EStatus.WRONG_SEQUENCE: Reject.WRONG_SEQUENCE,
+}
+_E2E_WHY = {
+    E2EStatus.CRC_ERROR: "a bad checksum or CRC",
+    E2EStatus.REPEATED: "a repeated or jumping alive counter",
+    E2EStatus.WRONG_SEQUENCE: "a repeated or jumping alive counter",
+}
 
 
 class Integrity(Protocol):
@@ -126,10 +131,13 @@ class Integrity(Protocol):
         ...
 
 
-def build_integrity(mapper: InputMapper, specs: Mapping[str, IntegritySpec] | None = None,
-                    require: bool = False, check_e2e: bool = True,
-                    max_delta: int = DEFAULT_MAX_DELTA
-                    ) -> tuple[dict[int, Integrity], dict[int, str]]:
+def build_integrity(
+    mapper: InputMapper,
+    specs: Mapping[str, IntegritySpec] | None = None,
+    require: bool = False,
+    check_e2e: bool = True,
+    max_delta: int = DEFAULT_MAX_DELTA,
+) -> tuple[dict[int, Integrity], dict[int, str]]:
     """The integrity check of each mapped message (bus ID -> check) and what protects each
     (bus ID -> "none", "AUTOSAR E2E profile 2 (DBC) + ...", "Toyota checksum", ...): the
     configuration's (``integrity.MESSAGE``) where it gives one, else the DBC's E2E profile 2
@@ -141,9 +149,11 @@ def build_integrity(mapper: InputMapper, specs: Mapping[str, IntegritySpec] | No
     by_name = {c.name: (fid, c) for fid, c in mapper.codecs.items()}
     for name in specs:
         if name not in by_name:
-            raise ConfigError(f"integrity.{name}",
-                              f"expected a message the inputs map ({', '.join(by_name)}), got "
-                              f"{name!r}{did_you_mean(name, by_name)}")
+            raise ConfigError(
+                f"integrity.{name}",
+                f"expected a message the inputs map ({', '.join(by_name)}), got "
+                f"{name!r}{did_you_mean(name, by_name)}",
+            )
     checks: dict[int, Integrity] = {}
     what: dict[int, str] = {}
     for name, (fid, codec) in by_name.items():
@@ -160,11 +170,13 @@ def build_integrity(mapper: InputMapper, specs: Mapping[str, IntegritySpec] | No
     if require:
         bare = [c.name for fid, c in mapper.codecs.items() if fid not in checks]
         if bare:
-            raise ConfigError(f"integrity.{bare[0]}",
-                              f"expected a check of every mapped message (dbc.require_protection"
-                              f" is true), got none for {', '.join(bare)}: give each its kind "
-                              f"(e.g. integrity: {{{bare[0]}: {{kind: counter}}}}) or set "
-                              f"dbc.require_protection: false")
+            raise ConfigError(
+                f"integrity.{bare[0]}",
+                f"expected a check of every mapped message (dbc.require_protection"
+                f" is true), got none for {', '.join(bare)}: give each its kind "
+                f"(e.g. integrity: {{{bare[0]}: {{kind: counter}}}}) or set "
+                f"dbc.require_protection: false",
+            )
     return checks, what
 
 
@@ -187,8 +199,11 @@ def _before(si: Samples | None, end: int) -> Samples | None:
     m = int(np.searchsorted(si.frames, end))
     if m == len(si.frames):
         return si
-    return None if not m else Samples(si.frames[:m], si.t[:m], si.v[:m],
-                                      None if si.lp is None else si.lp[:m])
+    return (
+        None
+        if not m
+        else Samples(si.frames[:m], si.t[:m], si.v[:m], None if si.lp is None else si.lp[:m])
+    )
 
 
 @dataclass
@@ -233,22 +248,31 @@ class InputChecker:
     dropped as spikes, `stuck[i]` stuck episodes found.
     """
 
-    def __init__(self, mapper: InputMapper, checks: InputChecks, guards: Guards,
-                 check_e2e: bool = True, max_delta: int = DEFAULT_MAX_DELTA,
-                 integrity: Mapping[str, IntegritySpec] | None = None,
-                 require_protection: bool = False) -> None:
+    def __init__(
+        self,
+        mapper: InputMapper,
+        checks: InputChecks,
+        guards: Guards,
+        check_e2e: bool = True,
+        max_delta: int = DEFAULT_MAX_DELTA,
+        integrity: Mapping[str, IntegritySpec] | None = None,
+        require_protection: bool = False,
+    ) -> None:
         self.mapper = mapper
         self.checks = ch = checks
         self.timeouts = mapper.timeouts
         self._lo = (-guards.r_in_max, -guards.ay_max, -guards.vx_max, -guards.delta_max)
         self._hi = (guards.r_in_max, guards.ay_max, guards.vx_max, guards.delta_max)
         self._rate = tuple(j / JUMP_DT for j in ch.jump)  # largest rate of change, unit/s
-        self._refd_by = tuple(tuple(j for j in range(N_INPUTS) if ch.stuck_ref[j] == i)
-                              for i in range(N_INPUTS))
-        self._stuck_inputs = tuple(i for i in range(N_INPUTS)
-                                   if ch.stuck_ref[i] >= 0 and math.isfinite(ch.stuck_s[i]))
+        self._refd_by = tuple(
+            tuple(j for j in range(N_INPUTS) if ch.stuck_ref[j] == i) for i in range(N_INPUTS)
+        )
+        self._stuck_inputs = tuple(
+            i for i in range(N_INPUTS) if ch.stuck_ref[i] >= 0 and math.isfinite(ch.stuck_s[i])
+        )
         self._integrity, self.protection = build_integrity(
-            mapper, integrity, require_protection, check_e2e, max_delta)
+            mapper, integrity, require_protection, check_e2e, max_delta
+        )
         """`protection[bus ID]`: what checks each mapped message ("none" if nothing)."""
         # --- state (all allocated here; `feed` and `health` allocate nothing)
         self.value = [math.nan] * N_INPUTS  # held sample per input, SI
@@ -407,8 +431,10 @@ class InputChecker:
                 word |= 1 << i
         stuck = 0
         for i in self._stuck_inputs:
-            if (t - self._const_since[i] >= ch.stuck_s[i]
-                    and self._ref_hi[i] - self._ref_lo[i] > ch.stuck_move[i]):
+            if (
+                t - self._const_since[i] >= ch.stuck_s[i]
+                and self._ref_hi[i] - self._ref_lo[i] > ch.stuck_move[i]
+            ):
                 stuck |= 16 << i
                 self._fault_until[i] = t + ch.fault_hold_s
         new = stuck & ~self._stuck_mask
@@ -429,7 +455,7 @@ class InputChecker:
     # --- over arrays ------------------------------------------------------------------------------
 
     def quiet(self) -> str:
-        """"" if the block path may start now, else why not: an input stuck or flagged
+        """ "" if the block path may start now, else why not: an input stuck or flagged
         invalid now, or frames in a row earlier than the last one taken."""
         if self._stuck_mask:
             return "an input is stuck"
@@ -454,8 +480,11 @@ class InputChecker:
         t = block.t
         cut = _Cut(n)
         every = np.arange(n)
-        cut.first(~(np.abs(t) <= MAX_TIME_S), every, "a time stamp that is no finite number "
-                                                     "within ±MAX_TIME_S")
+        cut.first(
+            ~(np.abs(t) <= MAX_TIME_S),
+            every,
+            "a time stamp that is no finite number within ±MAX_TIME_S",
+        )
         if n > 1:
             cut.first(t[1:] < t[:-1], every[1:], "a frame earlier than the one before it")
         src: list[tuple[np.ndarray, np.ndarray] | None] = [None] * N_INPUTS
@@ -465,13 +494,14 @@ class InputChecker:
             sel = np.flatnonzero(block.ids == fid)
             if not len(sel):
                 continue
-            cut.first(t[sel[:1]] < self._last_rx, sel[:1], "a frame earlier than the last "
-                                                           "one taken")
+            cut.first(
+                t[sel[:1]] < self._last_rx, sel[:1], "a frame earlier than the last one taken"
+            )
             length = codec.length
             bad = np.flatnonzero(block.lengths[sel] != length)
             if len(bad):
                 cut.frame(int(sel[bad[0]]), f"{codec.name}: a frame of the wrong length")
-                sel = sel[:bad[0]]  # the frames before it (the rest are not taken)
+                sel = sel[: bad[0]]  # the frames before it (the rest are not taken)
                 if not len(sel):
                     continue
             if block.data.shape[1] < length:
@@ -483,13 +513,17 @@ class InputChecker:
                 status = integrity.check_array(data)
                 k = np.flatnonzero(status > ACCEPT_MAX)
                 if len(k):
-                    cut.frame(int(sel[k[0]]), f"{codec.name}: "
-                                              f"{_E2E_WHY[E2EStatus(int(status[k[0]]))]}")
+                    cut.frame(
+                        int(sel[k[0]]), f"{codec.name}: {_E2E_WHY[E2EStatus(int(status[k[0]]))]}"
+                    )
                 payloads[fid] = data
             decoded = self.mapper.decode_array(fid, data)
             if decoded is None:
-                cut.frame(int(sel[0]), f"{codec.name}: a payload over 8 bytes or a signal over "
-                                       f"62 bits (decoded per frame only)")
+                cut.frame(
+                    int(sel[0]),
+                    f"{codec.name}: a payload over 8 bytes or a signal over "
+                    f"62 bits (decoded per frame only)",
+                )
                 continue
             sels[fid] = sel
             for i, v, flagged in decoded:
@@ -528,26 +562,36 @@ class InputChecker:
         for fid in list(payloads):
             if fid not in sels:
                 del payloads[fid]
-        return BlockPlan(end=end, why=cut.why, mapped=mapped, mapped_by_id=by_id,
-                         samples=samples, payloads=payloads, last_t=last_t)
+        return BlockPlan(
+            end=end,
+            why=cut.why,
+            mapped=mapped,
+            mapped_by_id=by_id,
+            samples=samples,
+            payloads=payloads,
+            last_t=last_t,
+        )
 
-    def _sample_problems(self, i: int, frames: np.ndarray, t: np.ndarray, v: np.ndarray,
-                         cut: _Cut) -> None:
+    def _sample_problems(
+        self, i: int, frames: np.ndarray, t: np.ndarray, v: np.ndarray, cut: _Cut
+    ) -> None:
         """Cut where `_check_samples` would reject, or drop as a spike, a sample of input i:
         outside the guards' range (NaN too), or a jump by the spike rule (from the held
         sample on)."""
         import numpy as np
 
         name = INPUTS[i]
-        cut.first(~((self._lo[i] <= v) & (v <= self._hi[i])), frames,
-                  f"{name}: a sample outside the guards' range")
+        cut.first(
+            ~((self._lo[i] <= v) & (v <= self._hi[i])),
+            frames,
+            f"{name}: a sample outside the guards' range",
+        )
         prev_v = np.r_[self.value[i], v[:-1]]
         prev_t = np.r_[self._spike_t[i], t[:-1]]
         with np.errstate(over="ignore", invalid="ignore"):  # (times past a cut: no numbers)
             age = t - prev_t
             jump = np.abs(v - prev_v) > self._rate[i] * np.maximum(age, JUMP_DT)
-        cut.first((age <= self.timeouts[i]) & jump, frames,
-                  f"{name}: a spike (the jump rule)")
+        cut.first((age <= self.timeouts[i]) & jump, frames, f"{name}: a spike (the jump rule)")
 
     def _low_pass(self, i: int, s: Samples) -> list[float]:
         """`_check_samples`' low-pass of input i after each of its samples `s` (from the state
@@ -565,8 +609,9 @@ class InputChecker:
             s.lp = out
         return s.lp
 
-    def _stuck_problem(self, i: int, samples: Sequence[Samples | None], t_end: float,
-                       cut: _Cut) -> None:
+    def _stuck_problem(
+        self, i: int, samples: Sequence[Samples | None], t_end: float, cut: _Cut
+    ) -> None:
         """Cut where the stuck check of input i might fire at a step up to t_end: at the frame
         starting the first run of one value that might be found stuck (frame 0 for the run
         going on when the block starts).
@@ -594,17 +639,26 @@ class InputChecker:
         else:
             starts = ends = first_frames = np.zeros(0)
             carried_end = t_end
-        lp = (np.array(self._low_pass(ref, sr)) if sr is not None else np.zeros(0))
+        lp = np.array(self._low_pass(ref, sr)) if sr is not None else np.zeros(0)
         # the run going on at the block's start (none before the input's first sample)
-        if self._const_since[i] != math.inf and carried_end - self._const_since[i] + margin \
-                >= ch.stuck_s[i]:
-            hi_k = (len(lp) if si is None or not len(change) or sr is None
-                    else int(np.searchsorted(sr.frames, first_frames[0], side="right")))
-            seen = [x for x in (self._ref_lo[i], self._ref_hi[i], self._lp[ref])
-                    if math.isfinite(x)] + lp[:hi_k].tolist()
+        if (
+            self._const_since[i] != math.inf
+            and carried_end - self._const_since[i] + margin >= ch.stuck_s[i]
+        ):
+            hi_k = (
+                len(lp)
+                if si is None or not len(change) or sr is None
+                else int(np.searchsorted(sr.frames, first_frames[0], side="right"))
+            )
+            seen = [
+                x for x in (self._ref_lo[i], self._ref_hi[i], self._lp[ref]) if math.isfinite(x)
+            ] + lp[:hi_k].tolist()
             if seen and max(seen) - min(seen) > ch.stuck_move[i]:
-                cut.frame(0, f"{INPUTS[i]}: one value held since before the block while "
-                             f"{INPUTS[ref]} moved (the stuck check)")
+                cut.frame(
+                    0,
+                    f"{INPUTS[i]}: one value held since before the block while "
+                    f"{INPUTS[ref]} moved (the stuck check)",
+                )
                 return
         if si is None:
             return
@@ -617,18 +671,25 @@ class InputChecker:
                 seen_list = [self._lp[ref]] if math.isfinite(self._lp[ref]) else []
             else:
                 lo = int(np.searchsorted(sr.frames, f0, side="left")) - 1
-                hi = (int(np.searchsorted(sr.frames, first_frames[k + 1], side="right"))
-                      if k + 1 < len(first_frames) else len(sr.frames))
-                seen_list = lp[max(lo, 0):max(hi, lo + 1, 1)].tolist()
+                hi = (
+                    int(np.searchsorted(sr.frames, first_frames[k + 1], side="right"))
+                    if k + 1 < len(first_frames)
+                    else len(sr.frames)
+                )
+                seen_list = lp[max(lo, 0) : max(hi, lo + 1, 1)].tolist()
                 if lo < 0 and math.isfinite(self._lp[ref]):
                     seen_list.append(self._lp[ref])
             if seen_list and max(seen_list) - min(seen_list) > ch.stuck_move[i]:
-                cut.frame(f0, f"{INPUTS[i]}: one value held {float(ends[k] - starts[k]):.3g} s "
-                              f"while {INPUTS[ref]} moved (the stuck check)")
+                cut.frame(
+                    f0,
+                    f"{INPUTS[i]}: one value held {float(ends[k] - starts[k]):.3g} s "
+                    f"while {INPUTS[ref]} moved (the stuck check)",
+                )
                 return
 
-    def at_steps(self, p: BlockPlan, steps: np.ndarray, before: np.ndarray
-                 ) -> tuple[list[list[float]], list[int]]:
+    def at_steps(
+        self, p: BlockPlan, steps: np.ndarray, before: np.ndarray
+    ) -> tuple[list[list[float]], list[int]]:
         """The held sample of each input and the health word at each step of a block's clean
         part: `steps` their times (s), `before[k]` how many of the block's frames come before
         step k. The health has no STUCK_* bits (`plan` saw none could fire) and nothing
@@ -691,8 +752,11 @@ class InputChecker:
                     start = self._lp[ref]
                     updates: list[float] = []
                 else:
-                    k0 = int(np.searchsorted(sr.frames, changed_at[i],
-                                             side="right" if ref < i else "left"))
+                    k0 = int(
+                        np.searchsorted(
+                            sr.frames, changed_at[i], side="right" if ref < i else "left"
+                        )
+                    )
                     start = lr[k0 - 1] if k0 else self._lp[ref]  # type: ignore[index]
                     updates = lr[k0:]  # type: ignore[index]
                 lo = hi = start
@@ -715,8 +779,10 @@ class InputChecker:
 
     def state(self) -> dict[str, Any]:
         """Every piece of the checker's state, by name (to compare two checkers)."""
-        out: dict[str, Any] = {k: (list(v) if isinstance(v, list) else v)
-                               for k, v in vars(self).items()
-                               if isinstance(v, int | float | list)}
+        out: dict[str, Any] = {
+            k: (list(v) if isinstance(v, list) else v)
+            for k, v in vars(self).items()
+            if isinstance(v, int | float | list)
+        }
         out["integrity"] = {fid: c.state() for fid, c in self._integrity.items()}
         return out

@@ -43,12 +43,17 @@ def build_parser(command: str | None = "") -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="canest",
         description="Estimate a vehicle's lateral velocity, yaw rate and tire cornering "
-                    "stiffness from yaw rate, lateral acceleration, speed and steering angle.",
+        "stiffness from yaw rate, lateral acceleration, speed and steering angle.",
         epilog="Run 'canest COMMAND --help' for the options of a command.",
     )
     parser.add_argument("--version", action="version", version=f"%(prog)s {__version__}")
-    parser.add_argument("-v", "--verbose", action="count", default=0,
-                        help="log more to stderr (-v info, -vv debug); give it before COMMAND")
+    parser.add_argument(
+        "-v",
+        "--verbose",
+        action="count",
+        default=0,
+        help="log more to stderr (-v info, -vv debug); give it before COMMAND",
+    )
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
     for name in COMMANDS:
         module = importlib.import_module(f"canest.commands.{name}")
@@ -61,8 +66,9 @@ def build_parser(command: str | None = "") -> argparse.ArgumentParser:
 
 def _setup_logging(verbose: int) -> None:
     level = logging.WARNING if verbose <= 0 else logging.INFO if verbose == 1 else logging.DEBUG
-    logging.basicConfig(level=level, stream=sys.stderr,
-                        format="%(name)s: %(levelname)s: %(message)s")
+    logging.basicConfig(
+        level=level, stream=sys.stderr, format="%(name)s: %(levelname)s: %(message)s"
+    )
 
 
 def main(argv: Sequence[str] | None = None) -> int:

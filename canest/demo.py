@@ -82,9 +82,17 @@ def _latest_before(t_query: np.ndarray, t_src: np.ndarray, x: np.ndarray) -> np.
     return x[np.clip(idx, 0, len(x) - 1)]
 
 
-def report_from_recording(rec: BusRecording, scenario: Scenario, estimator: str, noise: str,
-                          nominal: str, params: Params, step_us: float | None,
-                          steps: int, extra: dict[str, Any]) -> dict[str, Any]:
+def report_from_recording(
+    rec: BusRecording,
+    scenario: Scenario,
+    estimator: str,
+    noise: str,
+    nominal: str,
+    params: Params,
+    step_us: float | None,
+    steps: int,
+    extra: dict[str, Any],
+) -> dict[str, Any]:
     """The accuracy report (the keys of `canest simulate`'s) from the decoded bus recording."""
     c = rec.columns
     needed = ("CANEST_STATE", "CANEST_STIFFNESS", "SIM_TRUTH_STATE", "SIM_TRUTH_STIFFNESS")
@@ -98,16 +106,25 @@ def report_from_recording(rec: BusRecording, scenario: Scenario, estimator: str,
     t0 = float(tru["t"][0])
     # Rows at the estimate-frame rate; truth and stiffness held from their latest frame.
     return metrics.report_from_arrays(
-        scenario=scenario.name, estimator=estimator, noise=noise, nominal=nominal,
-        segments=scenario.segments, t=t - t0,
-        vy_true=_latest_before(t, tru["t"], tru["VY"]), vy_est=est["VY"],
-        r_true=_latest_before(t, tru["t"], tru["YAW_RATE"]), r_est=est["YAW_RATE"],
+        scenario=scenario.name,
+        estimator=estimator,
+        noise=noise,
+        nominal=nominal,
+        segments=scenario.segments,
+        t=t - t0,
+        vy_true=_latest_before(t, tru["t"], tru["VY"]),
+        vy_est=est["VY"],
+        r_true=_latest_before(t, tru["t"], tru["YAW_RATE"]),
+        r_est=est["YAW_RATE"],
         cf_true=_latest_before(t, ktr["t"], ktr["CF"]),
         cf_est=_latest_before(t, kst["t"], kst["CF"]),
         cr_true=_latest_before(t, ktr["t"], ktr["CR"]),
         cr_est=_latest_before(t, kst["t"], kst["CR"]),
-        ident_scale=params.nominal.m0 / params.vehicle.m, step_us=step_us, steps=steps,
-        extra=extra)
+        ident_scale=params.nominal.m0 / params.vehicle.m,
+        step_us=step_us,
+        steps=steps,
+        extra=extra,
+    )
 
 
 def _until(columns: dict[str, np.ndarray], t_end: float) -> dict[str, np.ndarray]:
@@ -126,18 +143,24 @@ class DemoResult:
     wall_s: float
 
 
-def run_lockstep(config: Config, scenario: Scenario, sim_params: Params, seed: int,
-                 channel: str = "canest-demo", duration: float | None = None,
-                 progress: Progress | None = None, plant: PlantSpec | None = None,
-                 mounting: Mounting | None = None) -> DemoResult:
+def run_lockstep(
+    config: Config,
+    scenario: Scenario,
+    sim_params: Params,
+    seed: int,
+    channel: str = "canest-demo",
+    duration: float | None = None,
+    progress: Progress | None = None,
+    plant: PlantSpec | None = None,
+    mounting: Mounting | None = None,
+) -> DemoResult:
     """Emulator, service and recorder on one in-process `virtual` bus, tick by tick."""
     codec = Codec(load_dbc(config.dbc.path))
     emu = Emulator(codec, scenario, sim_params, seed, plant=plant, mounting=mounting)
     svc = Service.from_config(config)
     svc.phase_lock = False  # lock-step: the step already comes right after the samples
     rec = BusRecording()
-    kw: dict[str, Any] = {"interface": "virtual", "channel": channel,
-                          "receive_own_messages": False}
+    kw: dict[str, Any] = {"interface": "virtual", "channel": channel, "receive_own_messages": False}
     ticks = emu.car.n if duration is None else min(emu.car.n, round(duration / emu.dt))
     start = time.perf_counter()
     with can.Bus(**kw) as ecu_bus, can.Bus(**kw) as svc_bus, can.Bus(**kw) as rec_bus:
@@ -145,8 +168,7 @@ def run_lockstep(config: Config, scenario: Scenario, sim_params: Params, seed: i
         for k in range(ticks):
             t, frames = emu.tick()
             for frame_id, data in frames:
-                ecu_bus.send(can.Message(arbitration_id=frame_id, data=data,
-                                         is_extended_id=False))
+                ecu_bus.send(can.Message(arbitration_id=frame_id, data=data, is_extended_id=False))
             while (m := svc_bus.recv(timeout=0.0)) is not None:
                 svc.receive(m.arbitration_id, m.data, t)
             svc.advance(t, send)
@@ -157,10 +179,18 @@ def run_lockstep(config: Config, scenario: Scenario, sim_params: Params, seed: i
     return DemoResult(rec, svc, emu, time.perf_counter() - start)
 
 
-def run_realtime(config: Config, scenario: Scenario, sim_params: Params, seed: int,
-                 bus_kwargs: dict[str, Any], duration: float | None = None, speed: float = 1.0,
-                 progress: Progress | None = None, plant: PlantSpec | None = None,
-                 mounting: Mounting | None = None) -> DemoResult:
+def run_realtime(
+    config: Config,
+    scenario: Scenario,
+    sim_params: Params,
+    seed: int,
+    bus_kwargs: dict[str, Any],
+    duration: float | None = None,
+    speed: float = 1.0,
+    progress: Progress | None = None,
+    plant: PlantSpec | None = None,
+    mounting: Mounting | None = None,
+) -> DemoResult:
     """Emulator and service in their own threads with their own buses; the main thread records.
 
     On SocketCAN the recorder uses the kernel's receive timestamps.
@@ -174,15 +204,22 @@ def run_realtime(config: Config, scenario: Scenario, sim_params: Params, seed: i
     stop = threading.Event()
     run_for = emu.duration / speed
     start = time.perf_counter()
-    with open_bus(bus_kwargs) as rec_bus, open_bus(bus_kwargs) as svc_bus, \
-            open_bus(bus_kwargs) as ecu_bus:  # (BusError, one line, if it cannot be opened)
+    with (
+        open_bus(bus_kwargs) as rec_bus,
+        open_bus(bus_kwargs) as svc_bus,
+        open_bus(bus_kwargs) as ecu_bus,
+    ):  # (BusError, one line, if it cannot be opened)
         svc_thread = threading.Thread(
-            target=run_live, args=(svc, svc_bus, stop), name="canest-service", daemon=True)
+            target=run_live, args=(svc, svc_bus, stop), name="canest-service", daemon=True
+        )
         svc_thread.start()
         time.sleep(0.05)  # let the service anchor its schedule before the first frame
         emu_thread = threading.Thread(
-            target=run_emulator, args=(emu, ecu_bus, stop, speed), name="canest-emulator",
-            daemon=True)
+            target=run_emulator,
+            args=(emu, ecu_bus, stop, speed),
+            name="canest-emulator",
+            daemon=True,
+        )
         emu_thread.start()
         t_first: float | None = None
         end = time.monotonic() + run_for + 0.5
@@ -192,8 +229,9 @@ def run_realtime(config: Config, scenario: Scenario, sim_params: Params, seed: i
             if msg is not None:
                 if t_first is None:
                     t_first = msg.timestamp
-                rec.frames.append(((msg.timestamp - t_first) * speed, msg.arbitration_id,
-                                   bytes(msg.data)))
+                rec.frames.append(
+                    ((msg.timestamp - t_first) * speed, msg.arbitration_id, bytes(msg.data))
+                )
             if progress is not None:
                 done = min(total, int((time.perf_counter() - start) * 10))
                 progress(done, total)
@@ -217,8 +255,9 @@ def status_words(rec: BusRecording) -> tuple[np.ndarray, np.ndarray]:
     return c["t"], word
 
 
-def plot_recording(rec: BusRecording, path: Any, scenario: Scenario, params: Params,
-                   title: str) -> Any:
+def plot_recording(
+    rec: BusRecording, path: Any, scenario: Scenario, params: Params, title: str
+) -> Any:
     """The run figure (`canest.plot.plot_run`) from the frames recorded on the bus."""
     from canest.core.params import DEG
     from canest.plot import plot_run
@@ -236,12 +275,21 @@ def plot_recording(rec: BusRecording, path: Any, scenario: Scenario, params: Par
         return _latest_before(t, src["t"], src[key])
 
     return plot_run(
-        path, t=t - t0, delta=hold(steer, "STEER_WHEEL_ANGLE") * DEG / ratio,
+        path,
+        t=t - t0,
+        delta=hold(steer, "STEER_WHEEL_ANGLE") * DEG / ratio,
         vx=hold(speed, "SPEED"),
-        cf_true=hold(c["SIM_TRUTH_STIFFNESS"], "CF"), cf_est=hold(c["CANEST_STIFFNESS"], "CF"),
-        cr_true=hold(c["SIM_TRUTH_STIFFNESS"], "CR"), cr_est=hold(c["CANEST_STIFFNESS"], "CR"),
-        vy_true=hold(tru, "VY"), vy_est=est["VY"], r_true=hold(tru, "YAW_RATE"),
+        cf_true=hold(c["SIM_TRUTH_STIFFNESS"], "CF"),
+        cf_est=hold(c["CANEST_STIFFNESS"], "CF"),
+        cr_true=hold(c["SIM_TRUTH_STIFFNESS"], "CR"),
+        cr_est=hold(c["CANEST_STIFFNESS"], "CR"),
+        vy_true=hold(tru, "VY"),
+        vy_est=est["VY"],
+        r_true=hold(tru, "YAW_RATE"),
         r_est=est["YAW_RATE"],
         status=_latest_before(t, ts, words) if len(ts) else np.zeros(len(t), dtype=np.int64),
-        ident_scale=params.nominal.m0 / params.vehicle.m, steering_ratio=ratio,
-        segments=scenario.segments, title=title)
+        ident_scale=params.nominal.m0 / params.vehicle.m,
+        steering_ratio=ratio,
+        segments=scenario.segments,
+        title=title,
+    )

@@ -49,9 +49,16 @@ class _Tx:
 class Emulator:
     """Produces, tick by tick, the frames a vehicle (and the simulator's truth) would send."""
 
-    def __init__(self, codec: Codec, scenario: Scenario, params: Params, seed: int = 0,
-                 truth: bool = True, plant: PlantSpec | None = None,
-                 mounting: Mounting | None = None) -> None:
+    def __init__(
+        self,
+        codec: Codec,
+        scenario: Scenario,
+        params: Params,
+        seed: int = 0,
+        truth: bool = True,
+        plant: PlantSpec | None = None,
+        mounting: Mounting | None = None,
+    ) -> None:
         ratio_out = params.vehicle.steering_ratio / scenario.steering_ratio
         to_deg = 1.0 / DEG
         sources: dict[str, dict[str, Callable[[Sample], float]]] = {
@@ -95,10 +102,15 @@ class Emulator:
         return t, frames
 
 
-def run_emulator(emulator: Emulator, bus: can.BusABC, stop: threading.Event, speed: float = 1.0,
-                 clock: Callable[[], float] = time.monotonic,
-                 on_tick: Callable[[float], None] | None = None,
-                 faults: FaultInjector | None = None) -> int:
+def run_emulator(
+    emulator: Emulator,
+    bus: can.BusABC,
+    stop: threading.Event,
+    speed: float = 1.0,
+    clock: Callable[[], float] = time.monotonic,
+    on_tick: Callable[[float], None] | None = None,
+    faults: FaultInjector | None = None,
+) -> int:
     """Send the emulator's frames in real time (`speed` times faster) until done or stopped.
 
     With `faults`, the frames pass through the injector first (`canest.faults`). Returns the
@@ -115,12 +127,13 @@ def run_emulator(emulator: Emulator, bus: can.BusABC, stop: threading.Event, spe
             break
         for frame_id, data in frames:
             try:
-                bus.send(can.Message(arbitration_id=frame_id, data=data, is_extended_id=False,
-                                     dlc=len(data)))
+                bus.send(
+                    can.Message(
+                        arbitration_id=frame_id, data=data, is_extended_id=False, dlc=len(data)
+                    )
+                )
             except (can.CanError, OSError, ValueError):
                 failed += 1
         if on_tick is not None:
             on_tick(t)
     return failed
-
-

@@ -81,18 +81,29 @@ class FaultSpec:
             v = getattr(self, name)
             if v is not None and v not in INPUTS:
                 raise ValueError(f"{name}: expected one of {', '.join(INPUTS)}, got {v!r}")
-        if self.bias is not None and (self.bias[0] not in INPUTS
-                                      or not math.isfinite(self.bias[1])):
-            raise ValueError(f"bias: expected INPUT:VALUE with INPUT one of {', '.join(INPUTS)}"
-                             f" and a finite VALUE, got {self.bias!r}")
+        if self.bias is not None and (
+            self.bias[0] not in INPUTS or not math.isfinite(self.bias[1])
+        ):
+            raise ValueError(
+                f"bias: expected INPUT:VALUE with INPUT one of {', '.join(INPUTS)}"
+                f" and a finite VALUE, got {self.bias!r}"
+            )
         t0, t1 = self.window
         if not (0.0 <= t0 < t1):
             raise ValueError(f"fault window: expected 0 <= T0 < T1, got {t0}:{t1}")
 
     @property
     def active(self) -> bool:
-        return bool(self.drop or self.delay or self.spike or self.stuck or self.bias
-                    or self.bad_crc or self.bad_counter or self.burst)
+        return bool(
+            self.drop
+            or self.delay
+            or self.spike
+            or self.stuck
+            or self.bias
+            or self.bad_crc
+            or self.bad_counter
+            or self.burst
+        )
 
 
 def parse_window(text: str) -> tuple[float, float]:
@@ -143,8 +154,9 @@ class FaultInjector:
         self.rng = random.Random(spec.seed)
         self.injected = Injected()
         self._inputs = {codec[m].frame_id: name for name, (m, _) in INPUT_SIGNALS.items()}
-        self._value_index = {codec[m].frame_id: codec[m].index(s)
-                             for m, s in INPUT_SIGNALS.values()}
+        self._value_index = {
+            codec[m].frame_id: codec[m].index(s) for m, s in INPUT_SIGNALS.values()
+        }
         self._stuck_value: float | None = None
         self._pending: list[tuple[float, int, int, bytes]] = []  # heap (t_send, seq, id, data)
         self._seq = 0

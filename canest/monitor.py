@@ -29,17 +29,30 @@ from canest.frames import default_dbc_path
 from canest.frames.codec import MessageCodec, load_dbc
 from canest.frames.e2e import ACCEPT_MAX
 
-MESSAGES: tuple[str, ...] = ("CANEST_STATE", "CANEST_STIFFNESS", "CANEST_GRIP",
-                             "CANEST_HANDLING", "CANEST_STATUS", "SIM_TRUTH_STATE",
-                             "SIM_TRUTH_STIFFNESS")
+MESSAGES: tuple[str, ...] = (
+    "CANEST_STATE",
+    "CANEST_STIFFNESS",
+    "CANEST_GRIP",
+    "CANEST_HANDLING",
+    "CANEST_STATUS",
+    "SIM_TRUTH_STATE",
+    "SIM_TRUTH_STIFFNESS",
+)
 """The messages watched, those of them the DBC has, in display order."""
 
 RATE_WINDOW_S = 1.0  # s of frames the rate is measured over
 STALE_CYCLES = 5  # a message is STALE after this many cycle times without a frame
 DEG = 180.0 / math.pi  # deg per rad (display)
 _INPUT_NAMES = ("yaw", "ay", "vx", "steer")
-_VALID = (("v_y", "VY_VALID"), ("r", "R_VALID"), ("Cf", "CF_VALID"), ("Cr", "CR_VALID"),
-          ("mu", "MU_VALID"), ("K_us", "KUS_VALID"), ("Iz/m", "IZ_M_VALID"))
+_VALID = (
+    ("v_y", "VY_VALID"),
+    ("r", "R_VALID"),
+    ("Cf", "CF_VALID"),
+    ("Cr", "CR_VALID"),
+    ("mu", "MU_VALID"),
+    ("K_us", "KUS_VALID"),
+    ("Iz/m", "IZ_M_VALID"),
+)
 
 CLEAR = "\x1b[H\x1b[2J"  # cursor home, clear screen
 
@@ -146,28 +159,37 @@ class Monitor:
         assert w.values is not None
         names = w.codec.signal_names
         on = {n for n, v in zip(names, w.values, strict=True) if v != 0.0}
-        valid = "   ".join(f"{label} {'yes' if bit in on else 'NO'}" for label, bit in _VALID
-                           if bit in names)
+        valid = "   ".join(
+            f"{label} {'yes' if bit in on else 'NO'}" for label, bit in _VALID if bit in names
+        )
         flags = [n for n in Status.__members__ if n in on and not n.endswith("_VALID")]
         health = list(InputHealth.__members__)  # STALE bits 0..3, FAULT bits 4..7
         inputs = []
         for k, label in enumerate(_INPUT_NAMES):
-            state = [word for word, bit in (("STALE", health[k]), ("FAULT", health[4 + k]))
-                     if bit in on]
+            state = [
+                word for word, bit in (("STALE", health[k]), ("FAULT", health[4 + k])) if bit in on
+            ]
             inputs.append(f"{label} {'+'.join(state) or 'ok'}")
-        other = [f"{n} {self._value(w, i)}" for i, n in enumerate(names)
-                 if n not in Status.__members__ and n not in InputHealth.__members__]
-        return [f"    valid    {valid}",
-                f"    status   {' '.join(flags) if flags else '-'}",
-                f"    inputs   {'   '.join(inputs)}",
-                f"    {'   '.join(other)}"]
+        other = [
+            f"{n} {self._value(w, i)}"
+            for i, n in enumerate(names)
+            if n not in Status.__members__ and n not in InputHealth.__members__
+        ]
+        return [
+            f"    valid    {valid}",
+            f"    status   {' '.join(flags) if flags else '-'}",
+            f"    inputs   {'   '.join(inputs)}",
+            f"    {'   '.join(other)}",
+        ]
 
     def render(self, now: float, header: str = "") -> list[str]:
         """The full view at time `now` (same clock as `feed`), as lines."""
         elapsed = 0.0 if self.t_start is None else now - self.t_start
         bad = sum(w.e2e_errors + w.length_errors for w in self.watches.values())
-        lines = [f"canest monitor{'  ' + header if header else ''}  {elapsed:.1f} s, "
-                 f"{self.frames} frames, {bad} counter/CRC/length errors"]
+        lines = [
+            f"canest monitor{'  ' + header if header else ''}  {elapsed:.1f} s, "
+            f"{self.frames} frames, {bad} counter/CRC/length errors"
+        ]
         lines.append(f"{'message':<20} {'id':>5} {'rate':>9} {'age':>8}")
         for name, w in self.by_name.items():
             cid = f"{w.codec.frame_id:#05x}"
@@ -179,13 +201,18 @@ class Monitor:
             age = now - w.t_last
             tag = "  STALE" if self._stale(w, now) else ""
             errors = (f"  e2e errors {w.e2e_errors}" if w.e2e_errors else "") + (
-                f"  length errors {w.length_errors}" if w.length_errors else "")
+                f"  length errors {w.length_errors}" if w.length_errors else ""
+            )
             lines.append(f"{name:<20} {cid:>5} {w.rate(now):7.1f}Hz {age:7.2f}s{tag}{errors}")
             if name == "CANEST_STATUS":
                 lines.extend(self._status_lines(w))
             else:
-                lines.append("    " + "   ".join(
-                    f"{n} {self._value(w, i)}" for i, n in enumerate(w.codec.signal_names)))
+                lines.append(
+                    "    "
+                    + "   ".join(
+                        f"{n} {self._value(w, i)}" for i, n in enumerate(w.codec.signal_names)
+                    )
+                )
         lines.extend(self._truth_lines())
         return lines
 
@@ -212,22 +239,27 @@ class Monitor:
         st = self.by_name.get("CANEST_STATE")
         if st is not None and st.values is not None:
             vy, r = st.get("VY"), st.get("YAW_RATE")
-            out.append(f"state {st.rate(now):.0f}Hz vy={vy:+.4f} r={r:+.4f}"
-                       + (" STALE" if self._stale(st, now) else ""))
+            out.append(
+                f"state {st.rate(now):.0f}Hz vy={vy:+.4f} r={r:+.4f}"
+                + (" STALE" if self._stale(st, now) else "")
+            )
         else:
             out.append("state -")
         kf = self.by_name.get("CANEST_STIFFNESS")
         if kf is not None and kf.values is not None:
-            out.append(f"stiffness {kf.rate(now):.0f}Hz cf={kf.get('CF'):.1f} "
-                       f"cr={kf.get('CR'):.1f}")
+            out.append(
+                f"stiffness {kf.rate(now):.0f}Hz cf={kf.get('CF'):.1f} cr={kf.get('CR'):.1f}"
+            )
         kg = self.by_name.get("CANEST_GRIP")
         if kg is not None and kg.values is not None:
             out.append(f"grip mu={kg.get('MU'):.2f}±{kg.get('MU_STD'):.2f}")
         kh = self.by_name.get("CANEST_HANDLING")
         if kh is not None and kh.values is not None:
-            out.append(f"handling K_us={kh.get('K_US'):+.2f}±{kh.get('K_US_STD'):.2f}deg/g "
-                       f"v_char={kh.get('V_CHAR'):.1f}±{kh.get('V_CHAR_STD'):.1f}m/s "
-                       f"Iz/m={kh.get('IZ_M'):.2f}±{kh.get('IZ_M_STD'):.2f}m2")
+            out.append(
+                f"handling K_us={kh.get('K_US'):+.2f}±{kh.get('K_US_STD'):.2f}deg/g "
+                f"v_char={kh.get('V_CHAR'):.1f}±{kh.get('V_CHAR_STD'):.1f}m/s "
+                f"Iz/m={kh.get('IZ_M'):.2f}±{kh.get('IZ_M_STD'):.2f}m2"
+            )
         ss = self.by_name.get("CANEST_STATUS")
         if ss is not None and ss.values is not None:
             names = ss.codec.signal_names
@@ -235,18 +267,28 @@ class Monitor:
             flags = [n for n in on if n in Status.__members__]
             health = [n for n in on if n in InputHealth.__members__]
             rejected = ss.get("FRAMES_REJECTED")
-            out.append(f"status {','.join(flags) or '-'} inputs {','.join(health) or 'ok'}"
-                       + (f" rejected={rejected:.0f}" if rejected is not None else ""))
+            out.append(
+                f"status {','.join(flags) or '-'} inputs {','.join(health) or 'ok'}"
+                + (f" rejected={rejected:.0f}" if rejected is not None else "")
+            )
         bad = sum(w.e2e_errors + w.length_errors for w in self.watches.values())
         if bad:
             out.append(f"errors={bad}")
         return " | ".join(out)
 
 
-def run_monitor(bus: can.BusABC, monitor: Monitor, out: TextIO, stop: threading.Event,
-                tty: bool, interval: float | None = None, duration: float | None = None,
-                once: bool = False, header: str = "",
-                clock: Callable[[], float] = time.monotonic) -> int:
+def run_monitor(
+    bus: can.BusABC,
+    monitor: Monitor,
+    out: TextIO,
+    stop: threading.Event,
+    tty: bool,
+    interval: float | None = None,
+    duration: float | None = None,
+    once: bool = False,
+    header: str = "",
+    clock: Callable[[], float] = time.monotonic,
+) -> int:
     """Receive and show until `stop` (or `duration` s). Returns the frames of canest seen.
 
     tty: redraw the full view in place every `interval` s (default 0.25); else print
@@ -263,8 +305,9 @@ def run_monitor(bus: can.BusABC, monitor: Monitor, out: TextIO, stop: threading.
     end = math.inf if duration is None else start + duration
     next_draw = start + interval
     # in the kernel on SocketCAN; python-can filters in software elsewhere
-    bus.set_filters([{"can_id": i, "can_mask": 0x7FF, "extended": False}
-                     for i in sorted(monitor.ids)])
+    bus.set_filters(
+        [{"can_id": i, "can_mask": 0x7FF, "extended": False} for i in sorted(monitor.ids)]
+    )
     canest_names = [n for n in monitor.by_name if n.startswith("CANEST")]
     while not stop.is_set():
         now = clock()

@@ -176,9 +176,13 @@ def read_head(path: Path) -> bytes | None:
 
 
 def _kind(mode: int) -> str:
-    for test, name in ((stat.S_ISDIR, "a folder"), (stat.S_ISFIFO, "a FIFO"),
-                       (stat.S_ISSOCK, "a socket"), (stat.S_ISCHR, "a character device"),
-                       (stat.S_ISBLK, "a block device")):
+    for test, name in (
+        (stat.S_ISDIR, "a folder"),
+        (stat.S_ISFIFO, "a FIFO"),
+        (stat.S_ISSOCK, "a socket"),
+        (stat.S_ISCHR, "a character device"),
+        (stat.S_ISBLK, "a block device"),
+    ):
         if test(mode):
             return name
     return "no regular file"
@@ -229,17 +233,23 @@ def check_state(doc: Any, fp: str, bounds: tuple[float, float]) -> Loaded:
     if not isinstance(values, dict) or set(values) != set(Learned._fields):
         return Loaded(None, f"expected learned values {', '.join(Learned._fields)}")
     nums = [values[k] for k in Learned._fields]
-    if not all(isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v)
-               for v in nums):
+    if not all(
+        isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v) for v in nums
+    ):
         return Loaded(None, f"expected finite numbers, got {nums}")
     learned = Learned(*(float(v) for v in nums))
     lo, hi = bounds
     if not (lo <= learned.cf <= hi and lo <= learned.cr <= hi):
-        return Loaded(None, f"expected C_f, C_r within [{lo:g}, {hi:g}] N/deg, "
-                            f"got {learned.cf:g}, {learned.cr:g}")
+        return Loaded(
+            None,
+            f"expected C_f, C_r within [{lo:g}, {hi:g}] N/deg, got {learned.cf:g}, {learned.cr:g}",
+        )
     if not (0.0 < learned.var_cf < MAX_VARIANCE and 0.0 < learned.var_cr < MAX_VARIANCE):
-        return Loaded(None, f"expected variances in (0, {MAX_VARIANCE:g}), "
-                            f"got {learned.var_cf:g}, {learned.var_cr:g}")
+        return Loaded(
+            None,
+            f"expected variances in (0, {MAX_VARIANCE:g}), "
+            f"got {learned.var_cf:g}, {learned.var_cr:g}",
+        )
     return Loaded(learned, "restored")
 
 
@@ -255,22 +265,33 @@ class StateStore:
             raise ConfigError("state.path", "expected a file, got none")
         self.path = Path(config.state.path)
         if not self.path.parent.is_dir():
-            raise ConfigError("state.path", f"expected a file in an existing folder, got "
-                              f"{str(self.path)!r} ({self.path.parent} is no folder)")
+            raise ConfigError(
+                "state.path",
+                f"expected a file in an existing folder, got "
+                f"{str(self.path)!r} ({self.path.parent} is no folder)",
+            )
         try:
             head = read_head(self.path)
         except OSError as err:  # a folder, a FIFO (whose open() would block), a device
-            raise ConfigError("state.path", f"expected a canest state file, got "
-                              f"{str(self.path)!r}: {err.strerror or err}") from None
+            raise ConfigError(
+                "state.path",
+                f"expected a canest state file, got {str(self.path)!r}: {err.strerror or err}",
+            ) from None
         if head is not None and not is_ours(head):
             # a mistaken path must not replace someone else's file (as root: a system file)
-            raise ConfigError("state.path", f"expected a canest state file or none, got "
-                              f"{str(self.path)!r}, a file that is not one (refusing to "
-                              f"overwrite it: remove it or choose another state.path)")
+            raise ConfigError(
+                "state.path",
+                f"expected a canest state file or none, got "
+                f"{str(self.path)!r}, a file that is not one (refusing to "
+                f"overwrite it: remove it or choose another state.path)",
+            )
         self.stale_removed = remove_stale_temporaries(self.path)
         if self.stale_removed:
-            log.info("removed %d temporary file(s) of interrupted saves next to %s",
-                     self.stale_removed, self.path)
+            log.info(
+                "removed %d temporary file(s) of interrupted saves next to %s",
+                self.stale_removed,
+                self.path,
+            )
         self.interval = config.state.interval
         self.fp = fingerprint(config)
         self.bounds = stiffness_bounds(config)
@@ -283,8 +304,12 @@ class StateStore:
     def load(self) -> Learned | None:
         res = load_state(self.path, self.fp, self.bounds)
         if res.learned is not None:
-            log.info("restored learned stiffness from %s: C_f %.1f, C_r %.1f N/deg", self.path,
-                     res.learned.cf, res.learned.cr)
+            log.info(
+                "restored learned stiffness from %s: C_f %.1f, C_r %.1f N/deg",
+                self.path,
+                res.learned.cf,
+                res.learned.cr,
+            )
         elif res.reason == "no state file yet":
             log.info("no learned state in %s yet: starting from the defaults", self.path)
         else:
@@ -297,8 +322,7 @@ class StateStore:
     def due(self, now: float) -> bool:
         return now >= self.next_save
 
-    def save(self, learned: Learned | None, now: float | None = None,
-             final: bool = False) -> bool:
+    def save(self, learned: Learned | None, now: float | None = None, final: bool = False) -> bool:
         """Write `learned` (None: nothing learned yet, nothing written); a periodic save skips
         an unchanged state, the `final` one at the stop writes it anyway (its time stamp says
         it was still current then). True if written."""

@@ -54,8 +54,11 @@ def _status_image(t: np.ndarray, status: np.ndarray) -> tuple[np.ndarray, list[s
     """RGBA image (rows × bins) of the fraction of each bin's samples with the bit set."""
     from matplotlib.colors import to_rgb
 
-    rows = [(label, mask, colour) for i, (label, mask, colour) in enumerate(STATUS_ROWS)
-            if i < _ALWAYS or np.any(status & mask)]
+    rows = [
+        (label, mask, colour)
+        for i, (label, mask, colour) in enumerate(STATUS_ROWS)
+        if i < _ALWAYS or np.any(status & mask)
+    ]
     n = t.size
     bins = max(1, min(_STRIP_COLUMNS, n))
     edges = np.linspace(0, n, bins + 1).astype(int)
@@ -77,17 +80,32 @@ def _segment_marks(ax: Any, segments: Sequence[SegmentLike], t_end: float, label
             ax.axvline(seg.t0, color="0.5", lw=0.8, ls=":")
         if label:
             mid = 0.5 * (seg.t0 + min(seg.t1, t_end))
-            ax.text(mid, 0.98, seg.name, transform=ax.get_xaxis_transform(), ha="center",
-                    va="top", fontsize=9, color="0.3")
+            ax.text(
+                mid,
+                0.98,
+                seg.name,
+                transform=ax.get_xaxis_transform(),
+                ha="center",
+                va="top",
+                fontsize=9,
+                color="0.3",
+            )
 
 
-def _stiffness_panel(ax: Any, t: np.ndarray, true: np.ndarray, est: np.ndarray,
-                     ident_scale: float, which: str) -> None:
+def _stiffness_panel(
+    ax: Any, t: np.ndarray, true: np.ndarray, est: np.ndarray, ident_scale: float, which: str
+) -> None:
     ax.fill_between(t, 0.9 * true, 1.1 * true, color="0.85", lw=0, label="truth ±10 %")
     ax.plot(t, true, color="black", lw=1.2, label="truth")
     if abs(ident_scale - 1.0) > 1e-9:
-        ax.plot(t, ident_scale * true, color="black", lw=1.0, ls="--",
-                label=f"(m0/m)·truth = {ident_scale:.3f}·truth")
+        ax.plot(
+            t,
+            ident_scale * true,
+            color="black",
+            lw=1.0,
+            ls="--",
+            label=f"(m0/m)·truth = {ident_scale:.3f}·truth",
+        )
     ax.plot(t, est, color="tab:blue", lw=1.2, label="estimate")
     ax.set_title(f"{which}, cornering stiffness per tire")
     ax.set_ylabel(f"{which} [N/deg]")
@@ -98,12 +116,27 @@ def _stiffness_panel(ax: Any, t: np.ndarray, true: np.ndarray, est: np.ndarray,
     ax.legend(loc="lower right", fontsize=8)
 
 
-def plot_run(path: str | Path, *, t: npt.ArrayLike, delta: npt.ArrayLike, vx: npt.ArrayLike,
-             cf_true: npt.ArrayLike, cf_est: npt.ArrayLike, cr_true: npt.ArrayLike,
-             cr_est: npt.ArrayLike, vy_true: npt.ArrayLike, vy_est: npt.ArrayLike,
-             r_true: npt.ArrayLike, r_est: npt.ArrayLike, status: npt.ArrayLike,
-             ident_scale: float = 1.0, steering_ratio: float | None = None,
-             segments: Sequence[SegmentLike] = (), title: str = "", dpi: int = 110) -> Path:
+def plot_run(
+    path: str | Path,
+    *,
+    t: npt.ArrayLike,
+    delta: npt.ArrayLike,
+    vx: npt.ArrayLike,
+    cf_true: npt.ArrayLike,
+    cf_est: npt.ArrayLike,
+    cr_true: npt.ArrayLike,
+    cr_est: npt.ArrayLike,
+    vy_true: npt.ArrayLike,
+    vy_est: npt.ArrayLike,
+    r_true: npt.ArrayLike,
+    r_est: npt.ArrayLike,
+    status: npt.ArrayLike,
+    ident_scale: float = 1.0,
+    steering_ratio: float | None = None,
+    segments: Sequence[SegmentLike] = (),
+    title: str = "",
+    dpi: int = 110,
+) -> Path:
     """Draw the run figure to `path` (PNG, or any format matplotlib knows by the suffix).
 
     Units: t [s], delta [rad] front-wheel angle, vx [m/s], C [N/deg per tire], vy [m/s],
@@ -113,8 +146,7 @@ def plot_run(path: str | Path, *, t: npt.ArrayLike, delta: npt.ArrayLike, vx: np
     try:
         from matplotlib.figure import Figure
     except ImportError as err:
-        raise CanestError(
-            "plotting needs matplotlib: pip install 'canest[plot]'") from err
+        raise CanestError("plotting needs matplotlib: pip install 'canest[plot]'") from err
 
     tt = np.asarray(t, dtype=float).reshape(-1)
 
@@ -163,25 +195,34 @@ def plot_run(path: str | Path, *, t: npt.ArrayLike, delta: npt.ArrayLike, vx: np
     # States
     t_from = (float(tt[0]) if tt.size else 0.0) + SKIP_S
     for ax, true, est, name, unit, scale in (
-            (ax_vy, col(vy_true), col(vy_est), "v_y", "m/s", 1.0),
-            (ax_r, col(r_true), col(r_est), "r", "deg/s", DEG)):
+        (ax_vy, col(vy_true), col(vy_est), "v_y", "m/s", 1.0),
+        (ax_r, col(r_true), col(r_est), "r", "deg/s", DEG),
+    ):
         rms, peak = error_stats(tt, true, est, t_from)
         # The truth on top: a noisy estimate must not hide it.
         ax.plot(tt, est * scale, color="tab:blue", lw=2.0, alpha=0.7, label="estimate")
         ax.plot(tt, true * scale, color="black", lw=0.9, label="truth", zorder=3)
-        stats = ("error RMS / max after 1 s: "
-                 + (f"{rms * scale:.3g} / {peak * scale:.3g} {unit}"
-                    if rms is not None and peak is not None else "not finite"))
-        ax.set_title(("Lateral velocity v_y" if name == "v_y" else "Yaw rate r")
-                     + f"  ({stats})", fontsize=10)
+        stats = "error RMS / max after 1 s: " + (
+            f"{rms * scale:.3g} / {peak * scale:.3g} {unit}"
+            if rms is not None and peak is not None
+            else "not finite"
+        )
+        ax.set_title(
+            ("Lateral velocity v_y" if name == "v_y" else "Yaw rate r") + f"  ({stats})",
+            fontsize=10,
+        )
         ax.set_ylabel(f"{name} [{unit}]")
         ax.legend(loc="lower right", fontsize=8)
 
     # Status strip
     img, labels = _status_image(tt, words)
     t0 = float(tt[0]) if tt.size else 0.0
-    ax_s.imshow(img, aspect="auto", interpolation="nearest",
-                extent=(t0, max(t_end, t0 + 1e-9), len(labels) - 0.5, -0.5))
+    ax_s.imshow(
+        img,
+        aspect="auto",
+        interpolation="nearest",
+        extent=(t0, max(t_end, t0 + 1e-9), len(labels) - 0.5, -0.5),
+    )
     ax_s.set_yticks(range(len(labels)), labels, fontsize=8)
     ax_s.set_title("Status bits (shade = fraction of the time the bit is set)")
     ax_s.set_xlabel("t [s]")
@@ -217,9 +258,21 @@ def save_figure(fig: Any, path: str | Path, dpi: int) -> Path:
 def plot_trace(trace: SimTrace, path: str | Path, params: Params, title: str = "") -> Path:
     """`plot_run` on a simulator trace."""
     return plot_run(
-        path, t=trace.t, delta=trace.delta, vx=trace.vx, cf_true=trace.cf_true,
-        cf_est=trace.cf_est, cr_true=trace.cr_true, cr_est=trace.cr_est, vy_true=trace.vy_true,
-        vy_est=trace.vy_est, r_true=trace.r_true, r_est=trace.r_est, status=trace.status,
+        path,
+        t=trace.t,
+        delta=trace.delta,
+        vx=trace.vx,
+        cf_true=trace.cf_true,
+        cf_est=trace.cf_est,
+        cr_true=trace.cr_true,
+        cr_est=trace.cr_est,
+        vy_true=trace.vy_true,
+        vy_est=trace.vy_est,
+        r_true=trace.r_true,
+        r_est=trace.r_est,
+        status=trace.status,
         ident_scale=params.nominal.m0 / params.vehicle.m,
-        steering_ratio=trace.scenario.steering_ratio, segments=trace.scenario.segments,
-        title=title)
+        steering_ratio=trace.scenario.steering_ratio,
+        segments=trace.scenario.segments,
+        title=title,
+    )

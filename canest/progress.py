@@ -51,8 +51,16 @@ class ProgressBar:
     leave     on close, keep the final line (True) or erase it (False)
     """
 
-    def __init__(self, label: str = "", *, unit: str = "steps", stream: TextIO | None = None,
-                 enabled: bool | None = None, interval: float = 0.1, leave: bool = True) -> None:
+    def __init__(
+        self,
+        label: str = "",
+        *,
+        unit: str = "steps",
+        stream: TextIO | None = None,
+        enabled: bool | None = None,
+        interval: float = 0.1,
+        leave: bool = True,
+    ) -> None:
         self.label = label
         self.unit = unit
         self.stream: TextIO = sys.stderr if stream is None else stream
@@ -110,12 +118,22 @@ class ProgressBar:
     def __enter__(self) -> ProgressBar:
         return self
 
-    def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,
-                 tb: TracebackType | None) -> None:
+    def __exit__(
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        tb: TracebackType | None,
+    ) -> None:
         self.close()
 
-    def render(self, done: int, total: int | None, elapsed: float, columns: int = 80,
-               rate: float | None = None) -> str:
+    def render(
+        self,
+        done: int,
+        total: int | None,
+        elapsed: float,
+        columns: int = 80,
+        rate: float | None = None,
+    ) -> str:
         """The line for this state (no carriage return); exposed for tests.
 
         `rate` [unit/s] defaults to done / elapsed; 0 means not known yet.

@@ -39,13 +39,19 @@ def vehicle_profile_path(name: str) -> Path:
         from canest.frames.codec import did_you_mean
 
         names = vehicle_names()
-        raise ConfigError("", f"expected a vehicle profile, one of {', '.join(names)}, "
-                              f"got {name!r}{did_you_mean(name, names)}")
+        raise ConfigError(
+            "",
+            f"expected a vehicle profile, one of {', '.join(names)}, "
+            f"got {name!r}{did_you_mean(name, names)}",
+        )
     return p
 
 
-def load_vehicle_config(config: str | Path | None = None, vehicle: str | None = None,
-                        vehicle_dbc: str | Path | None = None) -> Config:
+def load_vehicle_config(
+    config: str | Path | None = None,
+    vehicle: str | None = None,
+    vehicle_dbc: str | Path | None = None,
+) -> Config:
     """The configuration of a `--config FILE.yaml` or a packaged `--vehicle NAME` profile.
 
     `vehicle_dbc` replaces the YAML's ``dbc.vehicle``. A relative ``dbc.vehicle`` that is not
@@ -84,13 +90,17 @@ def _find_dbc(name: str, base: Path, source: str) -> str:
     p = Path(name).expanduser()
     if p.is_absolute() or (base / p).is_file():
         return name
-    folders = [Path(d).expanduser() for d in os.environ.get(DBC_PATH_ENV, "").split(os.pathsep)
-               if d]
+    folders = [
+        Path(d).expanduser() for d in os.environ.get(DBC_PATH_ENV, "").split(os.pathsep) if d
+    ]
     for d in folders:
         if (d / p).is_file():
             return str((d / p).resolve())
     where = ", ".join(str(d) for d in [base, *folders])
-    raise ConfigError("dbc.vehicle", f"expected the vehicle DBC {name!r} (not shipped with "
-                                     f"canest), found it in none of: {where}; give "
-                                     f"--vehicle-dbc PATH or add its folder to {DBC_PATH_ENV}",
-                      source)
+    raise ConfigError(
+        "dbc.vehicle",
+        f"expected the vehicle DBC {name!r} (not shipped with "
+        f"canest), found it in none of: {where}; give "
+        f"--vehicle-dbc PATH or add its folder to {DBC_PATH_ENV}",
+        source,
+    )

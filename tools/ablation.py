@@ -62,8 +62,10 @@ VARIANTS: dict[str, tuple[str, dict[str, Any]]] = {
     "no-huber": ("innovations beyond the gate not clipped (gate 1e6 σ)", {"gate": 1e6}),
     "no-kin-error": ("no relative error of the kinematics", {"obs_kin_error": 0.0}),
     "small-yaw-error": ("the yaw model's error density 1e-4", {"obs_q_r": 1e-4}),
-    "no-tire-bias": ("v_y's σ without the tire model's persistent error",
-                     {"obs_tire_bias": 0.0, "obs_slip_offset": 0.0}),
+    "no-tire-bias": (
+        "v_y's σ without the tire model's persistent error",
+        {"obs_tire_bias": 0.0, "obs_slip_offset": 0.0},
+    ),
     "no-model-std": ("the stiffness σ without the model's share", {"c_model_std": 0.0}),
     "learn-inertia": ("the yaw-inertia scale learned too", {"learn_inertia": True}),
 }
@@ -76,21 +78,34 @@ def _mb_job(args: tuple[str, str, int]) -> dict[str, Any]:
     params = replace(params, ekf=replace(params.ekf, **VARIANTS[variant][1]))
     est = make_estimator("ekf", params)
     sc = get_scenario(name, params.vehicle, spec, short=True)
-    tr = simulate(sc, est, params, seed=seed, plant=spec,
-                  record=("std_vy", "var_cf", "var_cr", "mu"))
+    tr = simulate(
+        sc, est, params, seed=seed, plant=spec, record=("std_vy", "var_cf", "var_cr", "mu")
+    )
     sel = tr.t > 1.0
     err = tr.vy_est - tr.vy_true
-    best = min(v["all"] for k, v in trace_errors(tr, params).items()
-               if k in ("zero", "open_loop", "linear_kf") and v["all"] is not None)
+    best = min(
+        v["all"]
+        for k, v in trace_errors(tr, params).items()
+        if k in ("zero", "open_loop", "linear_kf") and v["all"] is not None
+    )
     lin = sel & (np.abs(tr.ay_true) < 4.0)
     mu = tr.mu * MU_PEAK_MB
     seen = np.cumsum(np.abs(tr.ay_true) > 0.6 * mu * 9.80665) * DT >= 1.0
     out: dict[str, Any] = {
-        "variant": variant, "plant": "mb", "name": name, "seed": seed,
+        "variant": variant,
+        "plant": "mb",
+        "name": name,
+        "seed": seed,
         "ratio": float(np.sqrt(np.mean(err[sel] ** 2))) / max(best, 1e-9),
         "lin": float(np.sqrt(np.mean(err[lin] ** 2))) if lin.any() else 0.0,
-        "c_err": float(np.median([abs(tr.cf_est[-1] / tr.cf_true[-1] - 1.0),
-                                  abs(tr.cr_est[-1] / tr.cr_true[-1] - 1.0)])),
+        "c_err": float(
+            np.median(
+                [
+                    abs(tr.cf_est[-1] / tr.cf_true[-1] - 1.0),
+                    abs(tr.cr_est[-1] / tr.cr_true[-1] - 1.0),
+                ]
+            )
+        ),
         "mu_seen": int(seen.sum()),
         "mu_ok": int((np.abs(tr.extra["mu"][seen] - mu[seen]) <= 0.1).sum()),
     }
@@ -100,10 +115,12 @@ def _mb_job(args: tuple[str, str, int]) -> dict[str, Any]:
 
 def _validity(tr: Any) -> dict[str, int]:
     out: dict[str, int] = {"rows": int(tr.steps)}
-    sd = {"vy": tr.extra["std_vy"], "cf": np.sqrt(tr.extra["var_cf"]),
-          "cr": np.sqrt(tr.extra["var_cr"])}
-    err = {"vy": tr.vy_est - tr.vy_true, "cf": tr.cf_est - tr.cf_true,
-           "cr": tr.cr_est - tr.cr_true}
+    sd = {
+        "vy": tr.extra["std_vy"],
+        "cf": np.sqrt(tr.extra["var_cf"]),
+        "cr": np.sqrt(tr.extra["var_cr"]),
+    }
+    err = {"vy": tr.vy_est - tr.vy_true, "cf": tr.cf_est - tr.cf_true, "cr": tr.cr_est - tr.cr_true}
     for q, bit in (("vy", st.VY_VALID), ("cf", st.CF_VALID), ("cr", st.CR_VALID)):
         valid = (tr.status & bit) != 0
         out[f"{q}_valid"] = int(valid.sum())
@@ -118,12 +135,22 @@ def _bicycle_job(args: tuple[str, str, int]) -> dict[str, Any]:
     over.pop("tire", None)  # the bicycle plant's tire is linear: so is the model there
     params = replace(params, ekf=replace(params.ekf, **over))
     est = make_estimator("ekf", params)
-    tr = simulate(get_scenario(name, params.vehicle), est, params, seed=seed,
-                  record=("std_vy", "var_cf", "var_cr"))
+    tr = simulate(
+        get_scenario(name, params.vehicle),
+        est,
+        params,
+        seed=seed,
+        record=("std_vy", "var_cf", "var_cr"),
+    )
     rep = report(tr, "ekf", "realistic", "exact", params, bias=True, seed=seed)
     worst = max(max(abs(s["cf_err_pct"]), abs(s["cr_err_pct"])) for s in rep["segments"])
-    out: dict[str, Any] = {"variant": variant, "plant": "bicycle", "name": name, "seed": seed,
-                           "worst_pct": worst}
+    out: dict[str, Any] = {
+        "variant": variant,
+        "plant": "bicycle",
+        "name": name,
+        "seed": seed,
+        "worst_pct": worst,
+    }
     out.update(_validity(tr))
     return out
 
@@ -142,35 +169,51 @@ def summarize(rows: list[dict[str, Any]], variants: list[str]) -> list[dict[str,
     for v in variants:
         mine = [r for r in rows if r["variant"] == v]
         mb = [r for r in mine if r["plant"] == "mb"]
-        ratios = [float(np.median([r["ratio"] for r in mb if r["name"] == n]))
-                  for n in LIMIT_SCENARIOS]
-        lins = [float(np.median([r["lin"] for r in mb if r["name"] == n]))
-                for n in LIMIT_SCENARIOS]
-        tot = {k: sum(r[k] for r in mine) for k in
-               ("rows", "vy_valid", "vy_beyond", "cf_valid", "cf_beyond", "cr_valid",
-                "cr_beyond")}
+        ratios = [
+            float(np.median([r["ratio"] for r in mb if r["name"] == n])) for n in LIMIT_SCENARIOS
+        ]
+        lins = [float(np.median([r["lin"] for r in mb if r["name"] == n])) for n in LIMIT_SCENARIOS]
+        tot = {
+            k: sum(r[k] for r in mine)
+            for k in (
+                "rows",
+                "vy_valid",
+                "vy_beyond",
+                "cf_valid",
+                "cf_beyond",
+                "cr_valid",
+                "cr_beyond",
+            )
+        }
         t1 = [r["worst_pct"] for r in mine if r["name"] == "test1"]
         t2 = [r["worst_pct"] for r in mine if r["name"] == "test2"]
-        out.append({
-            "variant": v, "what": VARIANTS[v][0],
-            "ratio": math.exp(float(np.mean(np.log(ratios)))),
-            "lin": max(lins),
-            "vy_beyond": _pct(tot["vy_beyond"], tot["vy_valid"]),
-            "c_beyond": _pct(tot["cf_beyond"] + tot["cr_beyond"],
-                             tot["cf_valid"] + tot["cr_valid"]),
-            "vy_valid": _pct(tot["vy_valid"], tot["rows"]),
-            "c_err": 100.0 * float(np.median([r["c_err"] for r in mb])),
-            "mu_ok": _pct(sum(r["mu_ok"] for r in mb), sum(r["mu_seen"] for r in mb)),
-            "test1": float(np.median(t1)), "test2": float(np.median(t2)),
-        })
+        out.append(
+            {
+                "variant": v,
+                "what": VARIANTS[v][0],
+                "ratio": math.exp(float(np.mean(np.log(ratios)))),
+                "lin": max(lins),
+                "vy_beyond": _pct(tot["vy_beyond"], tot["vy_valid"]),
+                "c_beyond": _pct(
+                    tot["cf_beyond"] + tot["cr_beyond"], tot["cf_valid"] + tot["cr_valid"]
+                ),
+                "vy_valid": _pct(tot["vy_valid"], tot["rows"]),
+                "c_err": 100.0 * float(np.median([r["c_err"] for r in mb])),
+                "mu_ok": _pct(sum(r["mu_ok"] for r in mb), sum(r["mu_seen"] for r in mb)),
+                "test1": float(np.median(t1)),
+                "test2": float(np.median(t2)),
+            }
+        )
     return out
 
 
 def markdown(summary: list[dict[str, Any]], meta: dict[str, Any]) -> str:
     lines = [
-        START, "",
+        START,
+        "",
         f"Made by `{meta['command']}` in {meta['wall_s']:.0f} s on {meta['machine']} "
-        f"(load average {meta['load']}); seeds 0–{meta['seeds'] - 1}.", "",
+        f"(load average {meta['load']}); seeds 0–{meta['seeds'] - 1}.",
+        "",
         "| variant | what changes | v_y / best | v_y lin m/s | > 3σ v_y % | > 3σ C % | "
         "valid v_y % | C err MB % | μ ±0.1 % | Test#1 % | Test#2 % |",
         "|---|---|--:|--:|--:|--:|--:|--:|--:|--:|--:|",
@@ -179,7 +222,8 @@ def markdown(summary: list[dict[str, Any]], meta: dict[str, Any]) -> str:
         lines.append(
             f"| {s['variant']} | {s['what']} | {s['ratio']:.2f} | {s['lin']:.3f} | "
             f"{s['vy_beyond']} | {s['c_beyond']} | {s['vy_valid']} | {s['c_err']:.1f} | "
-            f"{s['mu_ok']} | {s['test1']:.1f} | {s['test2']:.1f} |")
+            f"{s['mu_ok']} | {s['test1']:.1f} | {s['test2']:.1f} |"
+        )
     lines += ["", END]
     return "\n".join(lines)
 
@@ -196,19 +240,26 @@ def main(argv: list[str] | None = None) -> int:
         if v not in VARIANTS:
             ap.error(f"--only: expected one of {', '.join(VARIANTS)}, got {v!r}")
     jobs = [("mb", v, n, s) for v in variants for n in LIMIT_SCENARIOS for s in range(args.seeds)]
-    jobs += [("bicycle", v, n, s) for v in variants for n in ("test1", "test2")
-             for s in range(args.seeds)]
+    jobs += [
+        ("bicycle", v, n, s)
+        for v in variants
+        for n in ("test1", "test2")
+        for s in range(args.seeds)
+    ]
     t0 = time.time()
     with multiprocessing.Pool(args.jobs) as pool:
         rows = pool.map(_job, jobs, chunksize=1)
     summary = summarize(rows, variants)
     import platform
 
-    meta = {"command": "python tools/ablation.py " + shlex.join(argv or sys.argv[1:]),
-            "wall_s": time.time() - t0, "seeds": args.seeds,
-            "machine": f"{platform.machine()} {os.cpu_count()} CPUs, CPython "
-                       f"{platform.python_version()}",
-            "load": " ".join(f"{x:.1f}" for x in os.getloadavg())}
+    meta = {
+        "command": "python tools/ablation.py " + shlex.join(argv or sys.argv[1:]),
+        "wall_s": time.time() - t0,
+        "seeds": args.seeds,
+        "machine": f"{platform.machine()} {os.cpu_count()} CPUs, CPython "
+        f"{platform.python_version()}",
+        "load": " ".join(f"{x:.1f}" for x in os.getloadavg()),
+    }
     section = markdown(summary, meta)
     print(section)
     if args.out:

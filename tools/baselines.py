@@ -38,16 +38,23 @@ def _sim(a: argparse.Namespace) -> dict[str, Any]:
     sc = get_scenario(a.scenario, params.vehicle, spec, short=a.short)
     tr = simulate(sc, make_estimator(a.estimator, params), params, seed=a.seed, plant=spec)
     errs = trace_errors(tr, params)
-    errs["run"] = {"scenario": sc.name, "plant": tr.plant, "estimator": a.estimator,
-                   "dt": a.dt, "seed": a.seed, "noise": a.noise, "bias": a.bias,
-                   "nominal": a.nominal, "ended": tr.ended}
+    errs["run"] = {
+        "scenario": sc.name,
+        "plant": tr.plant,
+        "estimator": a.estimator,
+        "dt": a.dt,
+        "seed": a.seed,
+        "noise": a.noise,
+        "bias": a.bias,
+        "nominal": a.nominal,
+        "ended": tr.ended,
+    }
     return errs
 
 
 def _column(rows: list[dict[str, str]], name: str, path: Path) -> np.ndarray:
     if rows and name not in rows[0]:
-        raise SystemExit(f"baselines: {path}: expected a column {name!r}, got "
-                         f"{', '.join(rows[0])}")
+        raise SystemExit(f"baselines: {path}: expected a column {name!r}, got {', '.join(rows[0])}")
     return np.array([float(r[name]) for r in rows])
 
 
@@ -67,10 +74,22 @@ def _log(a: argparse.Namespace) -> dict[str, Any]:
     car = BaselineCar(m=p.nominal.m0, iz=p.nominal.iz0, lf=p.vehicle.lf, lr=p.vehicle.lr)
     cf = a.cf if a.cf is not None else p.ekf.c0
     cr = a.cr if a.cr is not None else p.ekf.c0
-    col = {n: _column(rows, n, path) for n in ("t", a.truth, a.estimate, "yaw_rate_in", "ay_in",
-                                             "vx_in", "steer_in")}
-    errs = vy_errors(col["t"], col[a.truth], col["vx_in"], col["steer_in"], col["yaw_rate_in"],
-                     col["ay_in"], car, cf, cr, vy_est=col[a.estimate])
+    col = {
+        n: _column(rows, n, path)
+        for n in ("t", a.truth, a.estimate, "yaw_rate_in", "ay_in", "vx_in", "steer_in")
+    }
+    errs = vy_errors(
+        col["t"],
+        col[a.truth],
+        col["vx_in"],
+        col["steer_in"],
+        col["yaw_rate_in"],
+        col["ay_in"],
+        car,
+        cf,
+        cr,
+        vy_est=col[a.estimate],
+    )
     errs["run"] = {"log": str(path), "cf": cf, "cr": cr, "car": car.__dict__}
     return errs
 
@@ -102,8 +121,10 @@ def main(argv: list[str] | None = None) -> int:
     errs = _sim(a) if a.what == "sim" else _log(a)
     print(json.dumps(errs["run"]))
     print(format_errors(errs))
-    print(f"rows       {errs['rows']['all']} after the first 1 s, {errs['rows']['low_ay']} of them "
-          f"with |a_y| < 4 m/s²")
+    print(
+        f"rows       {errs['rows']['all']} after the first 1 s, {errs['rows']['low_ay']} of them "
+        f"with |a_y| < 4 m/s²"
+    )
     if a.json is not None:
         a.json.parent.mkdir(parents=True, exist_ok=True)
         a.json.write_text(json.dumps(errs, indent=1) + "\n", encoding="utf-8")

@@ -46,11 +46,13 @@ def main(argv: list[str] | None = None) -> int:
     args = p.parse_args(argv)
     sys.path.insert(0, str(ROOT))
     b: object = _bench()
-    live_run, summarize, input_log = (getattr(b, n) for n in ("live_run", "summarize_runs",
-                                                                 "input_log"))
+    live_run, summarize, input_log = (
+        getattr(b, n) for n in ("live_run", "summarize_runs", "input_log")
+    )
     trees = {"before": str(args.before.resolve()), "after": str(args.after.resolve())}
-    rates = [(float(r.partition("+")[0]), float(r.partition("+")[2] or 0))
-             for r in args.rates.split(",")]
+    rates = [
+        (float(r.partition("+")[0]), float(r.partition("+")[2] or 0)) for r in args.rates.split(",")
+    ]
     log = input_log(0.001, 60.0)
     work = Path(tempfile.mkdtemp(prefix="canest-ab-"))
     with open("/proc/loadavg") as f:
@@ -64,16 +66,37 @@ def main(argv: list[str] | None = None) -> int:
                 r = live_run(work, log, rate, args.seconds, filler=filler)
                 r["tree"] = name
                 runs.append(r)
-                print(f"bench_ab: {name} {rate:g}+{filler:g}: lateness p99 "
-                      f"{r['lateness_p99_ms']:.1f} ms, latency p99 {r['latency_p99_ms']:.1f} ms, "
-                      f"lost {r['service_dropped']}", file=sys.stderr, flush=True)
-    summary = {f"{name} {rate:g}+{filler:g}": summarize(
-        [r for r in runs if r["tree"] == name and r["rate_inputs"] == rate
-         and r["rate_filler"] == filler]) for rate, filler in rates for name in trees}
+                print(
+                    f"bench_ab: {name} {rate:g}+{filler:g}: lateness p99 "
+                    f"{r['lateness_p99_ms']:.1f} ms, latency p99 {r['latency_p99_ms']:.1f} ms, "
+                    f"lost {r['service_dropped']}",
+                    file=sys.stderr,
+                    flush=True,
+                )
+    summary = {
+        f"{name} {rate:g}+{filler:g}": summarize(
+            [
+                r
+                for r in runs
+                if r["tree"] == name and r["rate_inputs"] == rate and r["rate_filler"] == filler
+            ]
+        )
+        for rate, filler in rates
+        for name in trees
+    }
     args.json.parent.mkdir(parents=True, exist_ok=True)
-    args.json.write_text(json.dumps({"command": " ".join(["tools/bench_ab.py", *sys.argv[1:]]),
-                                     "guest_load_average_at_start": load, "trees": trees,
-                                     "summary": summary, "runs": runs}, indent=1))
+    args.json.write_text(
+        json.dumps(
+            {
+                "command": " ".join(["tools/bench_ab.py", *sys.argv[1:]]),
+                "guest_load_average_at_start": load,
+                "trees": trees,
+                "summary": summary,
+                "runs": runs,
+            },
+            indent=1,
+        )
+    )
     return 0
 
 

@@ -60,12 +60,14 @@ def env_for(tree: Path = ROOT) -> dict[str, str]:
     return env
 
 
-PEAK = ("import os, resource, sys\n"
-        "pid = os.fork()\n"
-        "if not pid:\n"
-        "    os.execv(sys.argv[1], sys.argv[1:])\n"
-        "_, status, usage = os.wait4(pid, 0)\n"
-        "print(usage.ru_maxrss, os.waitstatus_to_exitcode(status), file=sys.stderr)\n")
+PEAK = (
+    "import os, resource, sys\n"
+    "pid = os.fork()\n"
+    "if not pid:\n"
+    "    os.execv(sys.argv[1], sys.argv[1:])\n"
+    "_, status, usage = os.wait4(pid, 0)\n"
+    "print(usage.ru_maxrss, os.waitstatus_to_exitcode(status), file=sys.stderr)\n"
+)
 """Run a command from a small process, print its peak RSS (KiB) and exit code: a child forked
 from a big process would count the pages it shares with it at the fork (Linux keeps that peak
 over exec)."""
@@ -74,16 +76,23 @@ over exec)."""
 def run(cmd: list[str]) -> float:
     """Wall time (s) of a process (its output discarded)."""
     t0 = time.perf_counter()
-    subprocess.run(cmd, env=env_for(), check=False, stdout=subprocess.DEVNULL,
-                   stderr=subprocess.DEVNULL)
+    subprocess.run(
+        cmd, env=env_for(), check=False, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL
+    )
     return time.perf_counter() - t0
 
 
 def peak(cmd: list[str]) -> tuple[float, int, int]:
     """Wall time (s; with a small process's start-up), peak RSS (KiB), exit code."""
     t0 = time.perf_counter()
-    p = subprocess.run([sys.executable, "-c", PEAK, *cmd], env=env_for(), check=False,
-                       stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    p = subprocess.run(
+        [sys.executable, "-c", PEAK, *cmd],
+        env=env_for(),
+        check=False,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     wall = time.perf_counter() - t0
     rss, code = p.stderr.split()[-2:]
     return wall, int(rss), int(code)
@@ -101,16 +110,27 @@ def median_times(cmds: dict[str, list[str]], n: int) -> dict[str, float]:
 
 
 def replay_cmd(log: Path, dbc: Path, *extra: str) -> list[str]:
-    return [sys.executable, "-m", "canest", "replay", str(log), "--vehicle",
-            "toyota-rav4-2018", "--vehicle-dbc", str(dbc), *extra]
+    return [
+        sys.executable,
+        "-m",
+        "canest",
+        "replay",
+        str(log),
+        "--vehicle",
+        "toyota-rav4-2018",
+        "--vehicle-dbc",
+        str(dbc),
+        *extra,
+    ]
 
 
-def concatenated(src: Path, copies: int, out: Path, glitch_every_s: float = 0.0,
-                 dbc: Path | None = None) -> Path:
+def concatenated(
+    src: Path, copies: int, out: Path, glitch_every_s: float = 0.0, dbc: Path | None = None
+) -> Path:
     """The log `copies` times over, each copy shifted by the span (+ 0.1 s); with
     `glitch_every_s`, one STEER_ANGLE_SENSOR frame per that many seconds gets a +300° spike."""
     lines = gzip.decompress(src.read_bytes()).decode("ascii").splitlines(keepends=True)
-    t = [float(line[1:line.index(")")]) for line in lines]
+    t = [float(line[1 : line.index(")")]) for line in lines]
     span = max(t) - min(t) + 0.1
     spike_at: set[int] = set()
     steer = None
@@ -131,7 +151,7 @@ def concatenated(src: Path, copies: int, out: Path, glitch_every_s: float = 0.0,
             shift = c * span
             chunk = []
             for k, line in enumerate(lines):
-                rest = line[line.index(")"):]
+                rest = line[line.index(")") :]
                 if k in spike_at and steer is not None:
                     data = rest.split(" ")[-1].strip().split("#")[1]
                     values = steer.decode(bytes.fromhex(data), decode_choices=False)
@@ -161,15 +181,22 @@ def bench_ab(log: Path, dbc: Path, tmp: Path, other: Path) -> list[str]:
     got = {}
     for _ in range(2):  # alternating, the better of two (each the best of 3 in process)
         for name, tree in (("this", ROOT), ("other", other)):
-            out = subprocess.run([sys.executable, "-c", AB_SNIPPET, str(big), str(dbc)],
-                                 env=env_for(tree), cwd=tmp, check=True,
-                                 capture_output=True, text=True).stdout.split()
+            out = subprocess.run(
+                [sys.executable, "-c", AB_SNIPPET, str(big), str(dbc)],
+                env=env_for(tree),
+                cwd=tmp,
+                check=True,
+                capture_output=True,
+                text=True,
+            ).stdout.split()
             wall, rss = float(out[0]), int(out[1])
             old = got.get(name, (float("inf"), 0))
             got[name] = (min(old[0], wall), max(old[1], rss))
     (a, ra), (b, rb) = got["this"], got["other"]
-    return [f"| RAV4 × 16 in process, this tree | {a / b:.2f}× | `{other}` {b:.2f} s | ≤ 1× "
-            f"(speed kept) | {a:.2f} s; peak RSS {ra >> 10} MiB here, {rb >> 10} MiB there |"]
+    return [
+        f"| RAV4 × 16 in process, this tree | {a / b:.2f}× | `{other}` {b:.2f} s | ≤ 1× "
+        f"(speed kept) | {a:.2f} s; peak RSS {ra >> 10} MiB here, {rb >> 10} MiB there |"
+    ]
 
 
 def khz_log(path: Path, seconds: float = 60.0) -> Path:
@@ -195,8 +222,9 @@ def khz_log(path: Path, seconds: float = 60.0) -> Path:
     with path.open("w") as f:
         for k in range(round(seconds / 0.001)):
             smp = car.sample()
-            for j, v in enumerate((smp.r_meas / DEG, smp.ay_meas, smp.vx_meas,
-                                   smp.steer_meas * ratio / DEG)):
+            for j, v in enumerate(
+                (smp.r_meas / DEG, smp.ay_meas, smp.vx_meas, smp.steer_meas * ratio / DEG)
+            ):
                 c = msgs[j]
                 buf = c.new_buffer()
                 buf[c.index(names[j])] = v
@@ -216,21 +244,32 @@ def bench_paths(log: Path, dbc: Path, tmp: Path) -> list[str]:
     rav4 = concatenated(log, 4, tmp / "rav4x4.log.gz")
     khz = khz_log(tmp / "test1-1khz.log")
     base = load_config()
-    cases = [("RAV4 × 4, ekf dt 12 ms", rav4,
-              load_vehicle_config(vehicle="toyota-rav4-2018", vehicle_dbc=dbc)),
-             ("test1 1 kHz 60 s, ekf dt 10 ms", khz, base),
-             ("test1 1 kHz 60 s, paper dt 1 ms", khz,
-              replace(base, estimator=replace(base.estimator, name="paper", dt=0.001)))]
+    cases = [
+        (
+            "RAV4 × 4, ekf dt 12 ms",
+            rav4,
+            load_vehicle_config(vehicle="toyota-rav4-2018", vehicle_dbc=dbc),
+        ),
+        ("test1 1 kHz 60 s, ekf dt 10 ms", khz, base),
+        (
+            "test1 1 kHz 60 s, paper dt 1 ms",
+            khz,
+            replace(base, estimator=replace(base.estimator, name="paper", dt=0.001)),
+        ),
+    ]
     rows = []
     for name, path, config in cases:
         best = {"block": float("inf"), "exact": float("inf")}
         for _ in range(3):
             best["block"] = min(best["block"], replay(config, path, keep_trace=False).wall_s)
-            best["exact"] = min(best["exact"], replay(config, path, exact=True,
-                                                      keep_trace=False).wall_s)
-        rows.append(f"| per-frame path (`--exact`), {name}, in process | "
-                    f"{best['exact'] / best['block']:.2f}× | the block path {best['block']:.2f} s "
-                    f"| — | {best['exact']:.2f} s |")
+            best["exact"] = min(
+                best["exact"], replay(config, path, exact=True, keep_trace=False).wall_s
+            )
+        rows.append(
+            f"| per-frame path (`--exact`), {name}, in process | "
+            f"{best['exact'] / best['block']:.2f}× | the block path {best['block']:.2f} s "
+            f"| — | {best['exact']:.2f} s |"
+        )
     return rows
 
 
@@ -244,31 +283,48 @@ def machine() -> str:
                 break
     except OSError:
         pass
-    return (f"{cpu}, {os.cpu_count()} cores, Python {platform.python_version()}, load average "
-            f"{load[0]:.2f} / {load[1]:.2f} / {load[2]:.2f} (1 / 5 / 15 min)")
+    return (
+        f"{cpu}, {os.cpu_count()} cores, Python {platform.python_version()}, load average "
+        f"{load[0]:.2f} / {load[1]:.2f} / {load[2]:.2f} (1 / 5 / 15 min)"
+    )
 
 
 def bench_startup(n: int) -> list[str]:
     py = sys.executable
-    m = median_times({"pass": [py, "-c", "pass"], "help": [py, "-m", "canest", "--help"],
-                      "error": [py, "-m", "canest", "replay"]}, n)
-    return [f"| `canest --help` | {m['help'] / m['pass']:.2f}× | `python -c pass` "
-            f"{m['pass'] * 1e3:.0f} ms | ≤ 3× | {m['help'] * 1e3:.0f} ms |",
-            f"| `canest replay` (no LOG: argument error) | {m['error'] / m['pass']:.2f}× | "
-            f"`python -c pass` | ≤ 3× | {m['error'] * 1e3:.0f} ms |"]
+    m = median_times(
+        {
+            "pass": [py, "-c", "pass"],
+            "help": [py, "-m", "canest", "--help"],
+            "error": [py, "-m", "canest", "replay"],
+        },
+        n,
+    )
+    return [
+        f"| `canest --help` | {m['help'] / m['pass']:.2f}× | `python -c pass` "
+        f"{m['pass'] * 1e3:.0f} ms | ≤ 3× | {m['help'] * 1e3:.0f} ms |",
+        f"| `canest replay` (no LOG: argument error) | {m['error'] / m['pass']:.2f}× | "
+        f"`python -c pass` | ≤ 3× | {m['error'] * 1e3:.0f} ms |",
+    ]
 
 
 def bench_rav4(log: Path, dbc: Path, n: int, tmp: Path) -> list[str]:
     script = tmp / "logreader.py"
     script.write_text(LOGREADER)
-    m = median_times({"logreader": [sys.executable, str(script), str(log)],
-                      "replay": replay_cmd(log, dbc),
-                      "cold": ["env", "CANEST_DBC_CACHE=off", *replay_cmd(log, dbc)]}, n)
-    return [f"| `canest replay` RAV4 60 s, whole process | {m['replay'] / m['logreader']:.2f}× |"
-            f" plain `can.LogReader` loop {m['logreader'] * 1e3:.0f} ms | ≤ 0.8× | "
-            f"{m['replay'] * 1e3:.0f} ms (DBC cache warm) |",
-            f"| the same, DBC cache off (both DBCs parsed) | {m['cold'] / m['logreader']:.2f}× |"
-            f" the same loop | ≤ 0.8× | {m['cold'] * 1e3:.0f} ms |"]
+    m = median_times(
+        {
+            "logreader": [sys.executable, str(script), str(log)],
+            "replay": replay_cmd(log, dbc),
+            "cold": ["env", "CANEST_DBC_CACHE=off", *replay_cmd(log, dbc)],
+        },
+        n,
+    )
+    return [
+        f"| `canest replay` RAV4 60 s, whole process | {m['replay'] / m['logreader']:.2f}× |"
+        f" plain `can.LogReader` loop {m['logreader'] * 1e3:.0f} ms | ≤ 0.8× | "
+        f"{m['replay'] * 1e3:.0f} ms (DBC cache warm) |",
+        f"| the same, DBC cache off (both DBCs parsed) | {m['cold'] / m['logreader']:.2f}× |"
+        f" the same loop | ≤ 0.8× | {m['cold'] * 1e3:.0f} ms |",
+    ]
 
 
 BREAKDOWN = """
@@ -295,35 +351,61 @@ print(" ".join(f"{(b - a) * 1e3:.0f}" for a, b in zip(t, t[1:])), f"{r.wall_s * 
 
 def bench_breakdown(log: Path, dbc: Path, tmp: Path, n: int) -> list[str]:
     """Where the whole-process replay goes: in one process, each phase's median over n."""
-    names = ("numpy", "yaml, canest, the parser",
-             "configuration + Service (both DBCs, from the DBC cache)", "replay() (the steps)")
+    names = (
+        "numpy",
+        "yaml, canest, the parser",
+        "configuration + Service (both DBCs, from the DBC cache)",
+        "replay() (the steps)",
+    )
     rows: list[list[float]] = []
     loaded = ""
     for _ in range(n):
-        out = subprocess.run([sys.executable, "-c", BREAKDOWN, str(log), str(dbc)], cwd=tmp,
-                             env=env_for(), check=True,
-                             capture_output=True, text=True).stdout.split()
+        out = subprocess.run(
+            [sys.executable, "-c", BREAKDOWN, str(log), str(dbc)],
+            cwd=tmp,
+            env=env_for(),
+            check=True,
+            capture_output=True,
+            text=True,
+        ).stdout.split()
         rows.append([float(x) for x in out[:4]])
-        libs = [name for name, flag in zip(("cantools", "python-can"), out[5:7], strict=True)
-                if flag == "1"]
+        libs = [
+            name
+            for name, flag in zip(("cantools", "python-can"), out[5:7], strict=True)
+            if flag == "1"
+        ]
         loaded = " and ".join(libs) or "neither cantools nor python-can"
     med = [statistics.median(r[k] for r in rows) for k in range(4)]
     parts = ", ".join(f"{name} {m:.0f} ms" for name, m in zip(names, med, strict=True))
-    return [f"| (where `canest replay` RAV4 goes, in process) | — | — | — | {parts}; "
-            f"{loaded} imported |"]
+    return [
+        f"| (where `canest replay` RAV4 goes, in process) | — | — | — | {parts}; "
+        f"{loaded} imported |"
+    ]
 
 
 def bench_memory(log: Path, dbc: Path, tmp: Path, copies: list[int]) -> list[str]:
     rows = []
     for c in copies:
         big = log if c == 1 else concatenated(log, c, tmp / f"rav4x{c}.log.gz")
-        wall, rss, code = peak(replay_cmd(big, dbc, "--out", str(tmp / "x.csv"), "--json",
-                                         str(tmp / "x.json"), "--plot", str(tmp / "x.png")))
+        wall, rss, code = peak(
+            replay_cmd(
+                big,
+                dbc,
+                "--out",
+                str(tmp / "x.csv"),
+                "--json",
+                str(tmp / "x.json"),
+                "--plot",
+                str(tmp / "x.png"),
+            )
+        )
         assert code == 0, f"replay of {big} failed ({code})"
         mib = big.stat().st_size / 2**20
-        rows.append(f"| peak RSS, RAV4 × {c} ({c} min, {mib:.1f} MiB .gz), CSV + JSON + "
-                    f"plot | {rss / 1024:.0f} MiB | — | ≤ 150 MiB | "
-                    f"{wall:.1f} s ({c * 60.0 / wall:.0f}× real time, whole process) |")
+        rows.append(
+            f"| peak RSS, RAV4 × {c} ({c} min, {mib:.1f} MiB .gz), CSV + JSON + "
+            f"plot | {rss / 1024:.0f} MiB | — | ≤ 150 MiB | "
+            f"{wall:.1f} s ({c * 60.0 / wall:.0f}× real time, whole process) |"
+        )
         if c != 1:
             big.unlink()
     return rows
@@ -348,23 +430,36 @@ def bench_glitch(log: Path, dbc: Path, tmp: Path, copies: int) -> list[str]:
             results[name] = r
     exact = replay(config, glitched, exact=True)
     g = results["glitched"]
-    same = all(np.array_equal(getattr(g.trace, col), getattr(exact.trace, col), equal_nan=True)
-               for col in g.trace.COLUMNS)
+    same = all(
+        np.array_equal(getattr(g.trace, col), getattr(exact.trace, col), equal_nan=True)
+        for col in g.trace.COLUMNS
+    )
     spikes = sum(g.input_checks["spikes"])
-    return [f"| RAV4 × {copies} with a steering spike per minute ({spikes} spikes found), "
-            f"in process | {best['glitched'] / best['clean']:.2f}× | the same log without "
-            f"them {best['clean']:.2f} s | ≤ 1.3× | {g.frames_exact} of {g.frames_read} frames "
-            f"per frame; trace {'identical to' if same else 'DIFFERENT from'} `--exact` |"]
+    return [
+        f"| RAV4 × {copies} with a steering spike per minute ({spikes} spikes found), "
+        f"in process | {best['glitched'] / best['clean']:.2f}× | the same log without "
+        f"them {best['clean']:.2f} s | ≤ 1.3× | {g.frames_exact} of {g.frames_read} frames "
+        f"per frame; trace {'identical to' if same else 'DIFFERENT from'} `--exact` |"
+    ]
 
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--data", type=Path, default=DATA, help=f"the RAV4 data (default: {DATA})")
     ap.add_argument("--quick", action="store_true", help="fewer runs, copies 1 and 16 only")
-    ap.add_argument("--only", nargs="*", default=None,
-                    choices=("startup", "rav4", "memory", "glitch", "paths", "ab"))
-    ap.add_argument("--ab", type=Path, default=None, metavar="TREE",
-                    help="another checkout to compare the replay speed with (e.g. /work/main)")
+    ap.add_argument(
+        "--only",
+        nargs="*",
+        default=None,
+        choices=("startup", "rav4", "memory", "glitch", "paths", "ab"),
+    )
+    ap.add_argument(
+        "--ab",
+        type=Path,
+        default=None,
+        metavar="TREE",
+        help="another checkout to compare the replay speed with (e.g. /work/main)",
+    )
     args = ap.parse_args()
     log, dbc = args.data / LOG_NAME, args.data / DBC_NAME
     if not (log.is_file() and dbc.is_file()):
@@ -383,8 +478,10 @@ def main() -> int:
             print("\n".join(bench_rav4(log, dbc, n, tmp)), flush=True)
             print("\n".join(bench_breakdown(log, dbc, tmp, n)), flush=True)
         if "memory" in only:
-            print("\n".join(bench_memory(log, dbc, tmp, [1, 16] if args.quick
-                                         else [1, 16, 64])), flush=True)
+            print(
+                "\n".join(bench_memory(log, dbc, tmp, [1, 16] if args.quick else [1, 16, 64])),
+                flush=True,
+            )
         if "glitch" in only:
             print("\n".join(bench_glitch(log, dbc, tmp, 4)), flush=True)
         if "paths" in only:
@@ -392,8 +489,10 @@ def main() -> int:
         if args.ab is not None and ("ab" in only or args.only is None):
             print("\n".join(bench_ab(log, dbc, tmp, args.ab.resolve())), flush=True)
     load = " / ".join(f"{x:.2f}" for x in os.getloadavg())
-    print(f"after: load average {load}; peak RSS of this "
-          f"script {resource.getrusage(resource.RUSAGE_SELF).ru_maxrss >> 10} MiB")
+    print(
+        f"after: load average {load}; peak RSS of this "
+        f"script {resource.getrusage(resource.RUSAGE_SELF).ru_maxrss >> 10} MiB"
+    )
     return 0
 
 

@@ -167,8 +167,7 @@ def time_block(step: Callable[..., int], data: Sequence[Sample]) -> float:
     return (clock() - t0) / len(data)
 
 
-def time_steps(step: Callable[..., int], data: Sequence[Sample], out: list[int],
-               at: int) -> None:
+def time_steps(step: Callable[..., int], data: Sequence[Sample], out: list[int], at: int) -> None:
     """Each step timed on its own, into out[at:at + len(data)] (ns)."""
     clock = time.perf_counter_ns
     k = at
@@ -209,12 +208,22 @@ def bench(estimator: str, dt: float, repeats: int, seconds: float) -> dict[str, 
     k50, k99 = pct(kf, 50) / 1e3, pct(kf, 99) / 1e3
     wall_ratios = [a / b for a, b in zip(walls["est"], walls["kf"], strict=True)]
     return {
-        "estimator": estimator, "dt_s": dt, "steps": n, "repeats": repeats,
-        "us_per_step": mean_us, "kf_us_per_step": kf_us, "ratio_to_kf": mean_us / kf_us,
+        "estimator": estimator,
+        "dt_s": dt,
+        "steps": n,
+        "repeats": repeats,
+        "us_per_step": mean_us,
+        "kf_us_per_step": kf_us,
+        "ratio_to_kf": mean_us / kf_us,
         "x_real_time_step_only": dt * 1e6 / mean_us,
-        "p50_us": p50, "p90_us": pct(est, 90) / 1e3, "p99_us": p99, "max_us": max(est) / 1e3,
+        "p50_us": p50,
+        "p90_us": pct(est, 90) / 1e3,
+        "p99_us": p99,
+        "max_us": max(est) / 1e3,
         "p99_over_p50": p99 / p50,
-        "kf_p50_us": k50, "kf_p99_us": k99, "kf_p99_over_p50": k99 / k50,
+        "kf_p50_us": k50,
+        "kf_p99_us": k99,
+        "kf_p99_over_p50": k99 / k50,
         "wall_us_per_step": statistics.median(walls["est"]) / 1e3,
         "wall_kf_us_per_step": statistics.median(walls["kf"]) / 1e3,
         "wall_ratio_to_kf": statistics.median(wall_ratios),
@@ -223,20 +232,23 @@ def bench(estimator: str, dt: float, repeats: int, seconds: float) -> dict[str, 
     }
 
 
-def run(estimator: str, dts: Sequence[float], repeats: int, seconds: float
-        ) -> list[dict[str, Any]]:
+def run(estimator: str, dts: Sequence[float], repeats: int, seconds: float) -> list[dict[str, Any]]:
     rows = []
     for dt in dts:
         r = bench(estimator, dt, repeats, seconds)
         rows.append(r)
-        print(f"bench_step: {estimator} dt {dt * 1e3:g} ms: {r['us_per_step']:.2f} µs/step, "
-              f"plain KF {r['kf_us_per_step']:.2f} µs: {r['ratio_to_kf']:.2f}× (wall time of whole "
-              f"runs: {r['wall_ratio_to_kf']:.2f}×, {r['wall_ratio_range'][0]:.2f}–"
-              f"{r['wall_ratio_range'][1]:.2f}); per step p50 "
-              f"{r['p50_us']:.2f}, p90 {r['p90_us']:.2f}, p99 {r['p99_us']:.2f} µs "
-              f"({r['p99_over_p50']:.1f}×; KF "
-              f"{r['kf_p99_over_p50']:.1f}×); step alone {r['x_real_time_step_only']:.0f}× "
-              f"real time; load {r['load_average'][0]:.2f}", file=sys.stderr, flush=True)
+        print(
+            f"bench_step: {estimator} dt {dt * 1e3:g} ms: {r['us_per_step']:.2f} µs/step, "
+            f"plain KF {r['kf_us_per_step']:.2f} µs: {r['ratio_to_kf']:.2f}× (wall time of whole "
+            f"runs: {r['wall_ratio_to_kf']:.2f}×, {r['wall_ratio_range'][0]:.2f}–"
+            f"{r['wall_ratio_range'][1]:.2f}); per step p50 "
+            f"{r['p50_us']:.2f}, p90 {r['p90_us']:.2f}, p99 {r['p99_us']:.2f} µs "
+            f"({r['p99_over_p50']:.1f}×; KF "
+            f"{r['kf_p99_over_p50']:.1f}×); step alone {r['x_real_time_step_only']:.0f}× "
+            f"real time; load {r['load_average'][0]:.2f}",
+            file=sys.stderr,
+            flush=True,
+        )
     return rows
 
 

@@ -38,8 +38,9 @@ def inputs(dt: float, n: int) -> list[tuple[float, float, float, float, float]]:
     return out
 
 
-def bench(dt: float, steps: int, blocks: int, tuning: dict[str, float] | None = None
-          ) -> tuple[float, float, float, int]:
+def bench(
+    dt: float, steps: int, blocks: int, tuning: dict[str, float] | None = None
+) -> tuple[float, float, float, int]:
     p = Params(dt=dt).with_exact_nominal()
     if tuning:
         p = replace(p, ekf=replace(p.ekf, **tuning))
@@ -80,17 +81,26 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--steps", type=int, default=20000)
     ap.add_argument("--blocks", type=int, default=15)
     ap.add_argument("--dt", action="append", type=float)
-    ap.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE",
-                    help="override an EkfTuning field")
+    ap.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="FIELD=VALUE",
+        help="override an EkfTuning field",
+    )
     a = ap.parse_args(argv)
     tuning = {k: float(v) for k, v in (x.split("=", 1) for x in a.set)}
-    print(f"# {platform.platform()}, {platform.processor() or 'cpu?'}, "
-          f"Python {platform.python_version()}, tuning={tuning}")
+    print(
+        f"# {platform.platform()}, {platform.processor() or 'cpu?'}, "
+        f"Python {platform.python_version()}, tuning={tuning}"
+    )
     for dt in a.dt or [0.001, 0.01]:
         med, lo, hi, grew = bench(dt, a.steps, a.blocks, tuning)
-        print(f"dt = {dt * 1000:g} ms: median {med:.2f} µs/step (min {lo:.2f}, max {hi:.2f}; "
-              f"{a.blocks} blocks of {a.steps} steps); traced memory growth over 10 000 "
-              f"steps: {grew} B")
+        print(
+            f"dt = {dt * 1000:g} ms: median {med:.2f} µs/step (min {lo:.2f}, max {hi:.2f}; "
+            f"{a.blocks} blocks of {a.steps} steps); traced memory growth over 10 000 "
+            f"steps: {grew} B"
+        )
     return 0
 
 

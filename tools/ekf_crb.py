@@ -21,8 +21,16 @@ from canest.core.params import DEG, Params
 from canest.sim.scenarios import get_scenario
 
 
-def fisher(scenario: str, t0: float, t1: float, biases: bool, inertia: bool = False,
-           r_sigma: float = 0.005, ay_sigma: float = 0.05, dt: float = 0.001) -> np.ndarray:
+def fisher(
+    scenario: str,
+    t0: float,
+    t1: float,
+    biases: bool,
+    inertia: bool = False,
+    r_sigma: float = 0.005,
+    ay_sigma: float = 0.05,
+    dt: float = 0.001,
+) -> np.ndarray:
     """The covariance bound J⁻¹ over [t0, t1) at 1 kHz sampling (constant noise density) of
     θ = [ln C_f, ln C_r, (ln I_z if `inertia`), v_y(t0), r(t0), (b_r, b_ay if `biases`)]."""
     p = Params().with_exact_nominal()
@@ -61,8 +69,12 @@ def fisher(scenario: str, t0: float, t1: float, biases: bool, inertia: bool = Fa
             af = d - (x[0] + lf * x[1]) / vx
             ar = (lr * x[1] - x[0]) / vx
             mom = (lr * cr - lf * cf) / vx
-            A = np.array([[-gm * (cf + cr) / vx, gm * mom - vx],
-                          [gi * mom, -gi * (lf * lf * cf + lr * lr * cr) / vx]])
+            A = np.array(
+                [
+                    [-gm * (cf + cr) / vx, gm * mom - vx],
+                    [gi * mom, -gi * (lf * lf * cf + lr * lr * cr) / vx],
+                ]
+            )
             Hx = np.array([[0.0, 1.0], [A[0, 0], A[0, 1] + vx]])
             Hth = np.zeros((2, npar))
             Hth[1, 0] = gm * af * cf  # relative parameters: ∂/∂ln C
@@ -90,15 +102,21 @@ def fisher(scenario: str, t0: float, t1: float, biases: bool, inertia: bool = Fa
     return np.linalg.inv(J)
 
 
-def crb(scenario: str, t0: float, t1: float, biases: bool, r_sigma: float = 0.005,
-        ay_sigma: float = 0.05, dt: float = 0.001) -> tuple[float, float]:
+def crb(
+    scenario: str,
+    t0: float,
+    t1: float,
+    biases: bool,
+    r_sigma: float = 0.005,
+    ay_sigma: float = 0.05,
+    dt: float = 0.001,
+) -> tuple[float, float]:
     """Relative CRB std (C_f, C_r) over [t0, t1) at 1 kHz sampling (constant noise density)."""
     cov = fisher(scenario, t0, t1, biases, False, r_sigma, ay_sigma, dt)
     return float(np.sqrt(cov[0, 0])), float(np.sqrt(cov[1, 1]))
 
 
-def crb_identifiable(scenario: str, t0: float, t1: float, biases: bool = True
-                     ) -> dict[str, float]:
+def crb_identifiable(scenario: str, t0: float, t1: float, biases: bool = True) -> dict[str, float]:
     """With m and I_z unknown (θ has ln I_z: the bound on (m0/m)·C and I_z/m for any m0):
     relative 1σ of C_f, C_r and I_z/m, and the 1σ of K_us [deg/g] by the delta method,
     K_us = a·(l_r/C_f − l_f/C_r), ∂K/∂ln C_f = −a·l_r/C_f, ∂K/∂ln C_r = a·l_f/C_r."""
@@ -109,9 +127,13 @@ def crb_identifiable(scenario: str, t0: float, t1: float, biases: bool = True
     a = v.m * 9.80665 / (2.0 * (v.lf + v.lr))
     g = np.array([-a * v.lr / cf, a * v.lf / cr])
     k = a * (v.lr / cf - v.lf / cr)
-    return {"cf": float(np.sqrt(cov[0, 0])), "cr": float(np.sqrt(cov[1, 1])),
-            "iz_m": float(np.sqrt(cov[2, 2])), "k_us": float(np.sqrt(g @ cov[:2, :2] @ g)),
-            "k_us_value": float(k)}
+    return {
+        "cf": float(np.sqrt(cov[0, 0])),
+        "cr": float(np.sqrt(cov[1, 1])),
+        "iz_m": float(np.sqrt(cov[2, 2])),
+        "k_us": float(np.sqrt(g @ cov[:2, :2] @ g)),
+        "k_us_value": float(k),
+    }
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -120,10 +142,17 @@ def main(argv: list[str] | None = None) -> int:
     a = ap.parse_args(argv)
     w = a.window
     print(f"CRB, relative 1σ [%], {w:g} s windows, realistic noise, exact nominal")
-    print(f"{'window':24s} {'Cf':>6s} {'Cr':>6s} {'Cf+b':>6s} {'Cr+b':>6s}"
-          "  (+b: biases unknown too)")
-    cases = [("test1", "snow", 20.0), ("test1", "wet", 40.0), ("test1", "dry", 60.0),
-             ("test2", "dry", 20.0), ("test2", "dry", 40.0), ("test2", "dry", 60.0)]
+    print(
+        f"{'window':24s} {'Cf':>6s} {'Cr':>6s} {'Cf+b':>6s} {'Cr+b':>6s}  (+b: biases unknown too)"
+    )
+    cases = [
+        ("test1", "snow", 20.0),
+        ("test1", "wet", 40.0),
+        ("test1", "dry", 60.0),
+        ("test2", "dry", 20.0),
+        ("test2", "dry", 40.0),
+        ("test2", "dry", 60.0),
+    ]
     for scn, name, t1 in cases:
         cf, crr = crb(scn, t1 - w, t1, False)
         cfb, crb_ = crb(scn, t1 - w, t1, True)

@@ -47,14 +47,32 @@ class Tracer:
         est = self.est
         changes, resets, cf, cr = est.changes, est.resets, est.cf, est.cr
         word = self._step(t, *inputs)
-        self.rows.append((t, est.cf, est.cr, est.var_cf, est.cov_c, est.var_cr, est.bias_r,
-                          est.bias_ay, est.mu, est.std_mu, est.vy, est.std_vy))
+        self.rows.append(
+            (
+                t,
+                est.cf,
+                est.cr,
+                est.var_cf,
+                est.cov_c,
+                est.var_cr,
+                est.bias_r,
+                est.bias_ay,
+                est.mu,
+                est.std_mu,
+                est.vy,
+                est.std_vy,
+            )
+        )
         if est.changes != changes:
-            print(f"t {t:8.3f}  road change detected: C_f {est.cf:7.1f}, C_r {est.cr:7.1f} "
-                  f"N/deg, σ {math.sqrt(est.var_cf):.0f} / {math.sqrt(est.var_cr):.0f}")
+            print(
+                f"t {t:8.3f}  road change detected: C_f {est.cf:7.1f}, C_r {est.cr:7.1f} "
+                f"N/deg, σ {math.sqrt(est.var_cf):.0f} / {math.sqrt(est.var_cr):.0f}"
+            )
         if est.resets != resets:
-            print(f"t {t:8.3f}  reset: C_f {cf:7.1f} -> {est.cf:7.1f}, C_r {cr:7.1f} -> "
-                  f"{est.cr:7.1f} N/deg")
+            print(
+                f"t {t:8.3f}  reset: C_f {cf:7.1f} -> {est.cf:7.1f}, C_r {cr:7.1f} -> "
+                f"{est.cr:7.1f} N/deg"
+            )
         return word
 
 
@@ -67,11 +85,15 @@ def trace_simulation(a: argparse.Namespace, tuning: dict[str, Any]) -> None:
     sc = get_scenario(a.scenario, params.vehicle, spec)
     tr = simulate(sc, est, params, seed=a.seed, plant=spec)
     rows = np.array(tracer.rows)
-    print(f"\n# {a.scenario} on {tr.plant}, seed {a.seed}, dt {a.dt * 1e3:g} ms, noise "
-          f"{a.noise}, bias {a.bias}, tuning {tuning}: {est.changes} detections, {est.resets} "
-          "resets")
-    print("    t s   C_f err %  (σ %)   C_r err %  (σ %)   Mahalanobis   v_y err m/s (σ)   "
-          "μ (σ)         b_r mrad/s  b_ay mm/s²")
+    print(
+        f"\n# {a.scenario} on {tr.plant}, seed {a.seed}, dt {a.dt * 1e3:g} ms, noise "
+        f"{a.noise}, bias {a.bias}, tuning {tuning}: {est.changes} detections, {est.resets} "
+        "resets"
+    )
+    print(
+        "    t s   C_f err %  (σ %)   C_r err %  (σ %)   Mahalanobis   v_y err m/s (σ)   "
+        "μ (σ)         b_r mrad/s  b_ay mm/s²"
+    )
     times = a.at or list(np.arange(a.every, tr.t[-1] + 1e-9, a.every))
     for t in times:
         i = min(int(np.searchsorted(tr.t, t)), len(rows) - 1)
@@ -80,10 +102,12 @@ def trace_simulation(a: argparse.Namespace, tuning: dict[str, Any]) -> None:
         det = p00 * p11 - p01 * p01
         md = math.sqrt(max(0.0, (ef * ef * p11 - 2 * ef * er * p01 + er * er * p00) / det))
         sf, sr = 100 * math.sqrt(p00) / cf, 100 * math.sqrt(p11) / cr
-        print(f"{tr.t[i]:7.2f}   {100 * ef / tr.cf_true[i]:+8.1f}  ({sf:4.1f})"
-              f"   {100 * er / tr.cr_true[i]:+8.1f}  ({sr:4.1f})"
-              f"   {md:10.1f}   {vy - tr.vy_true[i]:+8.3f} ({svy:.3f})   {mu:.2f} ({smu:.2f})"
-              f"   {1e3 * br:+9.3f}   {1e3 * bay:+9.1f}")
+        print(
+            f"{tr.t[i]:7.2f}   {100 * ef / tr.cf_true[i]:+8.1f}  ({sf:4.1f})"
+            f"   {100 * er / tr.cr_true[i]:+8.1f}  ({sr:4.1f})"
+            f"   {md:10.1f}   {vy - tr.vy_true[i]:+8.3f} ({svy:.3f})   {mu:.2f} ({smu:.2f})"
+            f"   {1e3 * br:+9.3f}   {1e3 * bay:+9.1f}"
+        )
 
 
 def trace_log(a: argparse.Namespace, tuning: dict[str, Any]) -> None:
@@ -92,17 +116,20 @@ def trace_log(a: argparse.Namespace, tuning: dict[str, Any]) -> None:
     from canest.vehicles import load_vehicle_config
 
     config = load_vehicle_config(a.config, a.vehicle, a.vehicle_dbc)
-    config = replace(config, params=replace(config.params,
-                                            ekf=replace(config.params.ekf, **tuning)))
+    config = replace(
+        config, params=replace(config.params, ekf=replace(config.params.ekf, **tuning))
+    )
     params = replace(config.params, dt=config.estimator.dt)
     est: Any = make_estimator("ekf", params)
     Tracer(est)
     res = replay(config, a.log, estimator=est)
     tr = res.trace
-    print(f"\n# {a.log}: {res.method} path, {est.changes} detections, {est.resets} resets; "
-          f"v_y and r valid {100 * tr.fraction(3):.1f} % of the steps, max |v_y| "
-          f"{float(np.max(np.abs(tr.vy))):.3f} m/s, C_f {tr.cf.min():.0f}..{tr.cf.max():.0f}, "
-          f"C_r {tr.cr.min():.0f}..{tr.cr.max():.0f} N/deg")
+    print(
+        f"\n# {a.log}: {res.method} path, {est.changes} detections, {est.resets} resets; "
+        f"v_y and r valid {100 * tr.fraction(3):.1f} % of the steps, max |v_y| "
+        f"{float(np.max(np.abs(tr.vy))):.3f} m/s, C_f {tr.cf.min():.0f}..{tr.cf.max():.0f}, "
+        f"C_r {tr.cr.min():.0f}..{tr.cr.max():.0f} N/deg"
+    )
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -117,8 +144,13 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--car", type=int, default=1, help="the MB plant's car (1-3)")
     ap.add_argument("--at", type=float, action="append", help="a time to print (repeatable)")
     ap.add_argument("--every", type=float, default=2.5, help="s between printed times")
-    ap.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE",
-                    help="override an EkfTuning field")
+    ap.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="FIELD=VALUE",
+        help="override an EkfTuning field",
+    )
     ap.add_argument("--log", type=Path, help="trace a recorded log instead (canest replay's)")
     ap.add_argument("--config", type=Path)
     ap.add_argument("--vehicle")

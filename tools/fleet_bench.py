@@ -59,12 +59,15 @@ def machine() -> dict[str, Any]:
     cpu = ""
     try:
         with open("/proc/cpuinfo") as f:
-            cpu = next((ln.split(":", 1)[1].strip() for ln in f if ln.startswith("model name")),
-                       "")
+            cpu = next((ln.split(":", 1)[1].strip() for ln in f if ln.startswith("model name")), "")
     except OSError:
         pass
-    return {"cpus": os.cpu_count(), "cpu": cpu, "python": platform.python_version(),
-            "loadavg": list(os.getloadavg())}
+    return {
+        "cpus": os.cpu_count(),
+        "cpu": cpu,
+        "python": platform.python_version(),
+        "loadavg": list(os.getloadavg()),
+    }
 
 
 def _write(args: tuple[SynthLog, str]) -> str:
@@ -116,9 +119,16 @@ def scheduler_cost() -> dict[str, float]:
     import distributed
 
     quiet_dask()
-    with distributed.LocalCluster(n_workers=1, threads_per_worker=1, processes=True,
-                                  dashboard_address=None, silence_logs=logging.CRITICAL) as c, \
-            distributed.Client(c) as client:
+    with (
+        distributed.LocalCluster(
+            n_workers=1,
+            threads_per_worker=1,
+            processes=True,
+            dashboard_address=None,
+            silence_logs=logging.CRITICAL,
+        ) as c,
+        distributed.Client(c) as client,
+    ):
         client.gather(client.map(noop, range(100), pure=False))
         t0 = time.perf_counter()
         client.gather(client.map(noop, range(NOOP_TASKS), pure=False))
@@ -138,10 +148,16 @@ def rav4_sizing() -> dict[str, Any] | None:
         walls.append(time.perf_counter() - t0)
         span, frames = res.span_s, res.frames_read
     wall = statistics.median(walls)
-    return {"log": str(log), "span_s": span, "frames": frames, "bytes_gz": log.stat().st_size,
-            "replay_s": wall, "x_realtime": span / wall,
-            "core_s_per_hour": 3600.0 * wall / span,
-            "gz_mb_per_hour": log.stat().st_size / span * 3600.0 / 1e6}
+    return {
+        "log": str(log),
+        "span_s": span,
+        "frames": frames,
+        "bytes_gz": log.stat().st_size,
+        "replay_s": wall,
+        "x_realtime": span / wall,
+        "core_s_per_hour": 3600.0 * wall / span,
+        "gz_mb_per_hour": log.stat().st_size / span * 3600.0 / 1e6,
+    }
 
 
 HOUR_SCRIPT = """
@@ -166,21 +182,33 @@ def _hour_log(path: Path) -> dict[str, Any]:
     import subprocess
 
     t0 = time.perf_counter()
-    write_log(load_config(), SynthLog("hour", "drive.log", "lane-change", 3600.0, 1, 1.7e9),
-              path)
+    write_log(load_config(), SynthLog("hour", "drive.log", "lane-change", 3600.0, 1, 1.7e9), path)
     made = time.perf_counter() - t0
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
-    done = subprocess.run([sys.executable, "-c", HOUR_SCRIPT, str(path)], env=env, check=True,
-                          capture_output=True, text=True)
+    done = subprocess.run(
+        [sys.executable, "-c", HOUR_SCRIPT, str(path)],
+        env=env,
+        check=True,
+        capture_output=True,
+        text=True,
+    )
     wall, replay_s, steps, span, rss = (float(x) for x in done.stdout.split())
-    return {"make_s": made, "bytes": path.stat().st_size, "span_s": span, "steps": int(steps),
-            "task_s": wall, "replay_s": replay_s, "x_realtime": span / replay_s,
-            "peak_rss_mb": rss / 1e6}
+    return {
+        "make_s": made,
+        "bytes": path.stat().st_size,
+        "span_s": span,
+        "steps": int(steps),
+        "task_s": wall,
+        "replay_s": replay_s,
+        "x_realtime": span / replay_s,
+        "peak_rss_mb": rss / 1e6,
+    }
 
 
 def main() -> int:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
-                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap = argparse.ArgumentParser(
+        description=__doc__.split("\n\n")[0], formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     ap.add_argument("--logs", type=int, default=50)
     ap.add_argument("--duration", type=float, default=180.0, help="s per log")
     ap.add_argument("--workers", default="1,2", help="worker counts, e.g. 1,2")
@@ -188,14 +216,20 @@ def main() -> int:
     ap.add_argument("--json", type=Path, default=None)
     ap.add_argument("--keep", type=Path, default=None, help="make (or reuse) the logs here")
     ap.add_argument("--hour", action="store_true", help="also a one-hour log's task")
-    ap.add_argument("--no-sizing", action="store_true",
-                    help="skip the scheduler's cost per task and the RAV4 sizing (steps 4, 5)")
+    ap.add_argument(
+        "--no-sizing",
+        action="store_true",
+        help="skip the scheduler's cost per task and the RAV4 sizing (steps 4, 5)",
+    )
     args = ap.parse_args()
     counts = [int(x) for x in args.workers.split(",")]
-    out: dict[str, Any] = {"command": " ".join(["python", *sys.argv]),
-                           "started": time.strftime("%Y-%m-%d %H:%M:%S UTC", time.gmtime()),
-                           "machine_start": machine(), "logs": args.logs,
-                           "duration_s": args.duration}
+    out: dict[str, Any] = {
+        "command": " ".join(["python", *sys.argv]),
+        "started": time.strftime("%Y-%m-%d %H:%M:%S UTC", time.gmtime()),
+        "machine_start": machine(),
+        "logs": args.logs,
+        "duration_s": args.duration,
+    }
     tmp = None
     if args.keep is not None:
         folder = args.keep
@@ -230,17 +264,23 @@ def main() -> int:
                 assert not res.errors, res.errors[:3]
                 t0 = time.perf_counter()
                 write_summary(res.rows, str(folder / f"summary-{what}.parquet"))
-                r[f"w{what}"] = {"wall_s": res.wall_s, "start_s": res.start_s,
-                                 "map_s": res.map_s, "write_s": time.perf_counter() - t0,
-                                 "tasks_replay_s": sum(x["replay_s"] for x in res.rows),
-                                 "tasks_s": sum(x["task_s"] for x in res.rows),
-                                 "cpu_s": cpu, "workers": res.workers}
+                r[f"w{what}"] = {
+                    "wall_s": res.wall_s,
+                    "start_s": res.start_s,
+                    "map_s": res.map_s,
+                    "write_s": time.perf_counter() - t0,
+                    "tasks_replay_s": sum(x["replay_s"] for x in res.rows),
+                    "tasks_s": sum(x["task_s"] for x in res.rows),
+                    "cpu_s": cpu,
+                    "workers": res.workers,
+                }
             if "w1" in r:
                 r["overhead_vs_single"] = r["w1"]["wall_s"] / r["single_replays_s"] - 1.0
                 r["map_overhead_vs_single"] = r["w1"]["map_s"] / r["single_replays_s"] - 1.0
                 for n in counts:
-                    r[f"w{n}"]["cpu_overhead_vs_single"] = (r[f"w{n}"]["cpu_s"]
-                                                            / r["single_replays_cpu_s"] - 1.0)
+                    r[f"w{n}"]["cpu_overhead_vs_single"] = (
+                        r[f"w{n}"]["cpu_s"] / r["single_replays_cpu_s"] - 1.0
+                    )
                 for n in counts:
                     r[f"w{n}"]["speedup_vs_w1"] = r["w1"]["wall_s"] / r[f"w{n}"]["wall_s"]
                     r[f"w{n}"]["map_speedup_vs_w1"] = r["w1"]["map_s"] / r[f"w{n}"]["map_s"]
@@ -250,12 +290,13 @@ def main() -> int:
         med = statistics.median
         base_s = med(r["single_replays_s"] for r in runs)
         span = args.logs * args.duration
-        summary: dict[str, Any] = {"single_replays_s": base_s,
-                                   "single_replays_cpu_s": med(r["single_replays_cpu_s"]
-                                                               for r in runs),
-                                   "x_realtime_single": span / base_s,
-                                   "core_s_per_log_hour": 3600.0 * base_s / span,
-                                   "log_mb_per_hour": out["log_bytes"] / span * 3600 / 1e6}
+        summary: dict[str, Any] = {
+            "single_replays_s": base_s,
+            "single_replays_cpu_s": med(r["single_replays_cpu_s"] for r in runs),
+            "x_realtime_single": span / base_s,
+            "core_s_per_log_hour": 3600.0 * base_s / span,
+            "log_mb_per_hour": out["log_bytes"] / span * 3600 / 1e6,
+        }
         if "w1" in runs[0]:
             for key in ("overhead_vs_single", "map_overhead_vs_single"):
                 summary[key] = med(r[key] for r in runs)
@@ -264,9 +305,12 @@ def main() -> int:
             wall = med(r[f"w{n}"]["wall_s"] for r in runs)
             mapped = med(r[f"w{n}"]["map_s"] for r in runs)
             summary[f"w{n}"] = {
-                "wall_s": wall, "start_s": med(r[f"w{n}"]["start_s"] for r in runs),
-                "map_s": mapped, "logs_per_s": args.logs / wall,
-                "logs_per_s_map": args.logs / mapped}
+                "wall_s": wall,
+                "start_s": med(r[f"w{n}"]["start_s"] for r in runs),
+                "map_s": mapped,
+                "logs_per_s": args.logs / wall,
+                "logs_per_s_map": args.logs / mapped,
+            }
             for key in ("speedup_vs_w1", "map_speedup_vs_w1", "cpu_overhead_vs_single"):
                 if key in runs[0][f"w{n}"]:
                     vals = [r[f"w{n}"][key] for r in runs]

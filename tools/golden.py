@@ -34,8 +34,14 @@ ESTIMATORS = ("ekf", "paper")
 COLUMNS = ("t", "vy_true", "r_true", "vy", "r", "cf", "cr", "status")
 FORMATS = ("{:.2f}", "{:.6e}", "{:.6e}", "{:.6e}", "{:.6e}", "{:.6e}", "{:.6e}", "{:d}")
 TOLERANCE = {  # column -> (relative, absolute): float noise across machines, not a change
-    "t": (0.0, 1e-9), "vy_true": (1e-5, 1e-7), "r_true": (1e-5, 1e-8), "vy": (1e-5, 1e-7),
-    "r": (1e-5, 1e-8), "cf": (1e-5, 1e-4), "cr": (1e-5, 1e-4), "status": (0.0, 0.0),
+    "t": (0.0, 1e-9),
+    "vy_true": (1e-5, 1e-7),
+    "r_true": (1e-5, 1e-8),
+    "vy": (1e-5, 1e-7),
+    "r": (1e-5, 1e-8),
+    "cf": (1e-5, 1e-4),
+    "cr": (1e-5, 1e-4),
+    "status": (0.0, 0.0),
 }
 
 
@@ -60,15 +66,23 @@ def run(case: Case) -> list[tuple[float | int, ...]]:
     from canest.sim.scenarios import get_scenario
 
     params = sim_params(DT, "realistic", False, "paper")
-    scenario = get_scenario(case.scenario, params.vehicle,
-                            short=case.scenario in LIMIT_SCENARIOS)
+    scenario = get_scenario(case.scenario, params.vehicle, short=case.scenario in LIMIT_SCENARIOS)
     scenario = replace(scenario, duration=min(scenario.duration, DURATION_S))
     tr = simulate(scenario, make_estimator(case.estimator, params), params, seed=SEED)
     rows: list[tuple[float | int, ...]] = []
     for k in range(0, tr.steps, EVERY):
-        rows.append((float(tr.t[k]), float(tr.vy_true[k]), float(tr.r_true[k]),
-                     float(tr.vy_est[k]), float(tr.r_est[k]), float(tr.cf_est[k]),
-                     float(tr.cr_est[k]), int(tr.status[k])))
+        rows.append(
+            (
+                float(tr.t[k]),
+                float(tr.vy_true[k]),
+                float(tr.r_true[k]),
+                float(tr.vy_est[k]),
+                float(tr.r_est[k]),
+                float(tr.cf_est[k]),
+                float(tr.cr_est[k]),
+                int(tr.status[k]),
+            )
+        )
     return rows
 
 
@@ -86,8 +100,9 @@ def read(path: Path) -> list[tuple[float, ...]]:
         r = csv.reader(f)
         header = next(r)
         if tuple(header) != COLUMNS:
-            raise ValueError(f"{path}: expected the columns {', '.join(COLUMNS)}, got "
-                             f"{', '.join(header)}")
+            raise ValueError(
+                f"{path}: expected the columns {', '.join(COLUMNS)}, got {', '.join(header)}"
+            )
         return [tuple(float(v) for v in row) for row in r]
 
 
@@ -96,8 +111,10 @@ def differences(case: Case, rows: list[tuple[float | int, ...]] | None = None) -
     if not case.path.exists():
         return [f"{case.path.name}: missing (run python tools/golden.py)"]
     # the fresh run as written, so that it is compared at the file's precision
-    fresh = [tuple(float(v) for v in line.split(","))
-             for line in to_csv(rows if rows is not None else run(case)).splitlines()[1:]]
+    fresh = [
+        tuple(float(v) for v in line.split(","))
+        for line in to_csv(rows if rows is not None else run(case)).splitlines()[1:]
+    ]
     gold = read(case.path)
     if len(fresh) != len(gold):
         return [f"{case.path.name}: {len(fresh)} rows, the golden file has {len(gold)}"]

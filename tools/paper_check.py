@@ -53,17 +53,28 @@ def segment_rows(tr: SimTrace, params: Params) -> list[dict[str, float | str]]:
         sel = (tr.t >= mid) & (tr.t < seg.t1)
         cf = float(np.mean(tr.cf_est[sel]))
         cr = float(np.mean(tr.cr_est[sel]))
-        rows.append({
-            "segment": seg.name, "cf": cf, "cr": cr,
-            "cf_truth": 100.0 * (cf / seg.cf - 1.0), "cr_truth": 100.0 * (cr / seg.cr - 1.0),
-            "cf_m0": 100.0 * (cf / (ratio * seg.cf) - 1.0),
-            "cr_m0": 100.0 * (cr / (ratio * seg.cr) - 1.0),
-        })
+        rows.append(
+            {
+                "segment": seg.name,
+                "cf": cf,
+                "cr": cr,
+                "cf_truth": 100.0 * (cf / seg.cf - 1.0),
+                "cr_truth": 100.0 * (cr / seg.cr - 1.0),
+                "cf_m0": 100.0 * (cf / (ratio * seg.cf) - 1.0),
+                "cr_m0": 100.0 * (cr / (ratio * seg.cr) - 1.0),
+            }
+        )
     return rows
 
 
-def run(scenario: str, noise: str, estimator: str, dt: float, seed: int,
-        tuning: dict[str, object] | None = None) -> tuple[SimTrace, Params]:
+def run(
+    scenario: str,
+    noise: str,
+    estimator: str,
+    dt: float,
+    seed: int,
+    tuning: dict[str, object] | None = None,
+) -> tuple[SimTrace, Params]:
     """One run; `tuning` overrides PaperTuning fields of the `paper` estimator."""
     params = Params(dt=dt, sensors=NOISE_LEVELS[noise])
     est: Estimator
@@ -76,31 +87,43 @@ def run(scenario: str, noise: str, estimator: str, dt: float, seed: int,
     return tr, params
 
 
-HEADER = ("| run | segment | Cf N/deg | vs truth | vs (m0/m)·truth | Cr N/deg | vs truth "
-          "| vs (m0/m)·truth | v_y RMS mm/s | r RMS mrad/s | µs/step |\n"
-          "|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
+HEADER = (
+    "| run | segment | Cf N/deg | vs truth | vs (m0/m)·truth | Cr N/deg | vs truth "
+    "| vs (m0/m)·truth | v_y RMS mm/s | r RMS mrad/s | µs/step |\n"
+    "|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|"
+)
 
 
 def report(label: str, tr: SimTrace, params: Params) -> None:
     vy_rms = float(np.sqrt(np.mean((tr.vy_est - tr.vy_true) ** 2)))
     r_rms = float(np.sqrt(np.mean((tr.r_est - tr.r_true) ** 2)))
     for i, r in enumerate(segment_rows(tr, params)):
-        tail = (f"{1000 * vy_rms:.2f} | {1000 * r_rms:.3f} | {tr.step_us:.2f}" if i == 0
-                else " | | ")
-        print(f"| {label if i == 0 else ''} | {r['segment']} | {r['cf']:.1f} | "
-              f"{r['cf_truth']:+.1f} % | {r['cf_m0']:+.1f} % | {r['cr']:.1f} | "
-              f"{r['cr_truth']:+.1f} % | {r['cr_m0']:+.1f} % | {tail} |")
+        tail = f"{1000 * vy_rms:.2f} | {1000 * r_rms:.3f} | {tr.step_us:.2f}" if i == 0 else " | | "
+        print(
+            f"| {label if i == 0 else ''} | {r['segment']} | {r['cf']:.1f} | "
+            f"{r['cf_truth']:+.1f} % | {r['cf_m0']:+.1f} % | {r['cr']:.1f} | "
+            f"{r['cr_truth']:+.1f} % | {r['cr_m0']:+.1f} % | {tail} |"
+        )
 
 
 def bench(names: list[str], dt: float, n: int = 100_000) -> None:
     """Cost of one step alone (best of 3 over n pre-drawn samples) and traced allocations."""
     rng = random.Random(1)
     w = 0.5 * math.pi
-    samples = [(k * dt, 0.05 * math.sin(w * k * dt) + rng.gauss(0.0, 0.005),
-                0.5 * math.sin(w * k * dt - 0.3) + rng.gauss(0.0, 0.05), 10.0,
-                0.018 * math.sin(w * k * dt)) for k in range(n)]
-    print("| estimator | dt s | µs/step | traced net B | traced peak B (10,000 steps) |\n"
-          "|---|---:|---:|---:|---:|")
+    samples = [
+        (
+            k * dt,
+            0.05 * math.sin(w * k * dt) + rng.gauss(0.0, 0.005),
+            0.5 * math.sin(w * k * dt - 0.3) + rng.gauss(0.0, 0.05),
+            10.0,
+            0.018 * math.sin(w * k * dt),
+        )
+        for k in range(n)
+    ]
+    print(
+        "| estimator | dt s | µs/step | traced net B | traced peak B (10,000 steps) |\n"
+        "|---|---:|---:|---:|---:|"
+    )
     for name in names:
         est = make_estimator(name, Params(dt=dt))
         step = est.step
@@ -133,12 +156,24 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--dt", type=float, default=0.001)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--ablate", action="store_true", help="revert one ERRATA switch at a time")
-    ap.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE",
-                    help="override a PaperTuning field of `paper` (Python literal), repeatable")
-    ap.add_argument("--bench", action="store_true",
-                    help="time one step alone (no simulator) and trace its allocations")
-    ap.add_argument("--plant-dt", type=float, default=None,
-                    help="the plant's RK4 step (canest.sim.vehicle.PLANT_DT, default 1 ms)")
+    ap.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="FIELD=VALUE",
+        help="override a PaperTuning field of `paper` (Python literal), repeatable",
+    )
+    ap.add_argument(
+        "--bench",
+        action="store_true",
+        help="time one step alone (no simulator) and trace its allocations",
+    )
+    ap.add_argument(
+        "--plant-dt",
+        type=float,
+        default=None,
+        help="the plant's RK4 step (canest.sim.vehicle.PLANT_DT, default 1 ms)",
+    )
     a = ap.parse_args(argv)
     overrides: dict[str, object] = {}
     for item in a.set:
@@ -152,13 +187,17 @@ def main(argv: list[str] | None = None) -> int:
     scenarios = a.scenario or ["test1", "test2"]
     noises = a.noise or ["none", "paper", "realistic"]
     estimators = a.estimator or ["paper", "paper-literal"]
-    print(f"# {platform.platform()}, Python {sys.version.split()[0]}, dt = {a.dt} s, "
-          f"seed {a.seed}, plant RK4 step {vehicle_sim.PLANT_DT} s, overrides {overrides}")
+    print(
+        f"# {platform.platform()}, Python {sys.version.split()[0]}, dt = {a.dt} s, "
+        f"seed {a.seed}, plant RK4 step {vehicle_sim.PLANT_DT} s, overrides {overrides}"
+    )
     if a.bench:
         bench(estimators, a.dt)
         return 0
-    print("# per segment: stiffness averaged over its last half; v_y, r RMS over the run; "
-          "µs/step as the simulator times it")
+    print(
+        "# per segment: stiffness averaged over its last half; v_y, r RMS over the run; "
+        "µs/step as the simulator times it"
+    )
     print(HEADER)
     for sc in scenarios:
         for nz in noises:

@@ -30,15 +30,32 @@ NOMINAL_CHOICES = ("paper", "exact")
 
 def add_bus_arguments(p: argparse.ArgumentParser, default_interface: str | None = None) -> None:
     g = p.add_argument_group("bus (python-can)")
-    g.add_argument("-i", "--interface", default=None,
-                   help="python-can interface, e.g. socketcan, virtual (env CAN_INTERFACE; "
-                        f"default: {default_interface or 'the config file'})")
-    g.add_argument("-c", "--channel", default=None,
-                   help="channel, e.g. vcan0, can0 (env CAN_CHANNEL; default: the config file)")
-    g.add_argument("-b", "--bitrate", type=int, default=None,
-                   help="bit rate in bit/s for interfaces that set it (env CAN_BITRATE)")
-    p.add_argument("--config", type=Path, metavar="FILE.yaml",
-                   help="YAML configuration (default: the packaged canest/data/default.yaml)")
+    g.add_argument(
+        "-i",
+        "--interface",
+        default=None,
+        help="python-can interface, e.g. socketcan, virtual (env CAN_INTERFACE; "
+        f"default: {default_interface or 'the config file'})",
+    )
+    g.add_argument(
+        "-c",
+        "--channel",
+        default=None,
+        help="channel, e.g. vcan0, can0 (env CAN_CHANNEL; default: the config file)",
+    )
+    g.add_argument(
+        "-b",
+        "--bitrate",
+        type=int,
+        default=None,
+        help="bit rate in bit/s for interfaces that set it (env CAN_BITRATE)",
+    )
+    p.add_argument(
+        "--config",
+        type=Path,
+        metavar="FILE.yaml",
+        help="YAML configuration (default: the packaged canest/data/default.yaml)",
+    )
 
 
 def add_vehicle_arguments(p: argparse.ArgumentParser) -> None:
@@ -47,41 +64,76 @@ def add_vehicle_arguments(p: argparse.ArgumentParser) -> None:
 
     names = ", ".join(vehicle_names()) or "none"
     g = p.add_argument_group("vehicle")
-    g.add_argument("--vehicle", default=None, metavar="NAME",
-                   help=f"a packaged vehicle profile instead of --config: {names}")
-    g.add_argument("--vehicle-dbc", type=Path, default=None, metavar="PATH",
-                   help="the vehicle's DBC (replaces the configuration's dbc.vehicle; a "
-                        "relative dbc.vehicle not next to the YAML is looked up in the folders "
-                        f"of {DBC_PATH_ENV})")
+    g.add_argument(
+        "--vehicle",
+        default=None,
+        metavar="NAME",
+        help=f"a packaged vehicle profile instead of --config: {names}",
+    )
+    g.add_argument(
+        "--vehicle-dbc",
+        type=Path,
+        default=None,
+        metavar="PATH",
+        help="the vehicle's DBC (replaces the configuration's dbc.vehicle; a "
+        "relative dbc.vehicle not next to the YAML is looked up in the folders "
+        f"of {DBC_PATH_ENV})",
+    )
 
 
 def add_sim_arguments(p: argparse.ArgumentParser) -> None:
     g = p.add_argument_group("simulated vehicle")
-    g.add_argument("--noise", choices=NOISE_CHOICES, default="realistic",
-                   help="sensor noise (default: realistic)")
-    g.add_argument("--bias", action="store_true",
-                   help="constant sensor biases: a_y 0.05 m/s², r 0.002 rad/s")
+    g.add_argument(
+        "--noise",
+        choices=NOISE_CHOICES,
+        default="realistic",
+        help="sensor noise (default: realistic)",
+    )
+    g.add_argument(
+        "--bias", action="store_true", help="constant sensor biases: a_y 0.05 m/s², r 0.002 rad/s"
+    )
     g.add_argument("--seed", type=int, default=0, help="noise seed (default: 0)")
     add_plant_arguments(g)
 
 
 def add_plant_arguments(g: Any) -> None:
     """--plant, --car, --short, --steer-latency, --imu-x (docs/plants.md)."""
-    g.add_argument("--plant", choices=("bicycle", "mb"), default="bicycle",
-                   help="the true plant: bicycle (the paper's linear model) or mb (the "
-                        "multibody model of commonroad-vehicle-models, the extra canest[sim]) "
-                        "(default: bicycle)")
-    g.add_argument("--car", type=int, choices=(1, 2, 3), default=1,
-                   help="the MB plant's car: 1 Ford Escort (front-wheel drive), 2 BMW 320i, "
-                        "3 VW Vanagon (default: 1)")
-    g.add_argument("--short", action="store_true",
-                   help="the short variant of a scenario at the limit (the tests')")
-    g.add_argument("--steer-latency", type=float, default=None, metavar="MS",
-                   help="the steering sensor lags the IMU by MS milliseconds (a closed-loop "
-                        "run; default 0)")
-    g.add_argument("--imu-x", type=float, default=None, metavar="M",
-                   help="the IMU sits M metres ahead of the CG (a closed-loop run; default: "
-                        "0.3 on the MB plant, 0 on the bicycle)")
+    g.add_argument(
+        "--plant",
+        choices=("bicycle", "mb"),
+        default="bicycle",
+        help="the true plant: bicycle (the paper's linear model) or mb (the "
+        "multibody model of commonroad-vehicle-models, the extra canest[sim]) "
+        "(default: bicycle)",
+    )
+    g.add_argument(
+        "--car",
+        type=int,
+        choices=(1, 2, 3),
+        default=1,
+        help="the MB plant's car: 1 Ford Escort (front-wheel drive), 2 BMW 320i, "
+        "3 VW Vanagon (default: 1)",
+    )
+    g.add_argument(
+        "--short",
+        action="store_true",
+        help="the short variant of a scenario at the limit (the tests')",
+    )
+    g.add_argument(
+        "--steer-latency",
+        type=float,
+        default=None,
+        metavar="MS",
+        help="the steering sensor lags the IMU by MS milliseconds (a closed-loop run; default 0)",
+    )
+    g.add_argument(
+        "--imu-x",
+        type=float,
+        default=None,
+        metavar="M",
+        help="the IMU sits M metres ahead of the CG (a closed-loop run; default: "
+        "0.3 on the MB plant, 0 on the bicycle)",
+    )
 
 
 def plant_spec(args: argparse.Namespace) -> PlantSpec:
@@ -106,21 +158,31 @@ def mounting(args: argparse.Namespace, spec: PlantSpec) -> Mounting | None:
     return m
 
 
-def bus_kwargs(args: argparse.Namespace, config: Config,
-               default_interface: str | None = None) -> dict[str, Any]:
+def bus_kwargs(
+    args: argparse.Namespace, config: Config, default_interface: str | None = None
+) -> dict[str, Any]:
     """Keyword arguments for `can.Bus` from the CLI, the environment and the configuration."""
-    interface = (args.interface or os.environ.get("CAN_INTERFACE") or config.bus.interface
-                 or default_interface)
+    interface = (
+        args.interface
+        or os.environ.get("CAN_INTERFACE")
+        or config.bus.interface
+        or default_interface
+    )
     channel: Any = args.channel or os.environ.get("CAN_CHANNEL") or config.bus.channel
     bitrate_env = os.environ.get("CAN_BITRATE")
     bitrate = args.bitrate or (int(bitrate_env) if bitrate_env else None) or config.bus.bitrate
     if interface is None:
-        raise ConfigError("bus.interface", "expected an interface: give -i/--interface "
-                          "(e.g. -i socketcan -c vcan0), CAN_INTERFACE or bus.interface")
+        raise ConfigError(
+            "bus.interface",
+            "expected an interface: give -i/--interface "
+            "(e.g. -i socketcan -c vcan0), CAN_INTERFACE or bus.interface",
+        )
     if channel is None:
         if interface != "virtual":
-            raise ConfigError("bus.channel", "expected a channel: give -c/--channel "
-                              "(e.g. -c vcan0), CAN_CHANNEL or bus.channel")
+            raise ConfigError(
+                "bus.channel",
+                "expected a channel: give -c/--channel (e.g. -c vcan0), CAN_CHANNEL or bus.channel",
+            )
         channel = "canest"
     kw: dict[str, Any] = {"interface": interface, "channel": channel}
     if bitrate:
@@ -171,8 +233,9 @@ def load(args: argparse.Namespace, vehicle_dbc_needed: bool = True) -> Config:
     name = getattr(args, "estimator", None)
     if name is not None:
         if name not in estimator_names():
-            raise ValueError(f"unknown estimator {name!r}: expected one of "
-                             f"{', '.join(estimator_names())}")
+            raise ValueError(
+                f"unknown estimator {name!r}: expected one of {', '.join(estimator_names())}"
+            )
         config = replace(config, estimator=replace(config.estimator, name=name))
     return config
 
@@ -200,8 +263,11 @@ def with_plant(config: Config, spec: PlantSpec) -> Config:
     from canest.sim.sensors import default_mounting
 
     v = replace(spec.vehicle(), steering_ratio=config.params.vehicle.steering_ratio)
-    nominal = Nominal(m0=v.m * PAPER_NOMINAL_RATIO[0], iz0=v.iz * PAPER_NOMINAL_RATIO[1],
-                      imu_x=default_mounting(spec.kind).imu_x)
+    nominal = Nominal(
+        m0=v.m * PAPER_NOMINAL_RATIO[0],
+        iz0=v.iz * PAPER_NOMINAL_RATIO[1],
+        imu_x=default_mounting(spec.kind).imu_x,
+    )
     return replace(config, params=replace(config.params, vehicle=v, nominal=nominal))
 
 

@@ -28,18 +28,35 @@ examples:
 
 def register(subparsers: Any) -> None:
     p = subparsers.add_parser(
-        "check", help=HELP,
+        "check",
+        help=HELP,
         description="Test a configuration's mapping of a car's signals to the four inputs "
-                    "against a recorded log, before trusting the estimates.",
-        epilog=EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
+        "against a recorded log, before trusting the estimates.",
+        epilog=EPILOG,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
     p.add_argument("log", type=Path, metavar="LOG", help="the recorded log")
     add_bus_arguments(p)  # --config
-    p.add_argument("--vehicle", default=None, metavar="NAME",
-                   help="a packaged vehicle profile instead of --config")
-    p.add_argument("--vehicle-dbc", type=Path, default=None, metavar="PATH",
-                   help="the vehicle's DBC (replaces the configuration's dbc.vehicle)")
-    p.add_argument("--json", type=Path, default=None, metavar="FILE.json",
-                   help="write the findings and measurements as JSON")
+    p.add_argument(
+        "--vehicle",
+        default=None,
+        metavar="NAME",
+        help="a packaged vehicle profile instead of --config",
+    )
+    p.add_argument(
+        "--vehicle-dbc",
+        type=Path,
+        default=None,
+        metavar="PATH",
+        help="the vehicle's DBC (replaces the configuration's dbc.vehicle)",
+    )
+    p.add_argument(
+        "--json",
+        type=Path,
+        default=None,
+        metavar="FILE.json",
+        help="write the findings and measurements as JSON",
+    )
     p.set_defaults(func=run)
 
 

@@ -36,20 +36,35 @@ HELP = "live view of canest's estimate and status frames on a bus"
 
 def register(subparsers: Any) -> None:
     p = subparsers.add_parser(
-        "monitor", help=HELP,
+        "monitor",
+        help=HELP,
         description="Decode and show canest's frames on a CAN bus, live.",
-        epilog=EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
+        epilog=EPILOG,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
     add_bus_arguments(p)
     add_vehicle_arguments(p)
-    p.add_argument("--duration", type=float, default=None, metavar="S",
-                   help="stop after S seconds (default: until Ctrl-C; with --once: 1)")
-    p.add_argument("--once", action="store_true",
-                   help="print the full view once and exit: after --duration S of watching, "
-                        "or (without it) as soon as every canest message was seen")
-    p.add_argument("--interval", type=float, default=None, metavar="S",
-                   help="seconds between redraws (default: 0.25 on a terminal, else 1)")
-    p.add_argument("--plain", action="store_true",
-                   help="plain lines even on a terminal")
+    p.add_argument(
+        "--duration",
+        type=float,
+        default=None,
+        metavar="S",
+        help="stop after S seconds (default: until Ctrl-C; with --once: 1)",
+    )
+    p.add_argument(
+        "--once",
+        action="store_true",
+        help="print the full view once and exit: after --duration S of watching, "
+        "or (without it) as soon as every canest message was seen",
+    )
+    p.add_argument(
+        "--interval",
+        type=float,
+        default=None,
+        metavar="S",
+        help="seconds between redraws (default: 0.25 on a terminal, else 1)",
+    )
+    p.add_argument("--plain", action="store_true", help="plain lines even on a terminal")
     p.set_defaults(func=run)
 
 
@@ -72,9 +87,17 @@ def run(args: argparse.Namespace) -> int:
     previous = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)}
     install_stop_signals(stop)
     try:
-        seen = run_monitor(bus, monitor, sys.stdout, stop, tty=tty, interval=args.interval,
-                           duration=args.duration, once=args.once,
-                           header=f"{kw['interface']} {kw['channel']}")
+        seen = run_monitor(
+            bus,
+            monitor,
+            sys.stdout,
+            stop,
+            tty=tty,
+            interval=args.interval,
+            duration=args.duration,
+            once=args.once,
+            header=f"{kw['interface']} {kw['channel']}",
+        )
     finally:
         for s, handler in previous.items():  # a caller's (a test's) handlers back
             signal.signal(s, handler)

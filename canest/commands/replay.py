@@ -44,37 +44,77 @@ def register(subparsers: Any) -> None:
     from canest.vehicles import vehicle_names
 
     p = subparsers.add_parser(
-        "replay", help=HELP,
+        "replay",
+        help=HELP,
         description="Feed the frames of a recorded CAN log to the estimator service at their "
-                    "recorded times, write the estimates and print a summary.",
+        "recorded times, write the estimates and print a summary.",
         epilog=EPILOG.format(vehicles=", ".join(vehicle_names()) or "none"),
-        formatter_class=argparse.RawDescriptionHelpFormatter)
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
     p.add_argument("log", type=Path, metavar="LOG", help="the recorded log")
     add_bus_arguments(p)  # --config, and -i/-c/-b for --realtime
-    p.add_argument("--vehicle", default=None, metavar="NAME",
-                   help="a packaged vehicle profile instead of --config")
-    p.add_argument("--vehicle-dbc", type=Path, default=None, metavar="PATH",
-                   help="the vehicle's DBC (replaces the configuration's dbc.vehicle)")
-    p.add_argument("--estimator", default=None, metavar="NAME",
-                   help="override the configuration's estimator (paper, paper-literal, ekf)")
-    p.add_argument("--out", type=Path, default=None, metavar="FILE",
-                   help="write the estimates: .csv, or .log/.asc/.blf (estimate frames)")
-    p.add_argument("--plot", type=Path, default=None, metavar="FILE.png",
-                   help="draw inputs, estimates and status over time (needs matplotlib)")
-    p.add_argument("--json", type=Path, default=None, metavar="FILE.json",
-                   help="write the summary as JSON")
-    p.add_argument("--realtime", action="store_true",
-                   help="at the recorded pace, sending the recorded and the estimate frames "
-                        "onto the bus of -i/-c (like canplayer)")
-    p.add_argument("--speed", type=float, default=1.0, metavar="X",
-                   help="with --realtime, X times faster (default: 1)")
-    p.add_argument("--keep-own-frames", action="store_true",
-                   help="with --realtime, also send the log's recorded frames of canest's own "
-                        "output IDs (by default they are dropped, and counted: beside the new "
-                        "estimates a monitor would see both)")
-    p.add_argument("--exact", action="store_true",
-                   help="the per-frame path even for a clean candump log (the vectorised "
-                        "one gives the same results; also: CANEST_REPLAY_EXACT=1)")
+    p.add_argument(
+        "--vehicle",
+        default=None,
+        metavar="NAME",
+        help="a packaged vehicle profile instead of --config",
+    )
+    p.add_argument(
+        "--vehicle-dbc",
+        type=Path,
+        default=None,
+        metavar="PATH",
+        help="the vehicle's DBC (replaces the configuration's dbc.vehicle)",
+    )
+    p.add_argument(
+        "--estimator",
+        default=None,
+        metavar="NAME",
+        help="override the configuration's estimator (paper, paper-literal, ekf)",
+    )
+    p.add_argument(
+        "--out",
+        type=Path,
+        default=None,
+        metavar="FILE",
+        help="write the estimates: .csv, or .log/.asc/.blf (estimate frames)",
+    )
+    p.add_argument(
+        "--plot",
+        type=Path,
+        default=None,
+        metavar="FILE.png",
+        help="draw inputs, estimates and status over time (needs matplotlib)",
+    )
+    p.add_argument(
+        "--json", type=Path, default=None, metavar="FILE.json", help="write the summary as JSON"
+    )
+    p.add_argument(
+        "--realtime",
+        action="store_true",
+        help="at the recorded pace, sending the recorded and the estimate frames "
+        "onto the bus of -i/-c (like canplayer)",
+    )
+    p.add_argument(
+        "--speed",
+        type=float,
+        default=1.0,
+        metavar="X",
+        help="with --realtime, X times faster (default: 1)",
+    )
+    p.add_argument(
+        "--keep-own-frames",
+        action="store_true",
+        help="with --realtime, also send the log's recorded frames of canest's own "
+        "output IDs (by default they are dropped, and counted: beside the new "
+        "estimates a monitor would see both)",
+    )
+    p.add_argument(
+        "--exact",
+        action="store_true",
+        help="the per-frame path even for a clean candump log (the vectorised "
+        "one gives the same results; also: CANEST_REPLAY_EXACT=1)",
+    )
     p.set_defaults(func=run)
 
 
@@ -90,8 +130,10 @@ def run(args: argparse.Namespace) -> int:
     config = load_vehicle_config(args.config, args.vehicle, args.vehicle_dbc)
     if args.estimator is not None:
         if args.estimator not in estimator_names():
-            raise ValueError(f"unknown estimator {args.estimator!r}: expected one of "
-                             f"{', '.join(estimator_names())}")
+            raise ValueError(
+                f"unknown estimator {args.estimator!r}: expected one of "
+                f"{', '.join(estimator_names())}"
+            )
         config = replace(config, estimator=replace(config.estimator, name=args.estimator))
     out: Path | None = args.out
     frame_log = None
@@ -106,9 +148,18 @@ def run(args: argparse.Namespace) -> int:
             kw = bus_kwargs(args, config)
             bus = open_bus(kw)
         with ProgressBar(f"replay {args.log.name}", unit="B") as bar:
-            result = replay(config, args.log, sink=frame_log, progress=bar, realtime_bus=bus,
-                            speed=default_speed(args.speed), exact=args.exact,
-                            keep_own=args.keep_own_frames, keep_trace=False, row_sinks=rows)
+            result = replay(
+                config,
+                args.log,
+                sink=frame_log,
+                progress=bar,
+                realtime_bus=bus,
+                speed=default_speed(args.speed),
+                exact=args.exact,
+                keep_own=args.keep_own_frames,
+                keep_trace=False,
+                row_sinks=rows,
+            )
     finally:
         if frame_log is not None:
             frame_log.close()
@@ -127,7 +178,9 @@ def run(args: argparse.Namespace) -> int:
         from canest.replay.plot import plot_replay
 
         ratio = config.inputs.steer.steering_ratio
-        title = (f"canest replay {args.log.name}: {config.source.stem if config.source else ''}"
-                 f", estimator {result.estimator}, dt {result.dt * 1e3:g} ms")
+        title = (
+            f"canest replay {args.log.name}: {config.source.stem if config.source else ''}"
+            f", estimator {result.estimator}, dt {result.dt * 1e3:g} ms"
+        )
         print(f"plot       {plot_replay(result, args.plot, title, steering_ratio=ratio)}")
     return 0

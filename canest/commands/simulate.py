@@ -68,31 +68,66 @@ def register(subparsers: Any) -> None:
     from canest.sim.scenarios import scenario_names  # (not for the others' parsers)
 
     p = subparsers.add_parser(
-        "simulate", help=HELP,
+        "simulate",
+        help=HELP,
         description="Run an estimator on a simulated driving scenario (plant, sensors and\n"
-                    "estimator at a fixed step) and print its accuracy per road segment.",
-        epilog=EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("scenario", choices=scenario_names(), metavar="SCENARIO",
-                   help="one of: " + ", ".join(scenario_names()))
-    p.add_argument("--estimator", default=DEFAULT_ESTIMATOR, metavar="NAME",
-                   help="estimator: 'paper' (the paper's scheme with the ERRATA resolutions), "
-                        "'paper-literal' (as printed), 'ekf' (canest's joint EKF) "
-                        f"(default: {DEFAULT_ESTIMATOR})")
-    p.add_argument("--noise", choices=NOISE_CHOICES, default=DEFAULT_NOISE,
-                   help="sensor noise: none; paper (a_y 5e-4 m/s², r 5e-5 rad/s); realistic "
-                        f"(a_y 0.05 m/s², r 0.005 rad/s, V_x 0.02 m/s) (default: {DEFAULT_NOISE})")
-    p.add_argument("--bias", action="store_true",
-                   help="add constant sensor biases: a_y 0.05 m/s², r 0.002 rad/s")
-    p.add_argument("--nominal", choices=NOMINAL_CHOICES, default=DEFAULT_NOMINAL,
-                   help="estimator's nominal m0, Iz0: paper (1155 kg, 1550 kg·m²) or exact "
-                        f"(the plant's 1270 kg, 1537 kg·m²) (default: {DEFAULT_NOMINAL})")
+        "estimator at a fixed step) and print its accuracy per road segment.",
+        epilog=EPILOG,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    p.add_argument(
+        "scenario",
+        choices=scenario_names(),
+        metavar="SCENARIO",
+        help="one of: " + ", ".join(scenario_names()),
+    )
+    p.add_argument(
+        "--estimator",
+        default=DEFAULT_ESTIMATOR,
+        metavar="NAME",
+        help="estimator: 'paper' (the paper's scheme with the ERRATA resolutions), "
+        "'paper-literal' (as printed), 'ekf' (canest's joint EKF) "
+        f"(default: {DEFAULT_ESTIMATOR})",
+    )
+    p.add_argument(
+        "--noise",
+        choices=NOISE_CHOICES,
+        default=DEFAULT_NOISE,
+        help="sensor noise: none; paper (a_y 5e-4 m/s², r 5e-5 rad/s); realistic "
+        f"(a_y 0.05 m/s², r 0.005 rad/s, V_x 0.02 m/s) (default: {DEFAULT_NOISE})",
+    )
+    p.add_argument(
+        "--bias",
+        action="store_true",
+        help="add constant sensor biases: a_y 0.05 m/s², r 0.002 rad/s",
+    )
+    p.add_argument(
+        "--nominal",
+        choices=NOMINAL_CHOICES,
+        default=DEFAULT_NOMINAL,
+        help="estimator's nominal m0, Iz0: paper (1155 kg, 1550 kg·m²) or exact "
+        f"(the plant's 1270 kg, 1537 kg·m²) (default: {DEFAULT_NOMINAL})",
+    )
     p.add_argument("--seed", type=int, default=0, help="noise seed (default: 0)")
-    p.add_argument("--dt", type=_positive_float, default=DEFAULT_DT, metavar="S",
-                   help=f"estimator and sensor step [s] (default: {DEFAULT_DT:g}, the paper's)")
-    p.add_argument("--report", type=Path, metavar="FILE.json",
-                   help="write the JSON report (canest.sim.metrics.report) to FILE")
-    p.add_argument("--plot", type=Path, metavar="FILE.png",
-                   help="draw the run figure to FILE (needs matplotlib: canest[plot])")
+    p.add_argument(
+        "--dt",
+        type=_positive_float,
+        default=DEFAULT_DT,
+        metavar="S",
+        help=f"estimator and sensor step [s] (default: {DEFAULT_DT:g}, the paper's)",
+    )
+    p.add_argument(
+        "--report",
+        type=Path,
+        metavar="FILE.json",
+        help="write the JSON report (canest.sim.metrics.report) to FILE",
+    )
+    p.add_argument(
+        "--plot",
+        type=Path,
+        metavar="FILE.png",
+        help="draw the run figure to FILE (needs matplotlib: canest[plot])",
+    )
     p.add_argument("--duration", type=_positive_float, metavar="S", help=argparse.SUPPRESS)
     add_plant_arguments(p.add_argument_group("plant and sensors (docs/plants.md)"))
     p.set_defaults(func=run)
@@ -115,17 +150,32 @@ def run(args: argparse.Namespace) -> int:
     if args.duration is not None:
         scenario = replace(scenario, duration=args.duration)
     estimator = make_estimator(args.estimator, params)
-    log.info("scenario %s, %g s; plant %s; estimator %s; dt %g s; nominal m0 %g kg; "
-             "sensors %s", scenario.name, scenario.duration, spec.label(), args.estimator,
-             params.dt, params.nominal.m0, params.sensors)
+    log.info(
+        "scenario %s, %g s; plant %s; estimator %s; dt %g s; nominal m0 %g kg; sensors %s",
+        scenario.name,
+        scenario.duration,
+        spec.label(),
+        args.estimator,
+        params.dt,
+        params.nominal.m0,
+        params.sensors,
+    )
 
     with ProgressBar(f"{scenario.name} plant", unit="samples") as bar:
-        car = VehicleSim(scenario, params, params.dt, args.seed, plant=spec,
-                         mounting=mounting(args, spec), progress=bar)
+        car = VehicleSim(
+            scenario,
+            params,
+            params.dt,
+            args.seed,
+            plant=spec,
+            mounting=mounting(args, spec),
+            progress=bar,
+        )
     with ProgressBar(f"{scenario.name} {args.estimator}", unit="steps") as bar:
         trace = simulate(scenario, estimator, params, progress=bar, car=car)
-    rep = report(trace, args.estimator, args.noise, args.nominal, params,
-                 bias=args.bias, seed=args.seed)
+    rep = report(
+        trace, args.estimator, args.noise, args.nominal, params, bias=args.bias, seed=args.seed
+    )
     if spec.kind != "bicycle":
         rep["plant"] = trace.plant
     if trace.ended:
@@ -143,10 +193,12 @@ def run(args: argparse.Namespace) -> int:
         from canest.plot import plot_trace
 
         bias = ", bias" if args.bias else ""
-        title = (f"{scenario.name}: {scenario.description}\nestimator {args.estimator}, "
-                 f"noise {args.noise}{bias}, nominal {args.nominal} "
-                 f"(m0/m = {params.nominal.m0 / params.vehicle.m:.3f}), seed {args.seed}, "
-                 f"dt {params.dt * 1e3:g} ms")
+        title = (
+            f"{scenario.name}: {scenario.description}\nestimator {args.estimator}, "
+            f"noise {args.noise}{bias}, nominal {args.nominal} "
+            f"(m0/m = {params.nominal.m0 / params.vehicle.m:.3f}), seed {args.seed}, "
+            f"dt {params.dt * 1e3:g} ms"
+        )
         plot_trace(trace, args.plot, params, title=title)
         log.info("plot written to %s", args.plot)
     return 0
@@ -185,10 +237,13 @@ def format_table(rep: dict[str, Any], description: str = "", ident_scale: float 
     for s in rep["segments"]:
         row = f"{s['name']:<10} {s['t0']:>5.1f}–{s['t1']:<5.1f}"
         for k in ("cf", "cr"):
-            row += half.format(_num(s[f"{k}_true"], ".1f"), _num(s[f"{k}_est"], ".1f"),
-                               _num(s[f"{k}_err_pct"], "+.1f"),
-                               _num(s[f"{k}_err_ident_pct"], "+.1f"),
-                               _num(s[f"{k}_t10_s"], ".2f", "never"))
+            row += half.format(
+                _num(s[f"{k}_true"], ".1f"),
+                _num(s[f"{k}_est"], ".1f"),
+                _num(s[f"{k}_err_pct"], "+.1f"),
+                _num(s[f"{k}_err_ident_pct"], "+.1f"),
+                _num(s[f"{k}_t10_s"], ".2f", "never"),
+            )
         lines.append(row)
     if not rep["segments"]:
         lines.append("(no segment reached)")

@@ -56,9 +56,13 @@ class Estimator(ABC):
         self._ay_max = g.ay_max
         self._r_in_max = g.r_in_max
         self._delta_max = g.delta_max
-        self.direction = DirectionTracker(params.vehicle.lf + params.vehicle.lr, params.dt,
-                                          g.reverse_v_max, g.reverse_r_evidence,
-                                          g.reverse_confirm)
+        self.direction = DirectionTracker(
+            params.vehicle.lf + params.vehicle.lr,
+            params.dt,
+            g.reverse_v_max,
+            g.reverse_r_evidence,
+            g.reverse_confirm,
+        )
         self.vy = 0.0
         self.r = 0.0
         self.cf = 0.0

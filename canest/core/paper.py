@@ -79,20 +79,40 @@ class PaperEstimator(Estimator):
         _check(p.eps1 > 0.0 and p.eps2 > 0.0, "eps1/eps2", "> 0", (p.eps1, p.eps2))
         _check(p.rho >= 0.0, "rho", ">= 0", p.rho)
         _check(p.k_max > 0.0 and p.k0 >= 0.0, "k_max/k0", "k_max > 0, k0 >= 0", (p.k_max, p.k0))
-        _check(0.0 < p.w_lower < p.w_upper, "w_lower/w_upper", "0 < w_lower < w_upper",
-               (p.w_lower, p.w_upper))
-        _check(p.p0 > 0.0 and p.q >= 0.0 and p.r_s > 0.0, "p0/q/r_s", "p0 > 0, q >= 0, r_s > 0",
-               (p.p0, p.q, p.r_s))
+        _check(
+            0.0 < p.w_lower < p.w_upper,
+            "w_lower/w_upper",
+            "0 < w_lower < w_upper",
+            (p.w_lower, p.w_upper),
+        )
+        _check(
+            p.p0 > 0.0 and p.q >= 0.0 and p.r_s > 0.0,
+            "p0/q/r_s",
+            "p0 > 0, q >= 0, r_s > 0",
+            (p.p0, p.q, p.r_s),
+        )
         _check(p.sigma >= 0.0, "sigma", ">= 0", p.sigma)
         _check(p.sigma_per in ("step", "second"), "sigma_per", "'step' or 'second'", p.sigma_per)
         _check(p.h_states in ("asmo", "sensor"), "h_states", "'sensor' or 'asmo'", p.h_states)
-        _check(p.strapdown_rule in ("trapezoid", "euler"), "strapdown_rule",
-               "'trapezoid' or 'euler'", p.strapdown_rule)
-        _check(p.ref_dt > 0.0 and p.asmo_dt_max > 0.0, "ref_dt/asmo_dt_max", "> 0",
-               (p.ref_dt, p.asmo_dt_max))
+        _check(
+            p.strapdown_rule in ("trapezoid", "euler"),
+            "strapdown_rule",
+            "'trapezoid' or 'euler'",
+            p.strapdown_rule,
+        )
+        _check(
+            p.ref_dt > 0.0 and p.asmo_dt_max > 0.0,
+            "ref_dt/asmo_dt_max",
+            "> 0",
+            (p.ref_dt, p.asmo_dt_max),
+        )
         _check(0.0 < p.k_euler_safety <= 1.0, "k_euler_safety", "in (0, 1]", p.k_euler_safety)
-        _check(params.guards.excitation_tau > 0.0, "guards.excitation_tau", "> 0",
-               params.guards.excitation_tau)
+        _check(
+            params.guards.excitation_tau > 0.0,
+            "guards.excitation_tau",
+            "> 0",
+            params.guards.excitation_tau,
+        )
 
         nom, veh, g = params.nominal, params.vehicle, params.guards
         # Sub-steps: h = dt/n ≤ asmo_dt_max (1 ms: one; 10 ms: ten, the inputs held).

@@ -35,5 +35,7 @@ def require(*modules: str) -> None:
         except ImportError:
             missing.append(name)
     if missing:
-        raise CanestError(f"canest fleet needs the {EXTRA} extra: pip install "
-                          f"'canest[{EXTRA}]' (missing: {', '.join(missing)})")
+        raise CanestError(
+            f"canest fleet needs the {EXTRA} extra: pip install "
+            f"'canest[{EXTRA}]' (missing: {', '.join(missing)})"
+        )

@@ -65,8 +65,7 @@ def expand(patterns: Sequence[str]) -> list[tuple[str, str | None]]:
             fs, path = _fs(pattern)
             local = _is_local_fs(fs)
             try:
-                found = sorted(p for p in fs.glob(path) if fs.isfile(p)) if has_glob \
-                    else [path]
+                found = sorted(p for p in fs.glob(path) if fs.isfile(p)) if has_glob else [path]
             except OSError as err:
                 out.append((pattern, f"cannot be listed: {err}"))
                 continue

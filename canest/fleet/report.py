@@ -108,13 +108,17 @@ class FleetReport:
     def text(self) -> str:
         """The report's summary and its outliers table, for the terminal."""
         replayed = sum(len(v) for v in self.cars.values())
-        lines = [f"fleet      {self.logs} logs of {len(self.cars)} cars: {replayed} replayed, "
-                 f"{len(self.errors)} error rows"]
+        lines = [
+            f"fleet      {self.logs} logs of {len(self.cars)} cars: {replayed} replayed, "
+            f"{len(self.errors)} error rows"
+        ]
         for (level, q), med in sorted(self.medians.items()):
             label, unit = QUANTITIES[q]
             lines.append(f"median     {label} per {level} {med:.4g} {unit}")
-        lines.append(f"outliers   {len(self.outliers)} with |robust z| > {self.z_limit:g}"
-                     + (":" if self.outliers else ""))
+        lines.append(
+            f"outliers   {len(self.outliers)} with |robust z| > {self.z_limit:g}"
+            + (":" if self.outliers else "")
+        )
         if self.outliers:
             lines.append(_table(self.outliers))
         return "\n".join(lines)
@@ -122,8 +126,17 @@ class FleetReport:
 
 def _table(outliers: Sequence[Outlier]) -> str:
     head = ("level", "car / log", "quantity", "value", "fleet median", "z")
-    body = [(o.level, o.name, QUANTITIES[o.quantity][0], f"{o.value:.4g}", f"{o.median:.4g}",
-             f"{o.z:+.1f}") for o in outliers]
+    body = [
+        (
+            o.level,
+            o.name,
+            QUANTITIES[o.quantity][0],
+            f"{o.value:.4g}",
+            f"{o.median:.4g}",
+            f"{o.z:+.1f}",
+        )
+        for o in outliers
+    ]
     widths = [max(len(r[i]) for r in (head, *body)) for i in range(len(head))]
     fmt = "  ".join(f"{{:<{w}}}" if i < 3 else f"{{:>{w}}}" for i, w in enumerate(widths))
     return "\n".join("  " + fmt.format(*r) for r in (head, *body))
@@ -146,11 +159,11 @@ def analyse(rows: Sequence[dict[str, Any]], z_limit: float = DEFAULT_Z) -> Fleet
     report = FleetReport(len(rows), errors, dict(cars), car_medians, [], z_limit)
     for q in QUANTITIES:
         per_car = [(car, m[q]) for car, m in car_medians.items() if q in m]
-        per_log = [(r, log_values(r)[q]) for rs in cars.values() for r in rs
-                   if q in log_values(r)]
-        for level, items in (("car", [(c, c, v) for c, v in per_car]),
-                             ("log", [(str(r["log"]), str(r.get("car") or ""), v)
-                                      for r, v in per_log])):
+        per_log = [(r, log_values(r)[q]) for rs in cars.values() for r in rs if q in log_values(r)]
+        for level, items in (
+            ("car", [(c, c, v) for c, v in per_car]),
+            ("log", [(str(r["log"]), str(r.get("car") or ""), v) for r, v in per_log]),
+        ):
             if not items:
                 continue
             vals = np.array([v for _, _, v in items])
@@ -171,8 +184,10 @@ def write_report(summary: str, out: str | Path, z_limit: float = DEFAULT_Z) -> F
         folder.mkdir(parents=True, exist_ok=True)
     except OSError as err:
         raise CanestError(f"cannot write {str(folder)!r}: {err.strerror or err}") from err
-    figures = [plot_over_time(report, folder / "cf-cr-over-time.png"),
-               plot_k_us(report, folder / "k-us-histogram.png")]
+    figures = [
+        plot_over_time(report, folder / "cf-cr-over-time.png"),
+        plot_k_us(report, folder / "k-us-histogram.png"),
+    ]
     table = folder / "outliers.csv"
     page = folder / "index.html"
     try:
@@ -180,8 +195,17 @@ def write_report(summary: str, out: str | Path, z_limit: float = DEFAULT_Z) -> F
             w = csv.writer(f)
             w.writerow(["level", "name", "car", "quantity", "value", "fleet_median", "z"])
             for o in report.outliers:
-                w.writerow([o.level, o.name, o.car, o.quantity, f"{o.value:.6g}",
-                            f"{o.median:.6g}", f"{o.z:.3f}"])
+                w.writerow(
+                    [
+                        o.level,
+                        o.name,
+                        o.car,
+                        o.quantity,
+                        f"{o.value:.6g}",
+                        f"{o.median:.6g}",
+                        f"{o.z:.3f}",
+                    ]
+                )
         page.write_text(_html(report, summary, [p.name for p in figures]), encoding="utf-8")
     except OSError as err:
         raise CanestError(f"cannot write into {str(folder)!r}: {err.strerror or err}") from err
@@ -193,8 +217,9 @@ def _figure(size: tuple[float, float]) -> Any:
     try:
         from matplotlib.figure import Figure
     except ImportError as err:
-        raise CanestError(f"canest fleet report needs matplotlib: pip install "
-                          f"'canest[{EXTRA}]'") from err
+        raise CanestError(
+            f"canest fleet report needs matplotlib: pip install 'canest[{EXTRA}]'"
+        ) from err
     return Figure(figsize=size, layout="constrained")
 
 
@@ -211,9 +236,11 @@ def plot_over_time(report: FleetReport, path: Path) -> Path:
     for ax, q in zip(axes, ("cf", "cr"), strict=True):
         label, unit = QUANTITIES[q]
         for car in sorted(report.cars):
-            pts = sorted((r["start"], log_values(r)[q], r.get(STD_COLUMNS[q]) or 0.0)
-                         for r in report.cars[car] if r.get("start") is not None
-                         and q in log_values(r))
+            pts = sorted(
+                (r["start"], log_values(r)[q], r.get(STD_COLUMNS[q]) or 0.0)
+                for r in report.cars[car]
+                if r.get("start") is not None and q in log_values(r)
+            )
             if not pts:
                 continue
             t = [p[0] for p in pts]
@@ -223,23 +250,32 @@ def plot_over_time(report: FleetReport, path: Path) -> Path:
                 ax.plot(t, y, color="0.7", lw=0.8, marker=".", ms=3, zorder=1)
                 continue
             name = car or "(no car)"
-            lines = ax.plot(t, y, lw=1.4, marker="o", ms=4, zorder=3,
-                            label=name + (" (outlier)" if car in flagged else ""))
+            lines = ax.plot(
+                t,
+                y,
+                lw=1.4,
+                marker="o",
+                ms=4,
+                zorder=3,
+                label=name + (" (outlier)" if car in flagged else ""),
+            )
             ax.fill_between(t, y - sd, y + sd, color=lines[0].get_color(), alpha=0.12, lw=0)
         med = report.medians.get(("car", q))
         if med is not None:
             ax.axhline(med, color="k", lw=0.8, ls="--", label=f"fleet median {med:.4g}")
         ax.set_ylabel(f"{label} [{unit}]")
-        ax.set_title(f"{label} per car over time (each log's median over its valid steps, "
-                     f"± its median σ"
-                     + ("; grey: cars that are not outliers" if many else "") + ")")
+        ax.set_title(
+            f"{label} per car over time (each log's median over its valid steps, "
+            f"± its median σ" + ("; grey: cars that are not outliers" if many else "") + ")"
+        )
         ax.grid(True, color="0.9")
         handles, _ = ax.get_legend_handles_labels()
         if handles:
             ax.legend(loc="best", fontsize=8, ncol=2 if len(handles) > 8 else 1)
     axes[1].set_xlabel("log start (UTC)")
-    fig.suptitle(f"Fleet: {len(report.cars)} cars, "
-                 f"{sum(len(v) for v in report.cars.values())} logs")
+    fig.suptitle(
+        f"Fleet: {len(report.cars)} cars, {sum(len(v) for v in report.cars.values())} logs"
+    )
     return save_figure(fig, path, 100)
 
 
@@ -249,15 +285,22 @@ def plot_k_us(report: FleetReport, path: Path) -> Path:
 
     fig = _figure((10, 5.5))
     ax = fig.add_subplot(1, 1, 1)
-    logs = np.array([v["k_us"] for rs in report.cars.values() for r in rs
-                     if "k_us" in (v := log_values(r))])
+    logs = np.array(
+        [v["k_us"] for rs in report.cars.values() for r in rs if "k_us" in (v := log_values(r))]
+    )
     cars = np.array([m["k_us"] for m in report.car_medians.values() if "k_us" in m])
     if logs.size:
         bins = np.histogram_bin_edges(logs, bins=min(60, max(20, logs.size // 2)))
         ax.hist(logs, bins=bins, color="tab:blue", alpha=0.6, label=f"logs ({logs.size})")
         if cars.size:
-            ax.hist(cars, bins=bins, histtype="step", color="k", lw=1.5,
-                    label=f"cars' medians ({cars.size})")
+            ax.hist(
+                cars,
+                bins=bins,
+                histtype="step",
+                color="k",
+                lw=1.5,
+                label=f"cars' medians ({cars.size})",
+            )
         for values, colour, level in ((logs, "tab:blue", "log"), (cars, "k", "car")):
             if values.size < MIN_VALUES:
                 continue
@@ -267,14 +310,16 @@ def plot_k_us(report: FleetReport, path: Path) -> Path:
             if k.size:
                 scale = (values[k[0]] - med) / z[k[0]]
                 for sign in (-1.0, 1.0):
-                    ax.axvline(med + sign * report.z_limit * scale, color=colour, ls=":",
-                               lw=1.0, label=f"|z| = {report.z_limit:g} per {level}"
-                               if sign > 0 else None)
-            ax.axvline(med, color=colour, ls="--", lw=1.0, label=f"median per {level} "
-                                                                f"{med:.3g}")
+                    ax.axvline(
+                        med + sign * report.z_limit * scale,
+                        color=colour,
+                        ls=":",
+                        lw=1.0,
+                        label=f"|z| = {report.z_limit:g} per {level}" if sign > 0 else None,
+                    )
+            ax.axvline(med, color=colour, ls="--", lw=1.0, label=f"median per {level} {med:.3g}")
     else:
-        ax.text(0.5, 0.5, "no log with valid C_f and C_r", ha="center",
-                transform=ax.transAxes)
+        ax.text(0.5, 0.5, "no log with valid C_f and C_r", ha="center", transform=ax.transAxes)
     ax.set_xlabel("understeer gradient K_us [deg/g]")
     ax.set_ylabel("count")
     ax.set_title("K_us of the fleet (from each log's median C_f, C_r over its valid steps)")
@@ -287,23 +332,29 @@ def plot_k_us(report: FleetReport, path: Path) -> Path:
 def _html(report: FleetReport, summary: str, figures: Sequence[str]) -> str:
     e = html.escape
     out = io.StringIO()
-    out.write("<!DOCTYPE html>\n<html><head><meta charset='utf-8'><title>canest fleet "
-              f"report: {e(summary)}</title><style>body{{font-family:sans-serif;margin:2em}}"
-              "table{border-collapse:collapse}td,th{border:1px solid #ccc;padding:2px 6px;"
-              "text-align:left}td.n{text-align:right}img{max-width:100%}</style></head><body>\n")
+    out.write(
+        "<!DOCTYPE html>\n<html><head><meta charset='utf-8'><title>canest fleet "
+        f"report: {e(summary)}</title><style>body{{font-family:sans-serif;margin:2em}}"
+        "table{border-collapse:collapse}td,th{border:1px solid #ccc;padding:2px 6px;"
+        "text-align:left}td.n{text-align:right}img{max-width:100%}</style></head><body>\n"
+    )
     out.write(f"<h1>canest fleet report</h1>\n<p>{e(summary)}</p>\n")
     out.write(f"<pre>{e(report.text().split(chr(10) + '  level')[0])}</pre>\n")
     for name in figures:
         out.write(f"<p><img src='{e(name)}' alt='{e(name)}'></p>\n")
     out.write(f"<h2>Outliers (|robust z| &gt; {report.z_limit:g})</h2>\n")
     if report.outliers:
-        out.write("<table><tr><th>level</th><th>car / log</th><th>quantity</th><th>value</th>"
-                  "<th>fleet median</th><th>z</th></tr>\n")
+        out.write(
+            "<table><tr><th>level</th><th>car / log</th><th>quantity</th><th>value</th>"
+            "<th>fleet median</th><th>z</th></tr>\n"
+        )
         for o in report.outliers:
             label, unit = QUANTITIES[o.quantity]
-            out.write(f"<tr><td>{o.level}</td><td>{e(o.name)}</td><td>{label} [{unit}]</td>"
-                      f"<td class=n>{o.value:.4g}</td><td class=n>{o.median:.4g}</td>"
-                      f"<td class=n>{o.z:+.1f}</td></tr>\n")
+            out.write(
+                f"<tr><td>{o.level}</td><td>{e(o.name)}</td><td>{label} [{unit}]</td>"
+                f"<td class=n>{o.value:.4g}</td><td class=n>{o.median:.4g}</td>"
+                f"<td class=n>{o.z:+.1f}</td></tr>\n"
+            )
         out.write("</table>\n")
     else:
         out.write("<p>none</p>\n")

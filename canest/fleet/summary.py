@@ -93,8 +93,15 @@ class LogSummary:
     t0: float = 0.0  # s, the log's first time stamp (the trace's t is relative to it)
 
 
-def summarize_log(config: Config, log: str | Path, *, name: str | None = None,
-                  car: str = "", trace: bool = False, exact: bool = False) -> LogSummary:
+def summarize_log(
+    config: Config,
+    log: str | Path,
+    *,
+    name: str | None = None,
+    car: str = "",
+    trace: bool = False,
+    exact: bool = False,
+) -> LogSummary:
     """Replay `log` (a local path; `canest.fleet.files.local_copy` makes one of a URL) with
     `config` and summarize it; `name` is the ``log`` column (default: the path), `car` the
     ``car`` column. Raises what the replay raises (CanestError for an unreadable log); the
@@ -123,18 +130,28 @@ def _row(config: Config, result: ReplayResult, name: str, car: str) -> dict[str,
     seg = (dt <= GAP_S) & np.isfinite(vx[1:]) & np.isfinite(vx[:-1])
     finite_vx = tr.vx[np.isfinite(tr.vx)]
     row.update(
-        start=_utc(result.t0), duration_s=result.span_s,
+        start=_utc(result.t0),
+        duration_s=result.span_s,
         distance_m=float(np.sum(0.5 * (vx[1:] + vx[:-1])[seg] * dt[seg])),
         speed_min_mps=float(finite_vx.min()) if finite_vx.size else None,
         speed_max_mps=float(finite_vx.max()) if finite_vx.size else None,
         excitation_share=tr.fraction(EXCITED),
-        frames_read=result.frames_read, frames_mapped=result.frames_mapped,
+        frames_read=result.frames_read,
+        frames_mapped=result.frames_mapped,
         frames_rejected=result.frames_rejected,
         **{f"rejected_{k}": int(result.rejected_by.get(k, 0)) for k in REJECT_REASONS},
-        gaps=result.gaps, steps=result.steps, estimator=result.estimator, dt_s=result.dt,
-        method=result.method, replay_s=result.wall_s, worker=_worker())
-    for axle, x, sd, bit in (("cf", tr.cf, tr.cf_std, CF_VALID), ("cr", tr.cr, tr.cr_std,
-                                                                   CR_VALID)):
+        gaps=result.gaps,
+        steps=result.steps,
+        estimator=result.estimator,
+        dt_s=result.dt,
+        method=result.method,
+        replay_s=result.wall_s,
+        worker=_worker(),
+    )
+    for axle, x, sd, bit in (
+        ("cf", tr.cf, tr.cf_std, CF_VALID),
+        ("cr", tr.cr, tr.cr_std, CR_VALID),
+    ):
         valid = (tr.status & bit) == bit
         row[f"{axle}_valid_share"] = s["validity"]["CF_VALID" if bit == CF_VALID else "CR_VALID"]
         if n:
@@ -154,8 +171,12 @@ def _handling(config: Config, tr: ReplayTrace, row: dict[str, Any]) -> dict[str,
     out: dict[str, Any] = {}
     if len(tr) and math.isfinite(tr.k_us[-1]):
         valid = (tr.status & KUS_VALID) == KUS_VALID
-        out.update(k_us_deg_per_g=_num(tr.k_us[-1]), k_us_std_deg_per_g=_num(tr.k_us_std[-1]),
-                   k_us_valid_share=tr.fraction(KUS_VALID), k_us_source=K_US_ESTIMATOR)
+        out.update(
+            k_us_deg_per_g=_num(tr.k_us[-1]),
+            k_us_std_deg_per_g=_num(tr.k_us_std[-1]),
+            k_us_valid_share=tr.fraction(KUS_VALID),
+            k_us_source=K_US_ESTIMATOR,
+        )
         if valid.any():
             out["k_us_median_deg_per_g"] = _num(np.median(tr.k_us[valid]))
         izm = (tr.status & IZ_M_VALID) == IZ_M_VALID
@@ -200,8 +221,9 @@ def empty_row(name: str, car: str = "") -> dict[str, Any]:
     return row
 
 
-def error_row(name: str, error: str | BaseException, car: str = "",
-              task_s: float | None = None) -> dict[str, Any]:
+def error_row(
+    name: str, error: str | BaseException, car: str = "", task_s: float | None = None
+) -> dict[str, Any]:
     """The row of a log that could not be replayed: `error` as one line (a CanestError's
     message names the log and what was expected; any other exception also its type)."""
     row = empty_row(name, car)
@@ -217,12 +239,15 @@ def error_text(error: str | BaseException) -> str:
     from canest.errors import CanestError
 
     if isinstance(error, BaseException):
-        text = str(error) if isinstance(error, CanestError) else (
-            f"{type(error).__name__}: {error}" if str(error) else type(error).__name__)
+        text = (
+            str(error)
+            if isinstance(error, CanestError)
+            else (f"{type(error).__name__}: {error}" if str(error) else type(error).__name__)
+        )
     else:
         text = error
     line = " ".join(text.split())
-    return line if len(line) <= MAX_ERROR_CHARS else line[:MAX_ERROR_CHARS - 1] + "…"
+    return line if len(line) <= MAX_ERROR_CHARS else line[: MAX_ERROR_CHARS - 1] + "…"
 
 
 def car_of(log: str, pattern: re.Pattern[str] | None = None) -> str:

@@ -42,9 +42,14 @@ class SynthLog:
         return f"{self.car}/{self.name}"
 
 
-def plan(cars: int, logs_per_car: int, duration: float, seed: int = 0,
-         tires: dict[int, tuple[float, float]] | None = None, suffix: str = ".log"
-         ) -> list[SynthLog]:
+def plan(
+    cars: int,
+    logs_per_car: int,
+    duration: float,
+    seed: int = 0,
+    tires: dict[int, tuple[float, float]] | None = None,
+    suffix: str = ".log",
+) -> list[SynthLog]:
     """`cars` × `logs_per_car` logs of `duration` s. Car k's load is 0.94 … 1.06 of the model's
     (a fixed spread), its tires the model's unless `tires[k]` = (C_f scale, C_r scale); log j
     of a car drives SCENARIOS[j % 3] on day 7·j + k."""
@@ -54,11 +59,19 @@ def plan(cars: int, logs_per_car: int, duration: float, seed: int = 0,
         mass = 0.94 + 0.12 * ((k * 7) % cars) / max(cars - 1, 1)
         cf, cr = tires.get(k, (1.0, 1.0))
         for j in range(logs_per_car):
-            out.append(SynthLog(
-                car=f"car-{k:02d}", name=f"drive-{j:02d}{suffix}",
-                scenario=SCENARIOS[j % len(SCENARIOS)], duration=duration,
-                seed=seed + 1000 * k + j, start=EPOCH + DAY_S * (7 * j + k),
-                mass_scale=mass, cf_scale=cf, cr_scale=cr))
+            out.append(
+                SynthLog(
+                    car=f"car-{k:02d}",
+                    name=f"drive-{j:02d}{suffix}",
+                    scenario=SCENARIOS[j % len(SCENARIOS)],
+                    duration=duration,
+                    seed=seed + 1000 * k + j,
+                    start=EPOCH + DAY_S * (7 * j + k),
+                    mass_scale=mass,
+                    cf_scale=cf,
+                    cr_scale=cr,
+                )
+            )
     return out
 
 
@@ -72,17 +85,20 @@ def write_log(config: Config, log: SynthLog, path: str | Path) -> Path:
     from canest.sim.sensors import NOISE_LEVELS
 
     p = config.params
-    vehicle = replace(p.vehicle, m=p.vehicle.m * log.mass_scale,
-                      iz=p.vehicle.iz * log.mass_scale)
+    vehicle = replace(p.vehicle, m=p.vehicle.m * log.mass_scale, iz=p.vehicle.iz * log.mass_scale)
     params = replace(p, vehicle=vehicle, sensors=NOISE_LEVELS["realistic"])
     scenario = get_scenario(log.scenario, vehicle)
-    segments = tuple(replace(s, cf=s.cf * log.cf_scale, cr=s.cr * log.cr_scale)
-                     for s in scenario.segments)
+    segments = tuple(
+        replace(s, cf=s.cf * log.cf_scale, cr=s.cr * log.cr_scale) for s in scenario.segments
+    )
     scenario = replace(scenario, duration=log.duration, segments=segments)
     codec = Codec(load_dbc(config.dbc.path))
     emu = Emulator(codec, scenario, params, log.seed)
-    faults = (FaultInjector(codec, FaultSpec(bad_crc=log.bad_crc, seed=log.seed))
-              if log.bad_crc > 0.0 else None)
+    faults = (
+        FaultInjector(codec, FaultSpec(bad_crc=log.bad_crc, seed=log.seed))
+        if log.bad_crc > 0.0
+        else None
+    )
     out = Path(path)
     with CandumpWriter(out) as w:
         while not emu.done:

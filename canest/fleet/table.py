@@ -34,8 +34,13 @@ def is_csv(name: str) -> bool:
 def _arrow_type(kind: str) -> Any:
     import pyarrow as pa
 
-    return {"str": pa.string(), "float": pa.float64(), "int": pa.int64(), "bool": pa.bool_(),
-            "time": pa.timestamp("us", tz="UTC")}[kind]
+    return {
+        "str": pa.string(),
+        "float": pa.float64(),
+        "int": pa.int64(),
+        "bool": pa.bool_(),
+        "time": pa.timestamp("us", tz="UTC"),
+    }[kind]
 
 
 def write_summary(rows: Sequence[dict[str, Any]], name: str) -> str:
@@ -54,8 +59,7 @@ def write_summary(rows: Sequence[dict[str, Any]], name: str) -> str:
     import pyarrow.parquet as pq
 
     schema = pa.schema([(c, _arrow_type(k)) for c, k in COLUMNS.items()])
-    table = pa.Table.from_pylist([{c: row.get(c) for c in COLUMNS} for row in rows],
-                                 schema=schema)
+    table = pa.Table.from_pylist([{c: row.get(c) for c in COLUMNS} for row in rows], schema=schema)
     with open_output(name, "wb") as f:
         pq.write_table(table, f)
     return name
@@ -82,10 +86,13 @@ def read_summary(name: str) -> list[dict[str, Any]]:
         reader = csv.DictReader(io.StringIO(text))
         missing = [c for c in ("log", "car", "error") if c not in (reader.fieldnames or [])]
         if missing:
-            raise CanestError(f"{name!r}: expected a canest fleet summary, got a CSV without "
-                              f"the column(s) {', '.join(missing)}")
-        return [{c: _parse(c, row.get(c)) for c in {**dict.fromkeys(COLUMNS), **row}}
-                for row in reader]
+            raise CanestError(
+                f"{name!r}: expected a canest fleet summary, got a CSV without "
+                f"the column(s) {', '.join(missing)}"
+            )
+        return [
+            {c: _parse(c, row.get(c)) for c in {**dict.fromkeys(COLUMNS), **row}} for row in reader
+        ]
     require("pyarrow")
     import pyarrow as pa
     import pyarrow.parquet as pq
@@ -94,12 +101,16 @@ def read_summary(name: str) -> list[dict[str, Any]]:
         with open_input(name, "rb") as f:
             table = pq.read_table(f)
     except (pa.ArrowInvalid, OSError) as err:
-        raise CanestError(f"{name!r}: expected a Parquet file (or a .csv), got one pyarrow "
-                          f"cannot read ({type(err).__name__})") from err
+        raise CanestError(
+            f"{name!r}: expected a Parquet file (or a .csv), got one pyarrow "
+            f"cannot read ({type(err).__name__})"
+        ) from err
     missing = [c for c in ("log", "car", "error") if c not in table.column_names]
     if missing:
-        raise CanestError(f"{name!r}: expected a canest fleet summary, got a table without "
-                          f"the column(s) {', '.join(missing)}")
+        raise CanestError(
+            f"{name!r}: expected a canest fleet summary, got a table without "
+            f"the column(s) {', '.join(missing)}"
+        )
     rows: list[dict[str, Any]] = table.to_pylist()
     for row in rows:
         for c in COLUMNS:
@@ -124,15 +135,18 @@ def _parse(column: str, text: str | None) -> Any:
             return text.lower() in ("true", "1")
         return datetime.fromisoformat(text)
     except ValueError as err:
-        raise CanestError(f"summary column {column!r}: expected a {kind} value, got "
-                          f"{text[:40]!r}") from err
+        raise CanestError(
+            f"summary column {column!r}: expected a {kind} value, got {text[:40]!r}"
+        ) from err
 
 
 def write_trace(trace: ReplayTrace, t0: float, name: str) -> str:
     """A log's per-step trace to `name` (Parquet, or CSV by the suffix): `TRACE_COLUMNS`."""
     cols: dict[str, np.ndarray] = {
-        "t": trace.t, "timestamp": trace.t + t0,
-        **{c: getattr(trace, c) for c in TRACE_COLUMNS[2:]}}
+        "t": trace.t,
+        "timestamp": trace.t + t0,
+        **{c: getattr(trace, c) for c in TRACE_COLUMNS[2:]},
+    }
     if is_csv(name):
         text = io.StringIO()
         w = csv.writer(text, lineterminator="\n")
@@ -140,8 +154,12 @@ def write_trace(trace: ReplayTrace, t0: float, name: str) -> str:
         ints = ("status", "health")
         lists = [cols[c].tolist() for c in TRACE_COLUMNS]
         for values in zip(*lists, strict=True):
-            w.writerow([int(v) if c in ints else repr(v)
-                        for c, v in zip(TRACE_COLUMNS, values, strict=True)])
+            w.writerow(
+                [
+                    int(v) if c in ints else repr(v)
+                    for c, v in zip(TRACE_COLUMNS, values, strict=True)
+                ]
+            )
         with open_output(name, "wb") as f:
             f.write(text.getvalue().encode("utf-8"))
         return name

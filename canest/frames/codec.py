@@ -450,9 +450,7 @@ class MessageCodec:
         """Convenience (not for the hot path): name -> value, plus the E2E CRC and COUNTER."""
         out = self.new_buffer()
         if not self.decode_into(data, out):
-            raise ValueError(
-                f"message {self.name}: expected {self.length} bytes, got {len(data)}"
-            )
+            raise ValueError(f"message {self.name}: expected {self.length} bytes, got {len(data)}")
         values = dict(zip(self.signal_names, out, strict=True))
         if self.e2e is not None:
             values[self.e2e.crc_signal] = float(data[0])
@@ -497,13 +495,10 @@ class Codec:
             msg = by_name.get(n)
             if msg is None:
                 raise DbcError(
-                    f"expected a message named {n!r} in the DBC, got none"
-                    f"{did_you_mean(n, by_name)}"
+                    f"expected a message named {n!r} in the DBC, got none{did_you_mean(n, by_name)}"
                 )
             self._by_name[n] = MessageCodec(msg)
-        self.by_frame_id: dict[int, MessageCodec] = {
-            c.frame_id: c for c in self._by_name.values()
-        }
+        self.by_frame_id: dict[int, MessageCodec] = {c.frame_id: c for c in self._by_name.values()}
 
     @classmethod
     def load(cls, path: str | Path, names: Iterable[str] | None = None) -> Codec:

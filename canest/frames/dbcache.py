@@ -219,23 +219,34 @@ def _plain_message(m: Any) -> dict[str, Any]:
     """The part of a cantools message canest reads, as JSON-able data."""
     attrs = {}
     dbc = getattr(m, "dbc", None)
-    for name, attr in (dbc.attributes.items() if dbc is not None else ()):
+    for name, attr in dbc.attributes.items() if dbc is not None else ():
         if isinstance(attr.value, str | int | float):
             attrs[name] = attr.value
     return {
-        "name": m.name, "frame_id": int(m.frame_id), "is_extended_frame": bool(m.is_extended_frame),
-        "length": int(m.length), "cycle_time": m.cycle_time,
+        "name": m.name,
+        "frame_id": int(m.frame_id),
+        "is_extended_frame": bool(m.is_extended_frame),
+        "length": int(m.length),
+        "cycle_time": m.cycle_time,
         "comment": m.comment if isinstance(m.comment, str) else None,
-        "senders": [str(s) for s in (m.senders or [])], "attributes": attrs,
+        "senders": [str(s) for s in (m.senders or [])],
+        "attributes": attrs,
         "signals": [_plain_signal(s) for s in m.signals],
     }
 
 
 def _plain_signal(s: Any) -> dict[str, Any]:
     return {
-        "name": s.name, "start": int(s.start), "length": int(s.length),
-        "byte_order": s.byte_order, "is_signed": bool(s.is_signed), "is_float": bool(s.is_float),
-        "scale": s.scale, "offset": s.offset, "minimum": s.minimum, "maximum": s.maximum,
+        "name": s.name,
+        "start": int(s.start),
+        "length": int(s.length),
+        "byte_order": s.byte_order,
+        "is_signed": bool(s.is_signed),
+        "is_float": bool(s.is_float),
+        "scale": s.scale,
+        "offset": s.offset,
+        "minimum": s.minimum,
+        "maximum": s.maximum,
         "unit": s.unit,
         "choices": None if s.choices is None else [[int(k), str(v)] for k, v in s.choices.items()],
         "is_multiplexer": bool(s.is_multiplexer),
@@ -244,19 +255,39 @@ def _plain_signal(s: Any) -> dict[str, Any]:
 
 
 def _database(data: dict[str, Any]) -> Database:
-    return Database([
-        Message(name=m["name"], frame_id=m["frame_id"], is_extended_frame=m["is_extended_frame"],
-                length=m["length"], cycle_time=m["cycle_time"], comment=m["comment"],
-                senders=m["senders"], signals=[_signal(s) for s in m["signals"]],
-                dbc=DbcSpecifics({k: Attribute(v) for k, v in m["attributes"].items()}))
-        for m in data["messages"]])
+    return Database(
+        [
+            Message(
+                name=m["name"],
+                frame_id=m["frame_id"],
+                is_extended_frame=m["is_extended_frame"],
+                length=m["length"],
+                cycle_time=m["cycle_time"],
+                comment=m["comment"],
+                senders=m["senders"],
+                signals=[_signal(s) for s in m["signals"]],
+                dbc=DbcSpecifics({k: Attribute(v) for k, v in m["attributes"].items()}),
+            )
+            for m in data["messages"]
+        ]
+    )
 
 
 def _signal(s: dict[str, Any]) -> Signal:
     choices = s["choices"]
-    return Signal(name=s["name"], start=s["start"], length=s["length"],
-                  byte_order=s["byte_order"], is_signed=s["is_signed"], is_float=s["is_float"],
-                  scale=s["scale"], offset=s["offset"], minimum=s["minimum"],
-                  maximum=s["maximum"], unit=s["unit"],
-                  choices=None if choices is None else {int(k): str(v) for k, v in choices},
-                  is_multiplexer=s["is_multiplexer"], multiplexer_ids=s["multiplexer_ids"])
+    return Signal(
+        name=s["name"],
+        start=s["start"],
+        length=s["length"],
+        byte_order=s["byte_order"],
+        is_signed=s["is_signed"],
+        is_float=s["is_float"],
+        scale=s["scale"],
+        offset=s["offset"],
+        minimum=s["minimum"],
+        maximum=s["maximum"],
+        unit=s["unit"],
+        choices=None if choices is None else {int(k): str(v) for k, v in choices},
+        is_multiplexer=s["is_multiplexer"],
+        multiplexer_ids=s["multiplexer_ids"],
+    )

@@ -109,13 +109,18 @@ class InputSpec:
 class InputSpecs:
     """The four inputs' sources; defaults are canest's own DBC (`dbc/canest.dbc`)."""
 
-    yaw_rate: InputSpec = InputSpec("IMU_YAW_RATE", ("YAW_RATE",), "deg/s",
-                                    invalid_signal="YAW_RATE_QF")
+    yaw_rate: InputSpec = InputSpec(
+        "IMU_YAW_RATE", ("YAW_RATE",), "deg/s", invalid_signal="YAW_RATE_QF"
+    )
     ay: InputSpec = InputSpec("IMU_ACCEL_Y", ("ACCEL_Y",), "m/s2", invalid_signal="ACCEL_Y_QF")
     vx: InputSpec = InputSpec("VEHICLE_SPEED", ("SPEED",), "m/s", invalid_signal="SPEED_QF")
-    steer: InputSpec = InputSpec("STEERING_ANGLE", ("STEER_WHEEL_ANGLE",), "deg",
-                                 steering_ratio=Vehicle().steering_ratio,
-                                 invalid_signal="STEER_WHEEL_ANGLE_QF")
+    steer: InputSpec = InputSpec(
+        "STEERING_ANGLE",
+        ("STEER_WHEEL_ANGLE",),
+        "deg",
+        steering_ratio=Vehicle().steering_ratio,
+        invalid_signal="STEER_WHEEL_ANGLE_QF",
+    )
 
     def as_tuple(self) -> tuple[InputSpec, ...]:
         """In input-index order (YAW_RATE, AY, VX, STEER)."""
@@ -130,8 +135,14 @@ class _Feed:
 
     __slots__ = ("factor", "index", "invalid", "positions", "sign")
 
-    def __init__(self, index: int, positions: tuple[int, ...], factor: float,
-                 invalid: tuple[tuple[int, tuple[float, ...], float], ...], sign: int) -> None:
+    def __init__(
+        self,
+        index: int,
+        positions: tuple[int, ...],
+        factor: float,
+        invalid: tuple[tuple[int, tuple[float, ...], float], ...],
+        sign: int,
+    ) -> None:
         self.index = index
         self.positions = positions
         self.factor = factor
@@ -317,7 +328,7 @@ def _decode_array(data: Any, layouts: Sequence[Any], length: int) -> list[Any]:
         if s.big_endian:
             if big is None:
                 wide = np.zeros((len(data), 8), dtype=np.uint8)
-                wide[:, 8 - length:] = data
+                wide[:, 8 - length :] = data
                 big = wide.view(">u8")[:, 0].astype(np.uint64)
             x = big
         else:
@@ -351,6 +362,9 @@ def load_vehicle_dbc(path: Any, strict: bool | None = None) -> Any:
         return dbcache.load(path, strict=True)
     except DbcError as err:
         db = dbcache.load(path, strict=False)  # DbcError again if it does not load at all
-        log.warning("%s; loaded with strict=False instead (set dbc.strict: false to accept "
-                    "this silently, true to make it an error)", err)
+        log.warning(
+            "%s; loaded with strict=False instead (set dbc.strict: false to accept "
+            "this silently, true to make it an error)",
+            err,
+        )
         return db

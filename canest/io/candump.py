@@ -46,9 +46,11 @@ for _k, _c in enumerate(b"0123456789abcdef"):
 for _k, _c in enumerate(b"ABCDEF"):
     _HEX[_c] = 10 + _k
 _pairs = np.arange(1 << 16)
-_HEX2 = np.where((_HEX[_pairs & 0xFF] < 16) & (_HEX[_pairs >> 8] < 16),
-                 _HEX[_pairs & 0xFF].astype(np.uint16) * 16 + _HEX[_pairs >> 8],
-                 0xFFFF).astype(np.uint16)
+_HEX2 = np.where(
+    (_HEX[_pairs & 0xFF] < 16) & (_HEX[_pairs >> 8] < 16),
+    _HEX[_pairs & 0xFF].astype(np.uint16) * 16 + _HEX[_pairs >> 8],
+    0xFFFF,
+).astype(np.uint16)
 del _pairs, _k, _c
 """Two hex digits read as a little-endian uint16 (first digit low) -> their byte; 0xFFFF if
 either is not a hex digit."""
@@ -81,8 +83,12 @@ def parse_candump(raw: bytes) -> FrameArrays | None:
                 _, t, ident, payload, extended = done
                 err = ((ident & CAN_ERR_FLAG) != 0) & ((ident & CAN_ERR_BUSERROR) != 0)
                 if not np.any(err):
-                    return FrameArrays(t=t, ids=_bus_ids(ident, extended),
-                                     lengths=np.full(len(t), payload.shape[1]), data=payload)
+                    return FrameArrays(
+                        t=t,
+                        ids=_bus_ids(ident, extended),
+                        lengths=np.full(len(t), payload.shape[1]),
+                        data=payload,
+                    )
     return _parse_lines(raw, buf)
 
 
@@ -138,7 +144,7 @@ def _parse_lines(raw: bytes, buf: np.ndarray) -> FrameArrays | None:
         for r in np.sort(np.concatenate(odd)).tolist():
             before = reader.skipped
             try:
-                got = list(reader.frames((text[starts_l[r]:ends_l[r]],)))
+                got = list(reader.frames((text[starts_l[r] : ends_l[r]],)))
             except ValueError:
                 return None  # the per-frame path raises it, with its frame count
             if got:
@@ -151,11 +157,16 @@ def _parse_lines(raw: bytes, buf: np.ndarray) -> FrameArrays | None:
     keep = np.flatnonzero(kind == 1)
     full = np.zeros((n_lines, width), dtype=np.uint8)
     for idx, payload in parts:
-        full[idx, :payload.shape[1]] = payload
+        full[idx, : payload.shape[1]] = payload
     for r, d in odd_frames:
-        full[r, :len(d)] = np.frombuffer(d, dtype=np.uint8)
-    return FrameArrays(t=t_all[keep], ids=id_all[keep], lengths=len_all[keep], data=full[keep],
-                     skipped=int(np.count_nonzero(kind == 2)))
+        full[r, : len(d)] = np.frombuffer(d, dtype=np.uint8)
+    return FrameArrays(
+        t=t_all[keep],
+        ids=id_all[keep],
+        lengths=len_all[keep],
+        data=full[keep],
+        skipped=int(np.count_nonzero(kind == 2)),
+    )
 
 
 def _bus_ids(ident: np.ndarray, extended: bool) -> np.ndarray:
@@ -163,8 +174,9 @@ def _bus_ids(ident: np.ndarray, extended: bool) -> np.ndarray:
     return (ident & CAN_EFF_MASK) | CAN_EFF_FLAG if extended else ident
 
 
-def _parse_shape(lines: np.ndarray, first: bytes
-                 ) -> tuple[np.ndarray | None, np.ndarray, np.ndarray, np.ndarray, bool] | None:
+def _parse_shape(
+    lines: np.ndarray, first: bytes
+) -> tuple[np.ndarray | None, np.ndarray, np.ndarray, np.ndarray, bool] | None:
     """Parse the lines (rows of equal size) shaped like `first`, ``(TS) IFACE ID#DATA[ F]``.
 
     Returns (the rows that match, None if all do; their times, IDs as written, payload bytes;
@@ -195,28 +207,37 @@ def _parse_shape(lines: np.ndarray, first: bytes
     s2 = s1 + 1 + len(iface)
     h = s2 + 1 + len(ident)  # '#'
     d0, d1 = h + 1, h + 1 + len(payload)
-    checks = [lines[:, 0] == 40, lines[:, s1 - 1] == 41, lines[:, s1] == 32,
-              lines[:, s2] == 32, lines[:, h] == 35]
+    checks = [
+        lines[:, 0] == 40,
+        lines[:, s1 - 1] == 41,
+        lines[:, s1] == 32,
+        lines[:, s2] == 32,
+        lines[:, h] == 35,
+    ]
     if len(tokens) == 4:
         f = lines[:, d1 + 1]
         checks += [lines[:, d1] == 32, (f == 82) | (f == 84) | (f == 114) | (f == 116)]
     # the interface: printable, no space (33..126)
-    blocks = [(lines[:, s1 + 1:s2] - np.uint8(33)) <= 93]
+    blocks = [(lines[:, s1 + 1 : s2] - np.uint8(33)) <= 93]
     # the time stamp: its digits as one integer (a float product: exact, every partial sum
     # an integer below 2^53), then one correctly rounded division: float()'s value
-    dig = lines[:, 1:s1 - 1] - np.uint8(48)
+    dig = lines[:, 1 : s1 - 1] - np.uint8(48)
     if dot >= 0:
         checks.append(lines[:, dot + 1] == 46)
-        blocks += [dig[:, :dot] < 10, dig[:, dot + 1:] < 10]
+        blocks += [dig[:, :dot] < 10, dig[:, dot + 1 :] < 10]
     else:
         blocks.append(dig < 10)
-    weights = np.array([0.0 if k == dot else 10.0 ** (n_digits - 1 - k + (dot >= 0 and k > dot))
-                        for k in range(len(digits))])
+    weights = np.array(
+        [
+            0.0 if k == dot else 10.0 ** (n_digits - 1 - k + (dot >= 0 and k > dot))
+            for k in range(len(digits))
+        ]
+    )
     num = np.einsum("ij,j->i", dig, weights)
     checks.append(num < MAX_EXACT_INT)
     frac = 0 if dot < 0 else len(digits) - dot - 1
-    t = num / (10.0 ** frac) if frac else num
-    nib = _HEX.take(lines[:, s2 + 1:h])
+    t = num / (10.0**frac) if frac else num
+    nib = _HEX.take(lines[:, s2 + 1 : h])
     pairs = _HEX2.take(np.ascontiguousarray(lines[:, d0:d1]).view("<u2"))
     blocks += [nib < 16, pairs < 256]
     ok: np.ndarray | None = None
@@ -225,8 +246,9 @@ def _parse_shape(lines: np.ndarray, first: bytes
         for b in blocks:
             if b.shape[1]:
                 ok &= np.all(b, axis=1)
-    ident_v = (nib.astype(np.float64) @ (16.0 ** np.arange(nib.shape[1] - 1, -1, -1))
-               ).astype(np.int64)
+    ident_v = (nib.astype(np.float64) @ (16.0 ** np.arange(nib.shape[1] - 1, -1, -1))).astype(
+        np.int64
+    )
     payload_b = pairs.astype(np.uint8)
     extended = len(ident) > 3
     if ok is None:
@@ -264,16 +286,20 @@ class CandumpLines:
         for line in lines:
             self.line += 1
             if len(line.rstrip("\r\n")) > MAX_LINE_CHARS:
-                raise ValueError(f"line {self.line}: expected a candump line of at most "
-                                 f"{MAX_LINE_CHARS} characters, got a longer one")
+                raise ValueError(
+                    f"line {self.line}: expected a candump line of at most "
+                    f"{MAX_LINE_CHARS} characters, got a longer one"
+                )
             parts = line.split()
             n = len(parts)
             if n != 3:
                 if n == 0:
                     continue
                 if n != 4 or parts[3].lower() not in ("r", "t"):
-                    raise ValueError(f"line {self.line}: expected a candump line "
-                                     f"'(TIME) IFACE ID#DATA', got {n} fields")
+                    raise ValueError(
+                        f"line {self.line}: expected a candump line "
+                        f"'(TIME) IFACE ID#DATA', got {n} fields"
+                    )
             ident, sep, data = parts[2].partition("#")
             if not sep:
                 raise ValueError(f"line {self.line}: expected a frame ID#DATA, got no '#'")
@@ -290,13 +316,16 @@ class CandumpLines:
                 self.skipped += 1
                 continue
             if len(data) > 2 * MAX_PAYLOAD:
-                raise ValueError(f"line {self.line}: expected at most {MAX_PAYLOAD} data "
-                                 f"bytes, got {len(data) // 2}")
+                raise ValueError(
+                    f"line {self.line}: expected at most {MAX_PAYLOAD} data "
+                    f"bytes, got {len(data) // 2}"
+                )
             try:
                 payload = fromhex(data)
             except ValueError:
-                raise ValueError(f"line {self.line}: expected the data as pairs of hex digits"
-                                 ) from None
+                raise ValueError(
+                    f"line {self.line}: expected the data as pairs of hex digits"
+                ) from None
             yield t, bus_id(can_id, len(ident) > 3), payload, None
 
 
@@ -326,9 +355,11 @@ class CandumpBlocks:
         self.parsed_blocks = 0  # blocks read by the array parser
         self.line_blocks = 0  # blocks read line by line (`CandumpLines`)
         self._raw: IO[bytes] = open(self.path, "rb")  # noqa: SIM115 (closed by close())
-        self._file: Any = (gzip.GzipFile(fileobj=self._raw, mode="rb")
-                           if "".join(self.path.suffixes[-2:]).lower() == ".log.gz"
-                           else self._raw)
+        self._file: Any = (
+            gzip.GzipFile(fileobj=self._raw, mode="rb")
+            if "".join(self.path.suffixes[-2:]).lower() == ".log.gz"
+            else self._raw
+        )
 
     @property
     def skipped(self) -> int:
@@ -413,8 +444,9 @@ class CandumpReader:
     def __iter__(self) -> Iterator[Frame]:
         for b in self.blocks:
             data = b.data
-            for k, (t, fid, n) in enumerate(zip(b.t.tolist(), b.ids.tolist(),
-                                                b.lengths.tolist(), strict=True)):
+            for k, (t, fid, n) in enumerate(
+                zip(b.t.tolist(), b.ids.tolist(), b.lengths.tolist(), strict=True)
+            ):
                 yield t, fid, data[k, :n].tobytes(), None
 
     def stop(self) -> None:
@@ -443,8 +475,7 @@ class CandumpWriter:
         self.frames = 0
 
     def __call__(self, t: float, frame_id: int, data: bytes) -> None:
-        ident = (f"{frame_id & 0x1FFFFFFF:08X}" if frame_id & 0x80000000
-                 else f"{frame_id:03X}")
+        ident = f"{frame_id & 0x1FFFFFFF:08X}" if frame_id & 0x80000000 else f"{frame_id:03X}"
         try:
             self.file.write(f"({t:.6f}) {self.channel} {ident}#{data.hex().upper()}\n")
         except OSError as err:

@@ -28,16 +28,21 @@ class FrameArrays:
 
     def part(self, start: int, stop: int | None = None) -> FrameArrays:
         """Frames [start, stop) (views, no copy; `skipped` 0)."""
-        return FrameArrays(self.t[start:stop], self.ids[start:stop], self.lengths[start:stop],
-                           self.data[start:stop])
+        return FrameArrays(
+            self.t[start:stop],
+            self.ids[start:stop],
+            self.lengths[start:stop],
+            self.data[start:stop],
+        )
 
     def payload(self, k: int) -> bytes:
         """Frame k's data bytes."""
-        return self.data[k, :int(self.lengths[k])].tobytes()
+        return self.data[k, : int(self.lengths[k])].tobytes()
 
 
-def frames_to_arrays(frames: list[tuple[float, int, bytes | bytearray, Any]], skipped: int = 0
-                     ) -> FrameArrays:
+def frames_to_arrays(
+    frames: list[tuple[float, int, bytes | bytearray, Any]], skipped: int = 0
+) -> FrameArrays:
     """`FrameArrays` of `Frame` tuples."""
     import numpy as np
 
@@ -46,11 +51,14 @@ def frames_to_arrays(frames: list[tuple[float, int, bytes | bytearray, Any]], sk
     data = np.zeros((n, width), dtype=np.uint8)
     for k, f in enumerate(frames):
         if f[2]:
-            data[k, :len(f[2])] = np.frombuffer(bytes(f[2]), dtype=np.uint8)
-    return FrameArrays(t=np.array([f[0] for f in frames], dtype=np.float64).reshape(n),
-                       ids=np.array([f[1] for f in frames], dtype=np.int64).reshape(n),
-                       lengths=np.array([len(f[2]) for f in frames], dtype=np.int64).reshape(n),
-                       data=data, skipped=skipped)
+            data[k, : len(f[2])] = np.frombuffer(bytes(f[2]), dtype=np.uint8)
+    return FrameArrays(
+        t=np.array([f[0] for f in frames], dtype=np.float64).reshape(n),
+        ids=np.array([f[1] for f in frames], dtype=np.int64).reshape(n),
+        lengths=np.array([len(f[2]) for f in frames], dtype=np.int64).reshape(n),
+        data=data,
+        skipped=skipped,
+    )
 
 
 CAN_ERR_FLAG = 0x20000000

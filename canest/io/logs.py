@@ -54,8 +54,10 @@ class MessageFrames:
             except StopIteration:
                 return
             except Exception as err:  # python-can's readers raise many types
-                raise ValueError(f"expected a {self.kind} log, got one python-can's reader "
-                                 f"cannot read ({type(err).__name__})") from err
+                raise ValueError(
+                    f"expected a {self.kind} log, got one python-can's reader "
+                    f"cannot read ({type(err).__name__})"
+                ) from err
             if msg.is_error_frame or msg.is_remote_frame:
                 self.skipped += 1
                 continue
@@ -82,8 +84,9 @@ def read_log(path: str | Path, messages: bool = False) -> CandumpReader | Messag
     except (ValueError, OSError):
         raise
     except Exception as err:  # e.g. BLFParseError: not the format its suffix says
-        raise ValueError(f"expected a {kind} log, got one python-can's reader cannot read "
-                         f"({type(err).__name__})") from err
+        raise ValueError(
+            f"expected a {kind} log, got one python-can's reader cannot read ({type(err).__name__})"
+        ) from err
     return MessageFrames(reader, kind)
 
 
@@ -106,9 +109,16 @@ class FrameLog:
         self.frames = 0
 
     def __call__(self, t: float, frame_id: int, data: bytes) -> None:
-        self.writer.on_message_received(self._message(
-            timestamp=t, arbitration_id=frame_id, data=data, is_extended_id=False,
-            channel=self.channel, is_rx=False))  # candump's " T": canest transmits these
+        self.writer.on_message_received(
+            self._message(
+                timestamp=t,
+                arbitration_id=frame_id,
+                data=data,
+                is_extended_id=False,
+                channel=self.channel,
+                is_rx=False,
+            )
+        )  # candump's " T": canest transmits these
         self.frames += 1
 
     def close(self) -> None:

@@ -79,10 +79,15 @@ class BusOff:
             self.reopens = 0
             self.episodes += 1
             if _logged(self.episodes):
-                log.warning("the CAN controller reports bus-off (error frame %#x, episode "
-                            "%d); stepping on%s", can_id & CAN_EFF_MASK, self.episodes,
-                            f", reopening the bus if it lasts {BUSOFF_REOPEN_S[0]:g} s"
-                            if can_reopen else "")
+                log.warning(
+                    "the CAN controller reports bus-off (error frame %#x, episode "
+                    "%d); stepping on%s",
+                    can_id & CAN_EFF_MASK,
+                    self.episodes,
+                    f", reopening the bus if it lasts {BUSOFF_REOPEN_S[0]:g} s"
+                    if can_reopen
+                    else "",
+                )
         elif can_id & CAN_ERR_RESTARTED and self.since != math.inf:
             self.reopen_at = now + BUSOFF_REOPEN_S[0]
 
@@ -91,8 +96,11 @@ class BusOff:
         if self.since == math.inf or self.counters.frames_rx == self._rx_mark:
             return
         if _logged(self.episodes):
-            log.info("frames received again %.1f s after the bus-off (%d reopens)",
-                     now - self.since, self.reopens)
+            log.info(
+                "frames received again %.1f s after the bus-off (%d reopens)",
+                now - self.since,
+                self.reopens,
+            )
         self.since = self.reopen_at = math.inf
 
     def reopening(self, now: float) -> None:
@@ -117,11 +125,17 @@ class LiveLoop:
     (default: `port_for`).
     """
 
-    def __init__(self, service: Service, bus: can.BusABC, stop: threading.Event, *,
-                 rx: RxClock | None = None,
-                 reopen: Callable[[], can.BusABC] | None = None,
-                 on_tick: Callable[[float], None] | None = None,
-                 ports: Callable[[can.BusABC, RxClock], Port] = port_for) -> None:
+    def __init__(
+        self,
+        service: Service,
+        bus: can.BusABC,
+        stop: threading.Event,
+        *,
+        rx: RxClock | None = None,
+        reopen: Callable[[], can.BusABC] | None = None,
+        on_tick: Callable[[float], None] | None = None,
+        ports: Callable[[can.BusABC, RxClock], Port] = port_for,
+    ) -> None:
         self.service = service
         self.stop = stop
         self._rx = rx if rx is not None else RxClock(time.monotonic, time.time)
@@ -226,8 +240,11 @@ class LiveLoop:
             # up. No reopen: a new socket would receive this one's last frames, still in the
             # kernel's queues, as another sender's (spoofed).
             if not self.link_down and self.failing_since == math.inf:
-                log.warning("receive failed (%s): the interface is down; waiting for it to "
-                            "come up, counting further failures silently", err)
+                log.warning(
+                    "receive failed (%s): the interface is down; waiting for it to "
+                    "come up, counting further failures silently",
+                    err,
+                )
             self.link_down = True
         elif self.failing_since == math.inf:
             self.failing_since = self.clock()
@@ -236,17 +253,27 @@ class LiveLoop:
         self.stop.wait(min(0.01, max(0.0, deadline - self.clock())))  # no busy loop when dead
 
     def _should_reopen(self, now: float) -> bool:
-        return self.port is not None and self.reopen_bus is not None and (
-            self.send.gone or now - self.failing_since > REOPEN_AFTER_S
-            or now >= self.busoff.reopen_at)
+        return (
+            self.port is not None
+            and self.reopen_bus is not None
+            and (
+                self.send.gone
+                or now - self.failing_since > REOPEN_AFTER_S
+                or now >= self.busoff.reopen_at
+            )
+        )
 
     def _close(self, now: float) -> None:
         assert self.port is not None
         busoff_due = now >= self.busoff.reopen_at
-        log.warning("closing the bus to reopen it (%s)",
-                    "interface gone" if self.send.gone else "receive failing"
-                    if now - self.failing_since > REOPEN_AFTER_S
-                    else f"bus-off for {now - self.busoff.since:.1f} s")
+        log.warning(
+            "closing the bus to reopen it (%s)",
+            "interface gone"
+            if self.send.gone
+            else "receive failing"
+            if now - self.failing_since > REOPEN_AFTER_S
+            else f"bus-off for {now - self.busoff.since:.1f} s",
+        )
         if busoff_due:
             self.busoff.reopening(now)
         shutdown(self.port.bus)
@@ -280,8 +307,13 @@ class LiveLoop:
         log.info("bus reopened after %d attempts", self._attempt + 1)
 
 
-def run_live(service: Service, bus: can.BusABC, stop: threading.Event,
-             duration: float | None = None, **options: Any) -> can.BusABC | None:
+def run_live(
+    service: Service,
+    bus: can.BusABC,
+    stop: threading.Event,
+    duration: float | None = None,
+    **options: Any,
+) -> can.BusABC | None:
     """`LiveLoop(service, bus, stop, **options).run(duration)`: see `LiveLoop`."""
     return LiveLoop(service, bus, stop, **options).run(duration)
 

@@ -88,8 +88,9 @@ class RxClock:
     later than now, never before the previous frame's (the two clocks jitter). Shared by the
     sources of one loop, so that the order holds across a reopen."""
 
-    def __init__(self, clock: Callable[[], float], wall: Callable[[], float],
-                 kernel_time: bool = True) -> None:
+    def __init__(
+        self, clock: Callable[[], float], wall: Callable[[], float], kernel_time: bool = True
+    ) -> None:
         self.clock = clock
         self.wall = wall
         self.kernel_time = kernel_time
@@ -115,9 +116,12 @@ def errno_of(err: BaseException) -> int | None:
 def kernel_filters(ids: frozenset[int]) -> list[CanFilter]:
     """python-can filters for exactly these IDs (SocketCAN applies them in the kernel): standard
     ones, and extended ones (`bus_id`: with CAN_EFF_FLAG set)."""
-    return [{"can_id": i & CAN_EFF_MASK, "can_mask": CAN_EFF_MASK, "extended": True}
-            if i & CAN_EFF_FLAG else {"can_id": i, "can_mask": CAN_SFF_MASK, "extended": False}
-            for i in sorted(ids)]
+    return [
+        {"can_id": i & CAN_EFF_MASK, "can_mask": CAN_EFF_MASK, "extended": True}
+        if i & CAN_EFF_FLAG
+        else {"can_id": i, "can_mask": CAN_SFF_MASK, "extended": False}
+        for i in sorted(ids)
+    ]
 
 
 def port_for(bus: can.BusABC, rx: RxClock) -> Port:

@@ -45,5 +45,6 @@ class PythonCanSink:
         self.bus = bus
 
     def send(self, frame_id: int, data: bytes) -> None:
-        self.bus.send(can.Message(arbitration_id=frame_id, data=data, is_extended_id=False),
-                      timeout=0.0)
+        self.bus.send(
+            can.Message(arbitration_id=frame_id, data=data, is_extended_id=False), timeout=0.0
+        )

@@ -52,8 +52,12 @@ def raw_socket(bus: can.BusABC) -> socket.socket | None:
         return None
     sock = bus.socket
     af_can = getattr(socket, "AF_CAN", None)
-    if (not isinstance(sock, socket.socket) or af_can is None or sock.family != af_can
-            or sock.type != socket.SOCK_RAW):
+    if (
+        not isinstance(sock, socket.socket)
+        or af_can is None
+        or sock.family != af_can
+        or sock.type != socket.SOCK_RAW
+    ):
         return None  # (a stand-in around another kind of socket: python-can's own path)
     return sock
 
@@ -154,8 +158,9 @@ class RawSource:
             rx.last = last
 
 
-def _hand_over(handler: FrameHandler, cf: bytes,
-               header: Callable[[bytes], tuple[int, int]], t: float) -> None:
+def _hand_over(
+    handler: FrameHandler, cf: bytes, header: Callable[[bytes], tuple[int, int]], t: float
+) -> None:
     can_id, dlc = header(cf)
     if can_id & CAN_ERR_FLAG:
         handler.error_frame(can_id)
@@ -164,7 +169,7 @@ def _hand_over(handler: FrameHandler, cf: bytes,
     if can_id & CAN_RTR_FLAG:  # a remote frame: a request, its bytes are no data
         handler.remote(fid, t)
     else:
-        handler.frame(fid, cf[8:8 + dlc], t)
+        handler.frame(fid, cf[8 : 8 + dlc], t)
 
 
 class RawSink:

@@ -58,12 +58,21 @@ the stretch doubles up to this)."""
 PROGRESS_EVERY = 512  # frames between progress reports on the per-frame path of other formats
 
 
-def replay(config: Config, log_path: str | Path, sink: Sink | None = None,
-           progress: Progress | None = None, realtime_bus: can.BusABC | None = None,
-           speed: float = 1.0, exact: bool = False, keep_own: bool = False,
-           keep_trace: bool = True, row_sinks: Sequence[RowSink] = (),
-           chunk_bytes: int = CHUNK_BYTES, service: Service | None = None,
-           **service_kwargs: Any) -> ReplayResult:
+def replay(
+    config: Config,
+    log_path: str | Path,
+    sink: Sink | None = None,
+    progress: Progress | None = None,
+    realtime_bus: can.BusABC | None = None,
+    speed: float = 1.0,
+    exact: bool = False,
+    keep_own: bool = False,
+    keep_trace: bool = True,
+    row_sinks: Sequence[RowSink] = (),
+    chunk_bytes: int = CHUNK_BYTES,
+    service: Service | None = None,
+    **service_kwargs: Any,
+) -> ReplayResult:
     """Drive a `Service` with the frames of a log, at their recorded times (module docstring).
 
     `row_sinks` get the trace rows as they are made (e.g. `canest.replay.table.CsvTrace`);
@@ -77,14 +86,20 @@ def replay(config: Config, log_path: str | Path, sink: Sink | None = None,
     """
     path = Path(log_path)
     if not path.is_file():
-        got = ("a folder" if path.is_dir() else "no such file" if not path.exists()
-               else "something that is no regular file")
+        got = (
+            "a folder"
+            if path.is_dir()
+            else "no such file"
+            if not path.exists()
+            else "something that is no regular file"
+        )
         raise CanestError(f"log {str(path)!r}: expected an existing file, got {got}")
     if service is None:
         svc = Service.from_config(config, **service_kwargs)
     elif service_kwargs or service.next_step is not None:
-        raise ValueError("replay: expected a Service not yet stepped and no Service "
-                         "arguments beside it")
+        raise ValueError(
+            "replay: expected a Service not yet stepped and no Service arguments beside it"
+        )
     else:
         svc = service
     svc.phase_lock = False  # the recorded clock: no live phase to lock to
@@ -126,8 +141,9 @@ def replay(config: Config, log_path: str | Path, sink: Sink | None = None,
         detail = err.strerror if isinstance(err, OSError) and err.strerror else err
         if not feed.read:
             raise CanestError(f"log {str(path)!r}: cannot be read: {detail}") from err
-        raise CanestError(f"log {str(path)!r}: unreadable after {feed.read} frames: "
-                          f"{detail}") from err
+        raise CanestError(
+            f"log {str(path)!r}: unreadable after {feed.read} frames: {detail}"
+        ) from err
     finally:
         rec.close()
     wall = time.perf_counter() - started
@@ -139,8 +155,10 @@ def replay(config: Config, log_path: str | Path, sink: Sink | None = None,
     if feed.t0 != feed.t0:
         from canest.checks import MAX_TIME_S
 
-        raise CanestError(f"log {str(path)!r}: expected frames with a time stamp (a finite "
-                          f"number within ±{MAX_TIME_S:g} s), got {feed.read} without")
+        raise CanestError(
+            f"log {str(path)!r}: expected frames with a time stamp (a finite "
+            f"number within ±{MAX_TIME_S:g} s), got {feed.read} without"
+        )
     c = svc.counters
     by = c.rejected_by
     exact_frames = feed.read - run.vectorised
@@ -152,22 +170,44 @@ def replay(config: Config, log_path: str | Path, sink: Sink | None = None,
         method = "exact"
     fallback = run.fallback
     if not fallback and exact_frames:
-        fallback = (f"{run.why} (frame {run.why_at}): per frame for {exact_frames} of "
-                    f"{feed.read} frames, {run.stops} times")
+        fallback = (
+            f"{run.why} (frame {run.why_at}): per frame for {exact_frames} of "
+            f"{feed.read} frames, {run.stops} times"
+        )
     trace = keeper.trace(feed.t0)
     return ReplayResult(
-        path=path, trace=trace, t0=feed.t0, span_s=feed.t_last - feed.t0,
-        wall_s=wall, stats=stats, trace_stride=keeper.stride, frames_read=feed.read,
-        frames_skipped=run.skipped, frames_mapped=c.frames_rx,
-        frames_rejected=c.frames_rejected, rejected_length=by["dlc"],
+        path=path,
+        trace=trace,
+        t0=feed.t0,
+        span_s=feed.t_last - feed.t0,
+        wall_s=wall,
+        stats=stats,
+        trace_stride=keeper.stride,
+        frames_read=feed.read,
+        frames_skipped=run.skipped,
+        frames_mapped=c.frames_rx,
+        frames_rejected=c.frames_rejected,
+        rejected_length=by["dlc"],
         rejected_e2e=by["crc"] + by["repeated"] + by["wrong_sequence"],
-        frames_tx=c.frames_tx, tx_errors=put.errors if put is not None else 0, steps=c.steps,
-        estimator=svc.estimator.name, dt=svc.dt, mapped_by_id=dict(feed.mapped_by_id),
+        frames_tx=c.frames_tx,
+        tx_errors=put.errors if put is not None else 0,
+        steps=c.steps,
+        estimator=svc.estimator.name,
+        dt=svc.dt,
+        mapped_by_id=dict(feed.mapped_by_id),
         input_checks={"spikes": list(c.spikes), "stuck": list(c.stuck)},
-        rejected_by=dict(by), bad_time=feed.bad_time, own_dropped=run.own_dropped,
-        gaps=c.gaps, gap_s=c.gap_s, method=method, fallback=fallback,
-        frames_exact=exact_frames, blocks_by_line=run.line_blocks,
-        messages=svc.message_report(), mapping_findings=_mapping_findings(config, trace))
+        rejected_by=dict(by),
+        bad_time=feed.bad_time,
+        own_dropped=run.own_dropped,
+        gaps=c.gaps,
+        gap_s=c.gap_s,
+        method=method,
+        fallback=fallback,
+        frames_exact=exact_frames,
+        blocks_by_line=run.line_blocks,
+        messages=svc.message_report(),
+        mapping_findings=_mapping_findings(config, trace),
+    )
 
 
 def _mapping_findings(config: Config, trace: ReplayTrace) -> list[str]:
@@ -176,7 +216,6 @@ def _mapping_findings(config: Config, trace: ReplayTrace) -> list[str]:
     from canest.mapcheck import check_trace
 
     return [f.text() for f in check_trace(config, trace).findings]
-
 
 
 class _Run:
@@ -193,8 +232,14 @@ class _Run:
         self.line_blocks = 0  # blocks of text the array parser left to the line rules
 
 
-def _candump(feed: FrameFeed, path: Path, vectorise: bool, progress: Progress | None,
-             chunk_bytes: int, run: _Run) -> None:
+def _candump(
+    feed: FrameFeed,
+    path: Path,
+    vectorise: bool,
+    progress: Progress | None,
+    chunk_bytes: int,
+    run: _Run,
+) -> None:
     """A candump log, block by block: each as far as it is clean through
     `Service.take_block`, the rest per frame (all per frame unless `vectorise`)."""
     svc, rec = feed.svc, feed.rec

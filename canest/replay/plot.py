@@ -15,8 +15,13 @@ from canest.replay.result import ReplayResult
 _HEALTH_ROWS = tuple((name.lower(), int(m)) for name, m in InputHealth.__members__.items())
 
 
-def plot_replay(result: ReplayResult, path: str | Path, title: str = "",
-                steering_ratio: float | None = None, dpi: int = 100) -> Path:
+def plot_replay(
+    result: ReplayResult,
+    path: str | Path,
+    title: str = "",
+    steering_ratio: float | None = None,
+    dpi: int = 100,
+) -> Path:
     """Inputs, estimates and a status / input-health strip over time, to `path` (PNG)."""
     try:
         from matplotlib.figure import Figure
@@ -61,8 +66,10 @@ def plot_replay(result: ReplayResult, path: str | Path, title: str = "",
     a.set_title("Lateral velocity v_y (estimated)")
     a.set_ylabel("v_y [m/s]")
     a = ax[5]
-    for x, sd, name, colour in ((tr.cf, tr.cf_std, "C_f", "tab:blue"),
-                                (tr.cr, tr.cr_std, "C_r", "tab:red")):
+    for x, sd, name, colour in (
+        (tr.cf, tr.cf_std, "C_f", "tab:blue"),
+        (tr.cr, tr.cr_std, "C_r", "tab:red"),
+    ):
         a.fill_between(t, x - sd, x + sd, color=colour, alpha=0.15, lw=0)
         a.plot(t, x, color=colour, lw=1.2, label=f"{name} ± 1σ")
     a.set_title("Cornering stiffness per tire, for the configured mass m0 (valid: the strip)")
@@ -71,8 +78,9 @@ def plot_replay(result: ReplayResult, path: str | Path, title: str = "",
     a.legend(loc="best", fontsize=8)
     # the handling figures, which hold whatever the mass (NaN: none, not drawn)
     a = ax[6]
-    a.fill_between(t, tr.k_us - tr.k_us_std, tr.k_us + tr.k_us_std, color="tab:purple",
-                   alpha=0.15, lw=0)
+    a.fill_between(
+        t, tr.k_us - tr.k_us_std, tr.k_us + tr.k_us_std, color="tab:purple", alpha=0.15, lw=0
+    )
     a.plot(t, tr.k_us, color="tab:purple", lw=1.2, label="K_us ± 1σ")
     a.axhline(0.0, color="0.6", lw=0.6)
     a.set_title("Understeer gradient (> 0 understeer; valid: the strip)")
@@ -80,8 +88,7 @@ def plot_replay(result: ReplayResult, path: str | Path, title: str = "",
     a.legend(loc="best", fontsize=8)
     a = ax[7]
     v = np.where(np.isfinite(tr.v_char), tr.v_char, np.nan)
-    a.fill_between(t, v - tr.v_char_std, v + tr.v_char_std, color="tab:orange", alpha=0.15,
-                   lw=0)
+    a.fill_between(t, v - tr.v_char_std, v + tr.v_char_std, color="tab:orange", alpha=0.15, lw=0)
     a.plot(t, v, color="tab:orange", lw=1.2, label="v_char ± 1σ")
     a.set_title("Characteristic speed (critical if K_us < 0) and I_z/m")
     a.set_ylabel("v_char [m/s]")
@@ -122,8 +129,12 @@ def plot_replay(result: ReplayResult, path: str | Path, title: str = "",
         img[i, :, :3] = to_rgb(colour)
         img[i, :, 3] = np.add.reduceat(on.astype(float), edges[:-1]) / counts if n else 0.0
     t_end = float(t[-1]) if n else 1.0
-    ax_s.imshow(img, aspect="auto", interpolation="nearest",
-                extent=(0.0, max(t_end, 1e-9), len(rows) - 0.5, -0.5))
+    ax_s.imshow(
+        img,
+        aspect="auto",
+        interpolation="nearest",
+        extent=(0.0, max(t_end, 1e-9), len(rows) - 0.5, -0.5),
+    )
     ax_s.set_yticks(range(len(rows)), [label for label, _, _ in rows], fontsize=8)
     for i in range(len(rows) - 1):
         ax_s.axhline(i + 0.5, color="0.85", lw=0.5)

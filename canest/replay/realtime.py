@@ -42,8 +42,14 @@ class BusPut:
         self.message(can.Message(arbitration_id=frame_id, data=data, is_extended_id=False))
 
 
-def play(feed: FrameFeed, path: Path, put: BusPut, speed: float, keep_own: bool,
-         progress: Callable[[int, int], None] | None) -> tuple[int, int]:
+def play(
+    feed: FrameFeed,
+    path: Path,
+    put: BusPut,
+    speed: float,
+    keep_own: bool,
+    progress: Callable[[int, int], None] | None,
+) -> tuple[int, int]:
     """Replay the log at `path` through `feed` at the recorded pace, the recorded frames to
     `put` (the estimate frames go there through the feed's recorder). Returns (frames
     skipped as error or remote frames, own frames dropped). OSError and ValueError (an

@@ -58,25 +58,42 @@ class ReplayResult:
         """The numbers `canest replay` prints, as a JSON-able dict (over every row)."""
         st = self.stats
         return {
-            "log": str(self.path), "frames_read": self.frames_read,
-            "frames_skipped": self.frames_skipped, "frames_mapped": self.frames_mapped,
-            "frames_rejected": self.frames_rejected, "rejected_length": self.rejected_length,
-            "rejected_e2e": self.rejected_e2e, "frames_tx": self.frames_tx,
-            "tx_errors": self.tx_errors, "rows": st.rows,
-            "steps": self.steps, "estimator": self.estimator, "dt": self.dt,
-            "span_s": self.span_s, "wall_s": self.wall_s, "speed_x_realtime": self.speed,
+            "log": str(self.path),
+            "frames_read": self.frames_read,
+            "frames_skipped": self.frames_skipped,
+            "frames_mapped": self.frames_mapped,
+            "frames_rejected": self.frames_rejected,
+            "rejected_length": self.rejected_length,
+            "rejected_e2e": self.rejected_e2e,
+            "frames_tx": self.frames_tx,
+            "tx_errors": self.tx_errors,
+            "rows": st.rows,
+            "steps": self.steps,
+            "estimator": self.estimator,
+            "dt": self.dt,
+            "span_s": self.span_s,
+            "wall_s": self.wall_s,
+            "speed_x_realtime": self.speed,
             "ranges": st.ranges(),
             "validity": {k: st.share(n) for k, n in st.valid.items()},
-            "handling": {k: None if x is None else {"value": x[0], "std": x[1]}
-                         for k, x in st.handling.items()},
+            "handling": {
+                k: None if x is None else {"value": x[0], "std": x[1]}
+                for k, x in st.handling.items()
+            },
             "inputs_healthy": st.share(st.healthy),
             "input_health": {k: st.share(n) for k, n in st.health_bits.items()},
             "input_checks": self.input_checks,
             "rejected_by": {k: v for k, v in self.rejected_by.items() if v},
-            "non_finite": st.non_finite, "bad_time": self.bad_time, "gaps": self.gaps,
-            "gap_s": self.gap_s, "own_dropped": self.own_dropped, "method": self.method,
-            "fallback": self.fallback, "frames_exact": self.frames_exact,
-            "blocks_by_line": self.blocks_by_line, "messages": self.messages,
+            "non_finite": st.non_finite,
+            "bad_time": self.bad_time,
+            "gaps": self.gaps,
+            "gap_s": self.gap_s,
+            "own_dropped": self.own_dropped,
+            "method": self.method,
+            "fallback": self.fallback,
+            "frames_exact": self.frames_exact,
+            "blocks_by_line": self.blocks_by_line,
+            "messages": self.messages,
             "mapping_findings": self.mapping_findings,
         }
 
@@ -88,21 +105,29 @@ def format_summary(result: ReplayResult) -> str:
 
     def rng(name: str, scale: float, unit: str, fmt: str = ".3g") -> str:
         r = s["ranges"][name]
-        return (f"{name} {r[0] * scale:{fmt}} .. {r[1] * scale:{fmt}} {unit}" if r
-                else f"{name} none")
+        return (
+            f"{name} {r[0] * scale:{fmt}} .. {r[1] * scale:{fmt}} {unit}" if r else f"{name} none"
+        )
 
     ids = ", ".join(f"{i:#x}: {n}" for i, n in sorted(result.mapped_by_id.items()))
     v = s["validity"]
     lines = [
         f"log        {result.path}: {s['frames_read']} frames over {s['span_s']:.1f} s"
-        + (f" ({s['frames_skipped']} error/remote frames skipped)" if s["frames_skipped"]
-           else ""),
+        + (f" ({s['frames_skipped']} error/remote frames skipped)" if s["frames_skipped"] else ""),
         f"mapped     {s['frames_mapped']} frames ({ids or 'none'}); {s['frames_rejected']} "
         f"rejected ({rejected_text(s['rejected_by'])})"
-        + (f"; {s['bad_time']} frames with a time stamp that is no finite number within "
-           f"±{MAX_TIME_S:g} s skipped" if s["bad_time"] else "")
-        + (f"; {s['gaps']} pauses of over {GAP_S:g} s in the log ({s['gap_s']:.1f} s): the "
-           f"estimator held over them, not stepped through" if s["gaps"] else ""),
+        + (
+            f"; {s['bad_time']} frames with a time stamp that is no finite number within "
+            f"±{MAX_TIME_S:g} s skipped"
+            if s["bad_time"]
+            else ""
+        )
+        + (
+            f"; {s['gaps']} pauses of over {GAP_S:g} s in the log ({s['gap_s']:.1f} s): the "
+            f"estimator held over them, not stepped through"
+            if s["gaps"]
+            else ""
+        ),
         f"steps      {s['steps']} {s['estimator']} steps of {s['dt'] * 1e3:g} ms, "
         f"{s['rows']} estimate rows, {s['frames_tx']} estimate frames"
         + (f", {s['tx_errors']} frames the bus did not take" if s["tx_errors"] else "")
@@ -112,33 +137,52 @@ def format_summary(result: ReplayResult) -> str:
         "validity   " + "  ".join(f"{k.lower()} {100 * x:.1f} %" for k, x in v.items()),
         "handling   " + _handling(s["handling"]),
         f"inputs     healthy {100 * s['inputs_healthy']:.1f} % of the steps"
-        + "".join(f"; {k.lower()} {_percent(x)} %" for k, x in s["input_health"].items()
-                  if x > 0.0)
-        + "".join(f"; {kind} {'/'.join(str(n) for n in counts)} (yaw/ay/vx/steer)"
-                  for kind, counts in s["input_checks"].items() if any(counts)),
+        + "".join(f"; {k.lower()} {_percent(x)} %" for k, x in s["input_health"].items() if x > 0.0)
+        + "".join(
+            f"; {kind} {'/'.join(str(n) for n in counts)} (yaw/ay/vx/steer)"
+            for kind, counts in s["input_checks"].items()
+            if any(counts)
+        ),
         f"speed      {result.wall_s:.2f} s wall for {s['span_s']:.1f} s of log: "
         f"{result.speed:.0f}× real time, {result.method} path"
         + (f" ({result.fallback})" if result.fallback else "")
-        + (f"; {result.blocks_by_line} blocks of the log read line by line (lines the array "
-           f"parser leaves)" if result.blocks_by_line else ""),
+        + (
+            f"; {result.blocks_by_line} blocks of the log read line by line (lines the array "
+            f"parser leaves)"
+            if result.blocks_by_line
+            else ""
+        ),
     ]
     for m in result.messages:
-        lines.append(f"message    {m['message']} ({m['id']:#x}): {m['protection']}; "
-                     f"{m['accepted']} accepted, "
-                     f"{sum(m['rejected'].values())} rejected ({rejected_text(m['rejected'])})")
+        lines.append(
+            f"message    {m['message']} ({m['id']:#x}): {m['protection']}; "
+            f"{m['accepted']} accepted, "
+            f"{sum(m['rejected'].values())} rejected ({rejected_text(m['rejected'])})"
+        )
     if result.mapping_findings:
-        lines.append(f"mapping    the inputs look mis-mapped ({result.mapping_findings[0]}"
-                     + (f"; {len(result.mapping_findings) - 1} more" if
-                        len(result.mapping_findings) > 1 else "")
-                     + f"): run `canest check {result.path.name} --config ...`")
+        lines.append(
+            f"mapping    the inputs look mis-mapped ({result.mapping_findings[0]}"
+            + (
+                f"; {len(result.mapping_findings) - 1} more"
+                if len(result.mapping_findings) > 1
+                else ""
+            )
+            + f"): run `canest check {result.path.name} --config ...`"
+        )
     if result.own_dropped:
-        lines.append(f"own frames {result.own_dropped} frames of canest's own IDs in the log "
-                     f"not sent again (--keep-own-frames sends them)")
+        lines.append(
+            f"own frames {result.own_dropped} frames of canest's own IDs in the log "
+            f"not sent again (--keep-own-frames sends them)"
+        )
     return "\n".join(lines)
 
 
-REASON_TEXT = {"dlc": "wrong length", "crc": "bad checksum/CRC",
-               "repeated": "repeated counter", "wrong_sequence": "counter jumped"}
+REASON_TEXT = {
+    "dlc": "wrong length",
+    "crc": "bad checksum/CRC",
+    "repeated": "repeated counter",
+    "wrong_sequence": "counter jumped",
+}
 
 
 def rejected_text(by: dict[str, int]) -> str:
@@ -146,20 +190,26 @@ def rejected_text(by: dict[str, int]) -> str:
     0 bad checksum/CRC, 3 out of range"."""
     always = ("dlc", "crc")
     parts = [f"{by.get(k, 0)} {REASON_TEXT[k]}" for k in always]
-    parts += [f"{n} {REASON_TEXT.get(k, k.replace('_', ' '))}" for k, n in by.items()
-              if n and k not in always]
+    parts += [
+        f"{n} {REASON_TEXT.get(k, k.replace('_', ' '))}"
+        for k, n in by.items()
+        if n and k not in always
+    ]
     return ", ".join(parts)
 
 
 def _handling(h: dict[str, Any]) -> str:
     """The last valid handling figures: what holds whatever the mass (docs/estimator.md)."""
     parts = []
-    for name, label, unit, fmt in (("k_us", "K_us", "deg/g", "+.2f"),
-                                   ("v_char", "v_char", "m/s", ".1f"),
-                                   ("iz_m", "I_z/m", "m²", ".2f")):
+    for name, label, unit, fmt in (
+        ("k_us", "K_us", "deg/g", "+.2f"),
+        ("v_char", "v_char", "m/s", ".1f"),
+        ("iz_m", "I_z/m", "m²", ".2f"),
+    ):
         x = h[name]
-        parts.append(f"{label} {x['value']:{fmt}} ± {x['std']:.2g} {unit}" if x
-                     else f"{label} never valid")
+        parts.append(
+            f"{label} {x['value']:{fmt}} ± {x['std']:.2g} {unit}" if x else f"{label} never valid"
+        )
     return ";  ".join(parts) + " (the last valid)"
 
 

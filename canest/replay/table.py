@@ -13,12 +13,40 @@ from canest.errors import CanestError
 from canest.frames.mapping import INPUTS
 from canest.replay.trace import COLUMNS
 
-STATUS_COLUMNS = ("VY_VALID", "R_VALID", "CF_VALID", "CR_VALID", "MU_VALID", "KUS_VALID",
-                  "IZ_M_VALID", "LEARNING", "EXCITED", "FROZEN", "INNOVATION_HIGH")
+STATUS_COLUMNS = (
+    "VY_VALID",
+    "R_VALID",
+    "CF_VALID",
+    "CR_VALID",
+    "MU_VALID",
+    "KUS_VALID",
+    "IZ_M_VALID",
+    "LEARNING",
+    "EXCITED",
+    "FROZEN",
+    "INNOVATION_HIGH",
+)
 HANDLING_COLUMNS = ("k_us", "k_us_std", "v_char", "v_char_std", "iz_m", "iz_m_std")
-HEADER = ("t", "timestamp", "vy", "r", "cf", "cr", "cf_std", "cr_std", "vy_std", "r_std", "mu",
-          "mu_std", *HANDLING_COLUMNS, "status", "health",
-          *STATUS_COLUMNS, "inputs_ok", *(f"{n}_in" for n in INPUTS))
+HEADER = (
+    "t",
+    "timestamp",
+    "vy",
+    "r",
+    "cf",
+    "cr",
+    "cf_std",
+    "cr_std",
+    "vy_std",
+    "r_std",
+    "mu",
+    "mu_std",
+    *HANDLING_COLUMNS,
+    "status",
+    "health",
+    *STATUS_COLUMNS,
+    "inputs_ok",
+    *(f"{n}_in" for n in INPUTS),
+)
 """t (s since the first frame), timestamp (the recording's), the estimates and their σ (`nan`
 where the estimator gives none; C for the configured mass m0; K_us deg/g, v_char m/s, I_z/m
 m², which hold whatever the mass, v_char `inf` for a neutral car), the status and
@@ -45,15 +73,31 @@ class CsvTrace:
         out: list[list[object]] = []
         for k, t in enumerate(c["t"]):
             s, h = int(c["status"][k]), int(c["health"][k])
-            out.append([
-                f"{t - t0:.6f}", f"{t:.6f}", f"{c['vy'][k]:.6g}", f"{c['r'][k]:.6g}",
-                f"{c['cf'][k]:.6g}", f"{c['cr'][k]:.6g}", f"{c['cf_std'][k]:.4g}",
-                f"{c['cr_std'][k]:.4g}", f"{c['vy_std'][k]:.4g}", f"{c['r_std'][k]:.4g}",
-                f"{c['mu'][k]:.4g}", f"{c['mu_std'][k]:.4g}",
-                *(f"{c[n][k]:.5g}" for n in HANDLING_COLUMNS), s, h,
-                *(1 if s & b else 0 for b in bits),
-                1 if h == 0 else 0, f"{c['yaw_rate'][k]:.6g}", f"{c['ay'][k]:.6g}",
-                f"{c['vx'][k]:.6g}", f"{c['delta'][k]:.6g}"])
+            out.append(
+                [
+                    f"{t - t0:.6f}",
+                    f"{t:.6f}",
+                    f"{c['vy'][k]:.6g}",
+                    f"{c['r'][k]:.6g}",
+                    f"{c['cf'][k]:.6g}",
+                    f"{c['cr'][k]:.6g}",
+                    f"{c['cf_std'][k]:.4g}",
+                    f"{c['cr_std'][k]:.4g}",
+                    f"{c['vy_std'][k]:.4g}",
+                    f"{c['r_std'][k]:.4g}",
+                    f"{c['mu'][k]:.4g}",
+                    f"{c['mu_std'][k]:.4g}",
+                    *(f"{c[n][k]:.5g}" for n in HANDLING_COLUMNS),
+                    s,
+                    h,
+                    *(1 if s & b else 0 for b in bits),
+                    1 if h == 0 else 0,
+                    f"{c['yaw_rate'][k]:.6g}",
+                    f"{c['ay'][k]:.6g}",
+                    f"{c['vx'][k]:.6g}",
+                    f"{c['delta'][k]:.6g}",
+                ]
+            )
         self._write(out)
 
     def _write(self, rows: Sequence[Sequence[object]]) -> None:

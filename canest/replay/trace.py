@@ -22,9 +22,31 @@ from canest.service import Service
 
 Sink = Callable[[float, int, bytes], None]  # (t s, frame id, payload) of each estimate frame
 
-COLUMNS = ("t", "vy", "r", "cf", "cr", "cf_std", "cr_std", "vy_std", "r_std", "mu", "mu_std",
-           "k_us", "k_us_std", "v_char", "v_char_std", "iz_m", "iz_m_std", "status", "health",
-           "yaw_rate", "ay", "vx", "delta")
+COLUMNS = (
+    "t",
+    "vy",
+    "r",
+    "cf",
+    "cr",
+    "cf_std",
+    "cr_std",
+    "vy_std",
+    "r_std",
+    "mu",
+    "mu_std",
+    "k_us",
+    "k_us_std",
+    "v_char",
+    "v_char_std",
+    "iz_m",
+    "iz_m_std",
+    "status",
+    "health",
+    "yaw_rate",
+    "ay",
+    "vx",
+    "delta",
+)
 """A row: t (s; absolute in the blocks sinks get, since the first frame in `ReplayTrace`), the
 estimates and their σ (NaN where the estimator gives none; v_char inf for a neutral car), the
 status and input-health words, the inputs the step used."""
@@ -32,8 +54,19 @@ ROW_BLOCK = 4096
 """Rows buffered before the row sinks get them."""
 PLOT_ROWS = 20_000
 """Most rows a decimated trace keeps (every k-th row, k a power of two)."""
-VALIDITY_BITS = ("VY_VALID", "R_VALID", "CF_VALID", "CR_VALID", "KUS_VALID", "IZ_M_VALID",
-                 "EXCITED", "LEARNING", "FROZEN", "SPEED_LOW", "REVERSING")
+VALIDITY_BITS = (
+    "VY_VALID",
+    "R_VALID",
+    "CF_VALID",
+    "CR_VALID",
+    "KUS_VALID",
+    "IZ_M_VALID",
+    "EXCITED",
+    "LEARNING",
+    "FROZEN",
+    "SPEED_LOW",
+    "REVERSING",
+)
 """The status bits whose share of the rows the summary gives (the last two: held, slow or
 reversing; reverse is also read from the data for a speed without a sign)."""
 HANDLING = ("k_us", "v_char", "iz_m")
@@ -104,8 +137,9 @@ def _std(var: float) -> float:
 class Recorder:
     """The service's `send`: every frame to `sink`, a row per state frame to the row sinks."""
 
-    def __init__(self, svc: Service, state_id: int, sink: Sink | None,
-                 row_sinks: Sequence[RowSink]) -> None:
+    def __init__(
+        self, svc: Service, state_id: int, sink: Sink | None, row_sinks: Sequence[RowSink]
+    ) -> None:
         self.svc = svc
         self.state_id = state_id
         self.sink = sink
@@ -122,13 +156,33 @@ class Recorder:
         if frame_id == self.state_id:
             est = svc.estimator
             v = svc.samples
-            self.rows.append((
-                t, est.vy, est.r, est.cf, est.cr,
-                math.sqrt(est.var_cf) if est.var_cf > 0.0 else 0.0,
-                math.sqrt(est.var_cr) if est.var_cr > 0.0 else 0.0,
-                _std(est.var_vy), _std(est.var_r), est.mu, _std(est.var_mu),
-                est.k_us, _std(est.var_k_us), est.v_char, _std(est.var_v_char), est.iz_m,
-                _std(est.var_iz_m), svc.status, svc.health, v[0], v[1], v[2], v[3]))
+            self.rows.append(
+                (
+                    t,
+                    est.vy,
+                    est.r,
+                    est.cf,
+                    est.cr,
+                    math.sqrt(est.var_cf) if est.var_cf > 0.0 else 0.0,
+                    math.sqrt(est.var_cr) if est.var_cr > 0.0 else 0.0,
+                    _std(est.var_vy),
+                    _std(est.var_r),
+                    est.mu,
+                    _std(est.var_mu),
+                    est.k_us,
+                    _std(est.var_k_us),
+                    est.v_char,
+                    _std(est.var_v_char),
+                    est.iz_m,
+                    _std(est.var_iz_m),
+                    svc.status,
+                    svc.health,
+                    v[0],
+                    v[1],
+                    v[2],
+                    v[3],
+                )
+            )
             if len(self.rows) >= ROW_BLOCK:
                 self.flush()
 
@@ -180,8 +234,10 @@ class TraceStats:
             on = np.flatnonzero((status & bit) == bit)
             if on.size:
                 k = on[-1]
-                self.handling[name] = (float(rows[k, COLUMNS.index(name)]),
-                                       float(rows[k, COLUMNS.index(name + "_std")]))
+                self.handling[name] = (
+                    float(rows[k, COLUMNS.index(name)]),
+                    float(rows[k, COLUMNS.index(name + "_std")]),
+                )
         for name, m in InputHealth.__members__.items():
             self.health_bits[name] += int(np.count_nonzero(health & int(m)))
 
@@ -189,8 +245,7 @@ class TraceStats:
         pass
 
     def ranges(self) -> dict[str, list[float] | None]:
-        return {n: [self.lo[n], self.hi[n]] if self.lo[n] <= self.hi[n] else None
-                for n in RANGES}
+        return {n: [self.lo[n], self.hi[n]] if self.lo[n] <= self.hi[n] else None for n in RANGES}
 
     def share(self, count: int) -> float:
         return count / self.rows if self.rows else 0.0
@@ -228,6 +283,5 @@ class TraceKeeper:
         pass
 
     def trace(self, t0: float) -> ReplayTrace:
-        rows = (np.concatenate(self.blocks) if self.blocks
-                else np.zeros((0, len(COLUMNS))))
+        rows = np.concatenate(self.blocks) if self.blocks else np.zeros((0, len(COLUMNS)))
         return ReplayTrace.of(rows, t0)

@@ -84,8 +84,9 @@ class DriverGains:
 class Driver:
     """Commands (front-wheel angle [rad], acceleration request [m/s²]) from the true state."""
 
-    def __init__(self, maneuver: Maneuver, car: LinearCar,
-                 gains: DriverGains | None = None) -> None:
+    def __init__(
+        self, maneuver: Maneuver, car: LinearCar, gains: DriverGains | None = None
+    ) -> None:
         self.maneuver = maneuver
         self.car = car
         self.gains = gains or DriverGains()
@@ -120,8 +121,6 @@ class Driver:
         wb = car.wheelbase
         e_r = v * kappa - st.r
         if not st.flags & STEER_LIMIT:
-            self._integral = max(-g.yaw_i_max, min(g.yaw_i_max,
-                                                    self._integral + g.yaw_i * e_r * h))
-        delta = (wb + car.understeer * v * v) * kappa_ff + wb / v * (g.yaw_p * e_r
-                                                                     + self._integral)
+            self._integral = max(-g.yaw_i_max, min(g.yaw_i_max, self._integral + g.yaw_i * e_r * h))
+        delta = (wb + car.understeer * v * v) * kappa_ff + wb / v * (g.yaw_p * e_r + self._integral)
         return delta, accel

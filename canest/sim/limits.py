@@ -39,8 +39,7 @@ from canest.sim.plants import PlantSpec
 from canest.sim.roads import ROADS
 from canest.sim.scenarios import Scenario, Segment
 
-LIMIT_SCENARIOS = ("iso4138-ramp", "iso3888-2", "sine-dwell", "track", "grip-change",
-                   "snow-limit")
+LIMIT_SCENARIOS = ("iso4138-ramp", "iso3888-2", "sine-dwell", "track", "grip-change", "snow-limit")
 STEERING_RATIO = 16.0  # -, the steering sensor reports the steering-wheel angle 16·δ
 LEAD = 2.0  # s of straight driving before the first manoeuvre (the estimators start)
 
@@ -57,9 +56,11 @@ class CarFacts:
 def car_facts(vehicle: Vehicle, plant: PlantSpec | None) -> CarFacts:
     spec = plant or PlantSpec()
     p = spec.make(vehicle)
-    return CarFacts(plant=spec.label(),
-                    car={n: p.linear_car(r) for n, r in ROADS.items()},
-                    mu_peak={n: p.peak_mu(r) for n, r in ROADS.items()})
+    return CarFacts(
+        plant=spec.label(),
+        car={n: p.linear_car(r) for n, r in ROADS.items()},
+        mu_peak={n: p.peak_mu(r) for n, r in ROADS.items()},
+    )
 
 
 def _segment(facts: CarFacts, road: str, t0: float, t1: float) -> Segment:
@@ -78,9 +79,14 @@ def _constant(v: float) -> Callable[[float, float], tuple[float, float]]:
     return speed
 
 
-def _scenario(name: str, description: str, duration: float, man: Maneuver,
-              segments: Sequence[Segment], vx: Callable[[float], float] | None = None
-              ) -> Scenario:
+def _scenario(
+    name: str,
+    description: str,
+    duration: float,
+    man: Maneuver,
+    segments: Sequence[Segment],
+    vx: Callable[[float], float] | None = None,
+) -> Scenario:
     steer = _nan
     task = man.steering
     if isinstance(task, OpenLoop):
@@ -89,8 +95,16 @@ def _scenario(name: str, description: str, duration: float, man: Maneuver,
         def steer(t: float) -> float:
             return STEERING_RATIO * program(t)
 
-    return Scenario(name, description, duration, vx or (lambda t: man.speed(t, math.nan)[0]),
-                    steer, STEERING_RATIO, tuple(segments), maneuver=man)
+    return Scenario(
+        name,
+        description,
+        duration,
+        vx or (lambda t: man.speed(t, math.nan)[0]),
+        steer,
+        STEERING_RATIO,
+        tuple(segments),
+        maneuver=man,
+    )
 
 
 def _iso4138(facts: CarFacts, short: bool) -> Scenario:
@@ -107,7 +121,10 @@ def _iso4138(facts: CarFacts, short: bool) -> Scenario:
         "iso4138-ramp",
         f"ISO 4138 constant-speed ramp steer at 100 km/h to {d_end:.3f} rad front wheel in "
         f"{ramp:g} s, through the limit, dry ({facts.plant})",
-        duration, man, [_segment(facts, "dry", 0.0, duration)])
+        duration,
+        man,
+        [_segment(facts, "dry", 0.0, duration)],
+    )
 
 
 SINE_FREQ = 0.7  # Hz
@@ -137,8 +154,10 @@ def _sine_dwell(facts: CarFacts, short: bool) -> Scenario:
     a_ref = facts.car["dry"].steer_for(0.3 * G, v)  # A: 0.3 g in the linear model
     mults = SINE_SHORT if short else SINE_MULTIPLES
     signs = (1.0,) if short else (1.0, -1.0)
-    runs = [(sign * m * a_ref, LEAD + i * SINE_SPACING)
-            for i, (m, sign) in enumerate((m, s) for m in mults for s in signs)]
+    runs = [
+        (sign * m * a_ref, LEAD + i * SINE_SPACING)
+        for i, (m, sign) in enumerate((m, s) for m in mults for s in signs)
+    ]
     duration = runs[-1][1] + SINE_LENGTH + 3.0
 
     def delta(t: float) -> float:
@@ -157,7 +176,10 @@ def _sine_dwell(facts: CarFacts, short: bool) -> Scenario:
         f"sine with dwell (UN R140 / FMVSS 126) at 80 km/h coasting, 0.7 Hz, {amps} × A "
         f"(A = {a_ref:.4f} rad front wheel for 0.3 g){'' if short else ', both directions'}, "
         f"dry ({facts.plant})",
-        duration, man, [_segment(facts, "dry", 0.0, duration)])
+        duration,
+        man,
+        [_segment(facts, "dry", 0.0, duration)],
+    )
 
 
 LC_SHIFT = 2.9  # m, lateral path shift (to the left)
@@ -209,7 +231,10 @@ def _iso3888(facts: CarFacts, short: bool) -> Scenario:
         "iso3888-2",
         f"ISO 3888-2-like double lane change at 75 km/h, throttle released at the gate, "
         f"{LC_SHIFT:g} m shift, {runs} run{'s' if runs > 1 else ''}, dry ({facts.plant})",
-        duration, man, [_segment(facts, "dry", 0.0, duration)])
+        duration,
+        man,
+        [_segment(facts, "dry", 0.0, duration)],
+    )
 
 
 # The lap: (straight m, radius m (+ left, − right), angle deg, lateral acceleration in g)
@@ -241,9 +266,11 @@ def track_profile(mu: float = 1.0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
             arc = abs(radius) * math.radians(angle)
             # The corner's speed holds over its transitions too: braking ends before turn-in.
             v_corner = math.sqrt(g_lat * mu * G * abs(radius))
-            pieces += [(TRACK_TRANSITION, 0.0, k, v_corner),
-                       (arc - TRACK_TRANSITION, k, k, v_corner),
-                       (TRACK_TRANSITION, k, 0.0, v_corner)]
+            pieces += [
+                (TRACK_TRANSITION, 0.0, k, v_corner),
+                (arc - TRACK_TRANSITION, k, k, v_corner),
+                (TRACK_TRANSITION, k, 0.0, v_corner),
+            ]
     ends = np.cumsum([p[0] for p in pieces])
     s = np.arange(0.0, ends[-1], TRACK_GRID)
     kappa = np.zeros_like(s)
@@ -286,7 +313,10 @@ def _track(facts: CarFacts, short: bool) -> Scenario:
         f"a track lap ({s_end / 1000:.2f} km, {lap_time:.0f} s): six corners at 0.6–0.9 g, "
         f"{v_grid.min():.0f}–{v_grid.max():.0f} m/s"
         f"{', the first 20 s' if short else ''}, dry ({facts.plant})",
-        duration, man, [_segment(facts, "dry", 0.0, duration)])
+        duration,
+        man,
+        [_segment(facts, "dry", 0.0, duration)],
+    )
 
 
 GRIP_RADIUS = 80.0  # m
@@ -317,8 +347,10 @@ def _grip_change(facts: CarFacts, short: bool) -> Scenario:
         "grip-change",
         f"a {GRIP_RADIUS:g} m corner at {v1:.1f} m/s ({GRIP_SHARE:g} μ_peak g dry), the road "
         f"turns wet at {t_change:g} s, the driver slows to {v2:.1f} m/s ({facts.plant})",
-        duration, man,
-        [_segment(facts, "dry", 0.0, t_change), _segment(facts, "wet", t_change, duration)])
+        duration,
+        man,
+        [_segment(facts, "dry", 0.0, t_change), _segment(facts, "wet", t_change, duration)],
+    )
 
 
 SNOW_SPEED = 15.0  # m/s
@@ -346,7 +378,10 @@ def _snow_limit(facts: CarFacts, short: bool) -> Scenario:
         "snow-limit",
         f"a slalom on snow at {v * 3.6:.0f} km/h, {SNOW_FREQ:g} Hz, demand {first:g} → {last:g}"
         f" × μ_peak g ({facts.plant})",
-        duration, man, [_segment(facts, "snow", 0.0, duration)])
+        duration,
+        man,
+        [_segment(facts, "snow", 0.0, duration)],
+    )
 
 
 _BUILDERS: dict[str, Callable[[CarFacts, bool], Scenario]] = {
@@ -359,12 +394,14 @@ _BUILDERS: dict[str, Callable[[CarFacts, bool], Scenario]] = {
 }
 
 
-def limit_scenario(name: str, vehicle: Vehicle, plant: PlantSpec | None = None,
-                   short: bool = False) -> Scenario:
+def limit_scenario(
+    name: str, vehicle: Vehicle, plant: PlantSpec | None = None, short: bool = False
+) -> Scenario:
     """The scenario `name` at the limit, built for `plant` (default: the bicycle of `vehicle`)."""
     try:
         build = _BUILDERS[name]
     except KeyError:
-        raise ValueError(f"unknown scenario {name!r}: expected one of "
-                         f"{', '.join(LIMIT_SCENARIOS)}") from None
+        raise ValueError(
+            f"unknown scenario {name!r}: expected one of {', '.join(LIMIT_SCENARIOS)}"
+        ) from None
     return build(car_facts(vehicle, plant), short)

@@ -70,7 +70,8 @@ def _vm() -> Any:
     except ImportError as err:
         raise PlantUnavailable(
             f"--plant mb needs the optional extra {EXTRA} (PyPI commonroad-vehicle-models): "
-            f"pip install '{EXTRA}' ({err})") from None
+            f"pip install '{EXTRA}' ({err})"
+        ) from None
     return vehiclemodels
 
 
@@ -118,8 +119,13 @@ class MbCar:
         masses, roll and load transfer are not in it.
         """
         p = _car_params(self.number)
-        return Vehicle(m=float(p.m), iz=float(p.I_z), lf=float(p.a), lr=float(p.b),
-                       steering_ratio=STEERING_RATIO)
+        return Vehicle(
+            m=float(p.m),
+            iz=float(p.I_z),
+            lf=float(p.a),
+            lr=float(p.b),
+            steering_ratio=STEERING_RATIO,
+        )
 
     def static_loads(self) -> tuple[float, float]:
         """(front, rear) static vertical load per tire [N], as `init_mb` computes them."""
@@ -206,8 +212,11 @@ class MbPlant:
         split = car.drive_split()
         # Non-driven wheels give the speed (x[23..26]: LF, RF, LR, RR); all-wheel drive: all.
         self._speed_wheels = (25, 26) if split >= 0.5 else (23, 24) if split <= 0.0 else ()
-        self._driven = tuple(i for i, on in ((23, split > 0), (24, split > 0),
-                                             (25, split < 1), (26, split < 1)) if on)
+        self._driven = tuple(
+            i
+            for i, on in ((23, split > 0), (24, split > 0), (25, split < 1), (26, split < 1))
+            if on
+        )
         self.state = PlantState()
         self._x: list[float] = []
         self._u = [0.0, 0.0]
@@ -296,13 +305,22 @@ class MbPlant:
         except (ArithmeticError, ValueError) as err:
             return f"the MB model failed ({type(err).__name__}: {err})"
         h6 = h / 6.0
-        xn = [a + h6 * (b + 2.0 * c + 2.0 * d + e)
-              for a, b, c, d, e in zip(x, k1, k2, k3, k4, strict=True)]
+        xn = [
+            a + h6 * (b + 2.0 * c + 2.0 * d + e)
+            for a, b, c, d, e in zip(x, k1, k2, k3, k4, strict=True)
+        ]
         self._x = xn
         st = self.state
         st.t += h
-        st.s += h / 6.0 * (math.hypot(x[3], x[10]) + 4.0 * math.hypot(
-            0.5 * (x[3] + xn[3]), 0.5 * (x[10] + xn[10])) + math.hypot(xn[3], xn[10]))
+        st.s += (
+            h
+            / 6.0
+            * (
+                math.hypot(x[3], x[10])
+                + 4.0 * math.hypot(0.5 * (x[3] + xn[3]), 0.5 * (x[10] + xn[10]))
+                + math.hypot(xn[3], xn[10])
+            )
+        )
         if not all(math.isfinite(v) for v in xn):
             return "the MB model's state is not finite"
         st.x = xn[0]
@@ -334,4 +352,3 @@ class MbPlant:
                 if fz < 0.0:
                     return f"{name} {'front' if axle == 0 else 'rear'}"
         return None
-

@@ -35,12 +35,36 @@ ArrayLike = npt.ArrayLike
 T10_TOLERANCE = 0.10  # -, the ±10 % band of t10
 SKIP_S = 1.0  # s, start-up time left out of the v_y and r error statistics
 
-REPORT_KEYS = ("scenario", "estimator", "noise", "nominal", "segments", "vy_rms", "vy_max",
-               "r_rms", "r_max", "steps", "step_us")
+REPORT_KEYS = (
+    "scenario",
+    "estimator",
+    "noise",
+    "nominal",
+    "segments",
+    "vy_rms",
+    "vy_max",
+    "r_rms",
+    "r_max",
+    "steps",
+    "step_us",
+)
 """The keys every report has (optional extras: `bias`, `seed`, `dt`)."""
 
-SEGMENT_KEYS = ("name", "t0", "t1", "cf_true", "cr_true", "cf_est", "cr_est", "cf_err_pct",
-                "cr_err_pct", "cf_err_ident_pct", "cr_err_ident_pct", "cf_t10_s", "cr_t10_s")
+SEGMENT_KEYS = (
+    "name",
+    "t0",
+    "t1",
+    "cf_true",
+    "cr_true",
+    "cf_est",
+    "cr_est",
+    "cf_err_pct",
+    "cr_err_pct",
+    "cf_err_ident_pct",
+    "cr_err_ident_pct",
+    "cf_t10_s",
+    "cr_t10_s",
+)
 """The keys of every entry of `report["segments"]`."""
 
 
@@ -87,8 +111,9 @@ def last_half_mean(t: ArrayLike, x: ArrayLike, t0: float, t1: float) -> float | 
     return window_mean(t, x, t0 + 0.5 * (t1 - t0), t1)
 
 
-def time_to_band(t: ArrayLike, true: ArrayLike, est: ArrayLike, t0: float, t1: float,
-                 tol: float = T10_TOLERANCE) -> float | None:
+def time_to_band(
+    t: ArrayLike, true: ArrayLike, est: ArrayLike, t0: float, t1: float, tol: float = T10_TOLERANCE
+) -> float | None:
     """Time [s] from t0 until est enters |est − true| ≤ tol·|true| and stays there until t1.
 
     Over the samples with t0 ≤ t < t1. Returns the time of the first sample of the final
@@ -107,8 +132,9 @@ def time_to_band(t: ArrayLike, true: ArrayLike, est: ArrayLike, t0: float, t1: f
     return max(0.0, float(ts[first] - t0))
 
 
-def error_stats(t: ArrayLike, true: ArrayLike, est: ArrayLike, t_from: float
-                ) -> tuple[float | None, float | None]:
+def error_stats(
+    t: ArrayLike, true: ArrayLike, est: ArrayLike, t_from: float
+) -> tuple[float | None, float | None]:
     """(RMS, max |error|) of est − true over the samples with t ≥ t_from; (None, None) if none."""
     tt, yy, xx = _arrays(t, true, est)
     sel = tt >= t_from
@@ -129,9 +155,16 @@ def _end_time(t: np.ndarray) -> float:
     return float(t[-1] + np.median(np.diff(t)))
 
 
-def segment_rows(t: ArrayLike, cf_true: ArrayLike, cf_est: ArrayLike, cr_true: ArrayLike,
-                 cr_est: ArrayLike, segments: Sequence[SegmentLike], ident_scale: float = 1.0,
-                 tol: float = T10_TOLERANCE) -> list[dict[str, Any]]:
+def segment_rows(
+    t: ArrayLike,
+    cf_true: ArrayLike,
+    cf_est: ArrayLike,
+    cr_true: ArrayLike,
+    cr_est: ArrayLike,
+    segments: Sequence[SegmentLike],
+    ident_scale: float = 1.0,
+    tol: float = T10_TOLERANCE,
+) -> list[dict[str, Any]]:
     """One row per segment (keys `SEGMENT_KEYS`), for the segments the samples reach.
 
     A segment past the end of the samples is dropped; one the samples cut short ends at the
@@ -163,13 +196,28 @@ def segment_rows(t: ArrayLike, cf_true: ArrayLike, cf_est: ArrayLike, cr_true: A
     return rows
 
 
-def report_from_arrays(*, scenario: str, estimator: str, noise: str, nominal: str,
-                       segments: Sequence[SegmentLike], t: ArrayLike, vy_true: ArrayLike,
-                       vy_est: ArrayLike, r_true: ArrayLike, r_est: ArrayLike,
-                       cf_true: ArrayLike, cf_est: ArrayLike, cr_true: ArrayLike,
-                       cr_est: ArrayLike, ident_scale: float, step_us: float | None,
-                       steps: int | None = None, skip_s: float = SKIP_S,
-                       extra: dict[str, Any] | None = None) -> dict[str, Any]:
+def report_from_arrays(
+    *,
+    scenario: str,
+    estimator: str,
+    noise: str,
+    nominal: str,
+    segments: Sequence[SegmentLike],
+    t: ArrayLike,
+    vy_true: ArrayLike,
+    vy_est: ArrayLike,
+    r_true: ArrayLike,
+    r_est: ArrayLike,
+    cf_true: ArrayLike,
+    cf_est: ArrayLike,
+    cr_true: ArrayLike,
+    cr_est: ArrayLike,
+    ident_scale: float,
+    step_us: float | None,
+    steps: int | None = None,
+    skip_s: float = SKIP_S,
+    extra: dict[str, Any] | None = None,
+) -> dict[str, Any]:
     """The run report (keys `REPORT_KEYS`, then `extra`) from plain arrays.
 
     `steps` defaults to the number of samples; `step_us` is the mean estimator cost per step
@@ -197,8 +245,16 @@ def report_from_arrays(*, scenario: str, estimator: str, noise: str, nominal: st
     return out
 
 
-def report(trace: SimTrace, estimator_name: str, noise: str, nominal: str, params: Params,
-           *, bias: bool | None = None, seed: int | None = None) -> dict[str, Any]:
+def report(
+    trace: SimTrace,
+    estimator_name: str,
+    noise: str,
+    nominal: str,
+    params: Params,
+    *,
+    bias: bool | None = None,
+    seed: int | None = None,
+) -> dict[str, Any]:
     """The report of a simulator run; adds `dt` (and `bias`, `seed` when given)."""
     extra: dict[str, Any] = {"dt": trace.dt}
     if bias is not None:
@@ -206,12 +262,25 @@ def report(trace: SimTrace, estimator_name: str, noise: str, nominal: str, param
     if seed is not None:
         extra["seed"] = seed
     return report_from_arrays(
-        scenario=trace.scenario.name, estimator=estimator_name, noise=noise, nominal=nominal,
-        segments=trace.scenario.segments, t=trace.t, vy_true=trace.vy_true, vy_est=trace.vy_est,
-        r_true=trace.r_true, r_est=trace.r_est, cf_true=trace.cf_true, cf_est=trace.cf_est,
-        cr_true=trace.cr_true, cr_est=trace.cr_est,
-        ident_scale=params.nominal.m0 / params.vehicle.m, step_us=trace.step_us,
-        steps=trace.steps, extra=extra)
+        scenario=trace.scenario.name,
+        estimator=estimator_name,
+        noise=noise,
+        nominal=nominal,
+        segments=trace.scenario.segments,
+        t=trace.t,
+        vy_true=trace.vy_true,
+        vy_est=trace.vy_est,
+        r_true=trace.r_true,
+        r_est=trace.r_est,
+        cf_true=trace.cf_true,
+        cf_est=trace.cf_est,
+        cr_true=trace.cr_true,
+        cr_est=trace.cr_est,
+        ident_scale=params.nominal.m0 / params.vehicle.m,
+        step_us=trace.step_us,
+        steps=trace.steps,
+        extra=extra,
+    )
 
 
 def _worst(values: Sequence[float | None]) -> float | None:

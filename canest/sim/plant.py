@@ -38,12 +38,15 @@ class Plant:
         vy, r = self.vy, self.r
         # Classic RK4 on eqs (1), (2): x_{k+1} = x_k + dt/6·(k1 + 2k2 + 2k3 + k4)
         k1y, k1r = derivatives(vy, r, vx, delta, cf, cr, v.m, v.iz, v.lf, v.lr)
-        k2y, k2r = derivatives(vy + 0.5 * dt * k1y, r + 0.5 * dt * k1r, vx, delta, cf, cr,
-                               v.m, v.iz, v.lf, v.lr)
-        k3y, k3r = derivatives(vy + 0.5 * dt * k2y, r + 0.5 * dt * k2r, vx, delta, cf, cr,
-                               v.m, v.iz, v.lf, v.lr)
-        k4y, k4r = derivatives(vy + dt * k3y, r + dt * k3r, vx, delta, cf, cr,
-                               v.m, v.iz, v.lf, v.lr)
+        k2y, k2r = derivatives(
+            vy + 0.5 * dt * k1y, r + 0.5 * dt * k1r, vx, delta, cf, cr, v.m, v.iz, v.lf, v.lr
+        )
+        k3y, k3r = derivatives(
+            vy + 0.5 * dt * k2y, r + 0.5 * dt * k2r, vx, delta, cf, cr, v.m, v.iz, v.lf, v.lr
+        )
+        k4y, k4r = derivatives(
+            vy + dt * k3y, r + dt * k3r, vx, delta, cf, cr, v.m, v.iz, v.lf, v.lr
+        )
         self.vy = vy + dt / 6.0 * (k1y + 2.0 * k2y + 2.0 * k3y + k4y)
         self.r = r + dt / 6.0 * (k1r + 2.0 * k2r + 2.0 * k3r + k4r)
         self.ay = lateral_acceleration(self.vy, self.r, vx, delta, cf, cr, v.m, v.lf, v.lr)
@@ -53,5 +56,6 @@ class Plant:
         v = self.vehicle
         if vx < self.v_dynamic:
             return vx * self.r
-        return lateral_acceleration(self.vy, self.r, vx, delta, cf_deg / DEG, cr_deg / DEG,
-                                    v.m, v.lf, v.lr)
+        return lateral_acceleration(
+            self.vy, self.r, vx, delta, cf_deg / DEG, cr_deg / DEG, v.m, v.lf, v.lr
+        )

@@ -72,8 +72,9 @@ class PlantSpec:
 
     def __post_init__(self) -> None:
         if self.kind not in PLANT_KINDS:
-            raise ValueError(f"--plant: expected one of {', '.join(PLANT_KINDS)}, "
-                             f"got {self.kind!r}")
+            raise ValueError(
+                f"--plant: expected one of {', '.join(PLANT_KINDS)}, got {self.kind!r}"
+            )
         if self.kind == "mb" and self.car not in (1, 2, 3):
             raise ValueError(f"--car: expected one of 1, 2, 3, got {self.car!r}")
 

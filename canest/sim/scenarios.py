@@ -23,8 +23,18 @@ if TYPE_CHECKING:
     from canest.sim.driver import Maneuver
     from canest.sim.plants import PlantSpec
 
-__all__ = ["DRY", "DRY_TEST2", "ROADS", "SNOW", "WET", "Road", "Scenario", "Segment",
-           "get_scenario", "scenario_names"]
+__all__ = [
+    "DRY",
+    "DRY_TEST2",
+    "ROADS",
+    "SNOW",
+    "WET",
+    "Road",
+    "Scenario",
+    "Segment",
+    "get_scenario",
+    "scenario_names",
+]
 
 
 @dataclass(frozen=True)
@@ -88,8 +98,11 @@ def _test1(front_wheel: bool) -> Scenario:
     ratio = 1.0 if front_wheel else 16.0
     return Scenario(
         name="test1-fw" if front_wheel else "test1",
-        description=("paper Test#1, 16.5° sine read as a "
-                     + ("front-wheel" if front_wheel else "steering-wheel (ratio 16)") + " angle"),
+        description=(
+            "paper Test#1, 16.5° sine read as a "
+            + ("front-wheel" if front_wheel else "steering-wheel (ratio 16)")
+            + " angle"
+        ),
         duration=60.0,
         vx=lambda t: 10.0,
         steer=lambda t: 16.5 * DEG * math.sin(0.5 * math.pi * t),
@@ -115,8 +128,15 @@ def _test2(vehicle: Vehicle) -> Scenario:
         ramp = min(t / 3.0, 1.0)
         return ratio * circle * ramp + 5.0 * DEG * math.sin(2.0 * math.pi * 0.2 * t)
 
-    return Scenario("test2", "paper Test#2 (ERRATA 9): 150 m circle at 8–25 m/s, dry",
-                    60.0, vx, steer, ratio, (Segment("dry", 0.0, 60.0, *DRY_TEST2),))
+    return Scenario(
+        "test2",
+        "paper Test#2 (ERRATA 9): 150 m circle at 8–25 m/s, dry",
+        60.0,
+        vx,
+        steer,
+        ratio,
+        (Segment("dry", 0.0, 60.0, *DRY_TEST2),),
+    )
 
 
 def _straight() -> Scenario:
@@ -125,10 +145,15 @@ def _straight() -> Scenario:
         return 16.5 * DEG * math.sin(0.5 * math.pi * t) if t < 20.0 else 0.0
 
     wet = ROADS["wet"].mu
-    return Scenario("straight", "20 s sine steering (wet), then 60 s straight", 80.0,
-                    lambda t: 15.0, steer, 16.0,
-                    (Segment("turn", 0.0, 20.0, *WET, mu=wet),
-                     Segment("straight", 20.0, 80.0, *WET, mu=wet)))
+    return Scenario(
+        "straight",
+        "20 s sine steering (wet), then 60 s straight",
+        80.0,
+        lambda t: 15.0,
+        steer,
+        16.0,
+        (Segment("turn", 0.0, 20.0, *WET, mu=wet), Segment("straight", 20.0, 80.0, *WET, mu=wet)),
+    )
 
 
 def _lane_change() -> Scenario:
@@ -145,8 +170,15 @@ def _lane_change() -> Scenario:
             return -amp * math.sin(2.0 * math.pi * tau / t_lc)
         return 0.0
 
-    return Scenario("lane-change", "ISO 3888-1-like double lane changes at 80 km/h, dry", 40.0,
-                    lambda t: 80.0 / 3.6, steer, 16.0, (Segment("dry", 0.0, 40.0, *DRY),))
+    return Scenario(
+        "lane-change",
+        "ISO 3888-1-like double lane changes at 80 km/h, dry",
+        40.0,
+        lambda t: 80.0 / 3.6,
+        steer,
+        16.0,
+        (Segment("dry", 0.0, 40.0, *DRY),),
+    )
 
 
 def _step_steer() -> Scenario:
@@ -165,9 +197,15 @@ def _step_steer() -> Scenario:
             return sign * amp
         return sign * amp * (1.0 - (tau - 6.0) / ramp)
 
-    return Scenario("step-steer", "ISO 7401-like ±40° step steers at 72 km/h, wet", 40.0,
-                    lambda t: 20.0, steer, 16.0,
-                    (Segment("wet", 0.0, 40.0, *WET, mu=ROADS["wet"].mu),))
+    return Scenario(
+        "step-steer",
+        "ISO 7401-like ±40° step steers at 72 km/h, wet",
+        40.0,
+        lambda t: 20.0,
+        steer,
+        16.0,
+        (Segment("wet", 0.0, 40.0, *WET, mu=ROADS["wet"].mu),),
+    )
 
 
 def _crawl() -> Scenario:
@@ -175,9 +213,15 @@ def _crawl() -> Scenario:
     def vx(t: float) -> float:
         return 4.0 + 6.0 * math.cos(2.0 * math.pi * t / 40.0)
 
-    return Scenario("crawl", "speed 10 → −2 → 10 m/s through zero, sine steering, dry", 40.0,
-                    vx, lambda t: 30.0 * DEG * math.sin(0.5 * math.pi * t), 16.0,
-                    (Segment("dry", 0.0, 40.0, *DRY),))
+    return Scenario(
+        "crawl",
+        "speed 10 → −2 → 10 m/s through zero, sine steering, dry",
+        40.0,
+        vx,
+        lambda t: 30.0 * DEG * math.sin(0.5 * math.pi * t),
+        16.0,
+        (Segment("dry", 0.0, 40.0, *DRY),),
+    )
 
 
 PAPER_SCENARIOS = ("test1", "test1-fw", "test2", "straight", "lane-change", "step-steer", "crawl")
@@ -190,8 +234,9 @@ def scenario_names() -> list[str]:
     return [*PAPER_SCENARIOS, *LIMIT_SCENARIOS]
 
 
-def get_scenario(name: str, vehicle: Vehicle | None = None, plant: PlantSpec | None = None,
-                 short: bool = False) -> Scenario:
+def get_scenario(
+    name: str, vehicle: Vehicle | None = None, plant: PlantSpec | None = None, short: bool = False
+) -> Scenario:
     """The scenario called `name`; ValueError naming the choices otherwise.
 
     A scenario at the limit is built for the plant it runs on (`plant`, default the bicycle
@@ -203,8 +248,9 @@ def get_scenario(name: str, vehicle: Vehicle | None = None, plant: PlantSpec | N
     if name in LIMIT_SCENARIOS:
         return limit_scenario(name, vehicle or Vehicle(), plant, short)
     if short:
-        raise ValueError(f"scenario {name!r} has no short variant: only "
-                         f"{', '.join(LIMIT_SCENARIOS)} have one")
+        raise ValueError(
+            f"scenario {name!r} has no short variant: only {', '.join(LIMIT_SCENARIOS)} have one"
+        )
     v = vehicle or Vehicle()
     builders: dict[str, Callable[[], Scenario]] = {
         "test1": lambda: _test1(False),

@@ -53,8 +53,9 @@ class SensorModel:
         self._steer = (rng.standard_normal(n) * (sensors.steer_noise * scale)).tolist()
         self.n = n
 
-    def measure(self, k: int, r: float, ay: float, vx: float, steer: float
-                ) -> tuple[float, float, float, float]:
+    def measure(
+        self, k: int, r: float, ay: float, vx: float, steer: float
+    ) -> tuple[float, float, float, float]:
         s = self.s
         return (
             _quantize(r + s.r_bias + self._r[k], s.r_lsb),
@@ -109,10 +110,12 @@ def dbc_lsbs() -> dict[str, float]:
     def scale(msg: str, sig: str) -> float:
         return float(db.get_message_by_name(msg).get_signal_by_name(sig).scale)
 
-    return {"r_lsb": scale("IMU_YAW_RATE", "YAW_RATE") * DEG,
-            "ay_lsb": scale("IMU_ACCEL_Y", "ACCEL_Y"),
-            "vx_lsb": scale("VEHICLE_SPEED", "SPEED"),
-            "steer_lsb": scale("STEERING_ANGLE", "STEER_WHEEL_ANGLE") * DEG}
+    return {
+        "r_lsb": scale("IMU_YAW_RATE", "YAW_RATE") * DEG,
+        "ay_lsb": scale("IMU_ACCEL_Y", "ACCEL_Y"),
+        "vx_lsb": scale("VEHICLE_SPEED", "SPEED"),
+        "steer_lsb": scale("STEERING_ANGLE", "STEER_WHEEL_ANGLE") * DEG,
+    }
 
 
 def mounted_sensors(sensors: Sensors, mounting: Mounting) -> Sensors:
@@ -120,8 +123,9 @@ def mounted_sensors(sensors: Sensors, mounting: Mounting) -> Sensors:
     return replace(sensors, **dbc_lsbs()) if mounting.dbc_quantization else sensors
 
 
-def sensor_site(m: Mounting, ay: float, r: float, rdot: float, roll: float, roll_rate: float,
-                roll_acc: float) -> tuple[float, float]:
+def sensor_site(
+    m: Mounting, ay: float, r: float, rdot: float, roll: float, roll_rate: float, roll_acc: float
+) -> tuple[float, float]:
     """(r, a_y) the gyro and the accelerometer see (before noise, bias, quantization)."""
     a = ay + rdot * m.imu_x - roll_acc * m.imu_z - (roll_rate * roll_rate + r * r) * m.imu_y
     c = math.cos(roll)

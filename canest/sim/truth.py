@@ -40,15 +40,40 @@ log = logging.getLogger(__name__)
 
 Progress = Callable[[int, int], None]  # (samples done, samples total)
 
-STATE_COLUMNS = ("s", "x", "y", "psi", "vx", "vy", "r", "rdot", "ay", "delta", "roll",
-                 "roll_rate", "roll_acc", "vx_wheels", "util_f", "util_r")
+STATE_COLUMNS = (
+    "s",
+    "x",
+    "y",
+    "psi",
+    "vx",
+    "vy",
+    "r",
+    "rdot",
+    "ay",
+    "delta",
+    "roll",
+    "roll_rate",
+    "roll_acc",
+    "vx_wheels",
+    "util_f",
+    "util_r",
+)
 COLUMNS = ("t", *STATE_COLUMNS, "mu", "cf", "cr")
 """The float columns of a `TruthRun`, one value per sample (see `canest.sim.car.PlantState`;
 `mu`, `cf`, `cr`: the road's friction and the stiffness truth [N/deg per tire] there)."""
 CACHE_ENV = "CANEST_PLANT_CACHE"
 CACHE_FORMAT = 1
-_SOURCES = ("car.py", "driver.py", "limits.py", "mb.py", "plant.py", "plants.py", "roads.py",
-            "scenarios.py", "truth.py")
+_SOURCES = (
+    "car.py",
+    "driver.py",
+    "limits.py",
+    "mb.py",
+    "plant.py",
+    "plants.py",
+    "roads.py",
+    "scenarios.py",
+    "truth.py",
+)
 
 
 @dataclass
@@ -89,8 +114,14 @@ def maneuver_of(scenario: Scenario) -> Maneuver:
     return Maneuver(v0=vx(0.0), speed=speed, steering=OpenLoop(delta))
 
 
-def run_truth(scenario: Scenario, plant: PlantSpec, dt: float, vehicle: Vehicle | None = None,
-              progress: Progress | None = None, use_cache: bool = True) -> TruthRun:
+def run_truth(
+    scenario: Scenario,
+    plant: PlantSpec,
+    dt: float,
+    vehicle: Vehicle | None = None,
+    progress: Progress | None = None,
+    use_cache: bool = True,
+) -> TruthRun:
     """The truth of `scenario` on `plant` at the sample interval dt (cached for the MB plant)."""
     path = None
     if use_cache and plant.kind == "mb":
@@ -106,8 +137,9 @@ def run_truth(scenario: Scenario, plant: PlantSpec, dt: float, vehicle: Vehicle 
     return run
 
 
-def _integrate(scenario: Scenario, spec: PlantSpec, dt: float, vehicle: Vehicle,
-               progress: Progress | None) -> TruthRun:
+def _integrate(
+    scenario: Scenario, spec: PlantSpec, dt: float, vehicle: Vehicle, progress: Progress | None
+) -> TruthRun:
     n = round(scenario.duration / dt)
     sub = spec.substeps(dt)
     h = dt / sub
@@ -154,8 +186,15 @@ def _integrate(scenario: Scenario, spec: PlantSpec, dt: float, vehicle: Vehicle,
     return TruthRun(dt=dt, plant=spec.label(), columns=cols, flags=flags, ended=ended)
 
 
-def _record(cols: dict[str, np.ndarray], flags: np.ndarray, k: int, t: float, st: PlantState,
-            road: Road, stiffness: tuple[float, float]) -> None:
+def _record(
+    cols: dict[str, np.ndarray],
+    flags: np.ndarray,
+    k: int,
+    t: float,
+    st: PlantState,
+    road: Road,
+    stiffness: tuple[float, float],
+) -> None:
     for name in STATE_COLUMNS:
         cols[name][k] = getattr(st, name)
     cols["t"][k] = t
@@ -189,8 +228,13 @@ def cache_key(scenario: Scenario, plant: PlantSpec, dt: float) -> str:
 
     what = {
         "format": CACHE_FORMAT,
-        "scenario": [scenario.name, scenario.duration, scenario.description,
-                     [asdict(s) for s in scenario.segments], scenario.steering_ratio],
+        "scenario": [
+            scenario.name,
+            scenario.duration,
+            scenario.description,
+            [asdict(s) for s in scenario.segments],
+            scenario.steering_ratio,
+        ],
         "plant": [asdict(plant), plant.step],
         "dt": dt,
         "vehiclemodels": package_version(),

@@ -67,9 +67,16 @@ class VehicleSim:
     closed-loop plant run, which happens here, before the first sample.
     """
 
-    def __init__(self, scenario: Scenario, params: Params, dt: float, seed: int = 0,
-                 plant: PlantSpec | None = None, mounting: Mounting | None = None,
-                 progress: Progress | None = None) -> None:
+    def __init__(
+        self,
+        scenario: Scenario,
+        params: Params,
+        dt: float,
+        seed: int = 0,
+        plant: PlantSpec | None = None,
+        mounting: Mounting | None = None,
+        progress: Progress | None = None,
+    ) -> None:
         self.scenario = scenario
         self.dt = dt
         self.spec = plant or PlantSpec()
@@ -86,8 +93,7 @@ class VehicleSim:
         self.mounting = mounting or default_mounting(self.spec.kind)
         # The noise is drawn for the scenario's full length, so a seed means the same noise
         # whether or not the run ends early.
-        self.sensors = SensorModel(mounted_sensors(params.sensors, self.mounting), self.n, dt,
-                                   seed)
+        self.sensors = SensorModel(mounted_sensors(params.sensors, self.mounting), self.n, dt, seed)
         self.truth = run_truth(scenario, self.spec, dt, params.vehicle, progress)
         self._delta = self.truth.columns["delta"]
         self.n = self.truth.n
@@ -106,14 +112,13 @@ class VehicleSim:
         cf, cr = seg.cf, seg.cr
         plant = self.plant
         ay = plant.accel(vx, delta, cf, cr)
-        r_m, ay_m, vx_m, steer_m = self.sensors.measure(
-            min(k, self.n - 1), plant.r, ay, vx, steer)
-        out = Sample(t, r_m, ay_m, vx_m, steer_m, vx, delta, plant.vy, plant.r, cf, cr,
-                     ay_true=ay, mu=seg.mu)
+        r_m, ay_m, vx_m, steer_m = self.sensors.measure(min(k, self.n - 1), plant.r, ay, vx, steer)
+        out = Sample(
+            t, r_m, ay_m, vx_m, steer_m, vx, delta, plant.vy, plant.r, cf, cr, ay_true=ay, mu=seg.mu
+        )
         if vx >= plant.v_dynamic:
             v = plant.vehicle
-            fyf, fyr = lateral_forces(plant.vy, plant.r, vx, delta, cf / DEG, cr / DEG,
-                                      v.lf, v.lr)
+            fyf, fyr = lateral_forces(plant.vy, plant.r, vx, delta, cf / DEG, cr / DEG, v.lf, v.lr)
             wb = v.lf + v.lr
             out.util_f = abs(fyf) / (seg.mu * v.m * G * v.lr / wb)
             out.util_r = abs(fyr) / (seg.mu * v.m * G * v.lf / wb)
@@ -136,8 +141,15 @@ class VehicleSim:
         cols = tr.columns
         r = float(cols["r"][k])
         roll = float(cols["roll"][k])
-        r_site, ay_site = sensor_site(m, float(cols["ay"][k]), r, float(cols["rdot"][k]), roll,
-                                      float(cols["roll_rate"][k]), float(cols["roll_acc"][k]))
+        r_site, ay_site = sensor_site(
+            m,
+            float(cols["ay"][k]),
+            r,
+            float(cols["rdot"][k]),
+            roll,
+            float(cols["roll_rate"][k]),
+            float(cols["roll_acc"][k]),
+        )
         vx = float(cols["vx"][k])
         vx_site = float(cols["vx_wheels"][k]) if m.speed == "wheels" else vx
         delta = float(cols["delta"][k])
@@ -145,10 +157,25 @@ class VehicleSim:
         steer_site = ratio * self._delta_at(k - m.steer_latency / self.dt)
         r_m, ay_m, vx_m, steer_m = self.sensors.measure(k, r_site, ay_site, vx_site, steer_site)
         self.k = k + 1
-        return Sample(k * self.dt, r_m, ay_m, vx_m, steer_m, vx, delta, float(cols["vy"][k]), r,
-                      float(cols["cf"][k]), float(cols["cr"][k]), ay_true=float(cols["ay"][k]),
-                      roll=roll, mu=float(cols["mu"][k]), util_f=float(cols["util_f"][k]),
-                      util_r=float(cols["util_r"][k]), limit=int(tr.flags[k]))
+        return Sample(
+            k * self.dt,
+            r_m,
+            ay_m,
+            vx_m,
+            steer_m,
+            vx,
+            delta,
+            float(cols["vy"][k]),
+            r,
+            float(cols["cf"][k]),
+            float(cols["cr"][k]),
+            ay_true=float(cols["ay"][k]),
+            roll=roll,
+            mu=float(cols["mu"][k]),
+            util_f=float(cols["util_f"][k]),
+            util_r=float(cols["util_r"][k]),
+            limit=int(tr.flags[k]),
+        )
 
     def _delta_at(self, pos: float) -> float:
         """The true front-wheel angle at fractional sample index pos (held before the start)."""

@@ -39,11 +39,12 @@ from canest.service import REJECT_REASONS
 
 PLANTED = "car-05"
 CARS, LOGS_PER_CAR, DURATION = 8, 3, 60.0
-CORRUPT = ("car-01/truncated.log.gz", "car-02/junk-line.log", "car-03/empty.log",
-           "car-04/junk.blf")
+CORRUPT = ("car-01/truncated.log.gz", "car-02/junk-line.log", "car-03/empty.log", "car-04/junk.blf")
 
-RAV4 = Path(os.environ.get("CANEST_RAV4_DIR")
-            or Path(__file__).resolve().parents[2].parent / "shared" / "data" / "rav4")
+RAV4 = Path(
+    os.environ.get("CANEST_RAV4_DIR")
+    or Path(__file__).resolve().parents[2].parent / "shared" / "data" / "rav4"
+)
 RAV4_LOG = RAV4 / "rav4_2018-08-02_seg40.log.gz"
 RAV4_DBC = RAV4 / "toyota_2017.dbc"
 CI = os.environ.get("CI", "").lower() in ("1", "true", "yes")
@@ -59,8 +60,9 @@ def run_cli(args: list[str]) -> tuple[int, str]:
 def fleet_plan() -> list[SynthLog]:
     logs = plan(CARS, LOGS_PER_CAR, DURATION, seed=17, tires={5: (0.6, 1.0)})
     # one drive with 2 % corrupted CRCs: rejected frames, counted by reason, not an error
-    k = next(i for i, log in enumerate(logs) if log.car == "car-02" and log.scenario ==
-             "lane-change")
+    k = next(
+        i for i, log in enumerate(logs) if log.car == "car-02" and log.scenario == "lane-change"
+    )
     logs[k] = SynthLog(**{**logs[k].__dict__, "bad_crc": 0.02})
     return logs
 
@@ -72,8 +74,9 @@ def write_corrupt(root: Path, good: Path) -> None:
     (root / CORRUPT[0]).write_bytes(packed[: len(packed) // 2])
     lines = text.splitlines(keepends=True)
     half = len(lines) // 2
-    (root / CORRUPT[1]).write_text("".join(lines[:half]) + "(1.0) can0 not-a-frame\n"
-                                   + "".join(lines[half:]))
+    (root / CORRUPT[1]).write_text(
+        "".join(lines[:half]) + "(1.0) can0 not-a-frame\n" + "".join(lines[half:])
+    )
     (root / CORRUPT[2]).write_text("")
     (root / CORRUPT[3]).write_bytes(bytes(range(256)) * 8)
 
@@ -105,13 +108,33 @@ def fleet(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
     write_corrupt(root, root / logs[0].path)
     summary = work / "summary.parquet"
     traces = work / "traces"
-    code, out = run_cli(["fleet", f"{root}/*/*", "--workers", "2", "--out", str(summary),
-                         "--traces", str(traces), "--dashboard", "none", "--no-progress"])
-    return {"root": root, "refs": refs, "logs": logs, "config": config, "code": code,
-            "out": out,
-            "rows": {Path(r["log"]).relative_to(root).as_posix(): r
-                     for r in read_summary(str(summary))},
-            "summary": summary}
+    code, out = run_cli(
+        [
+            "fleet",
+            f"{root}/*/*",
+            "--workers",
+            "2",
+            "--out",
+            str(summary),
+            "--traces",
+            str(traces),
+            "--dashboard",
+            "none",
+            "--no-progress",
+        ]
+    )
+    return {
+        "root": root,
+        "refs": refs,
+        "logs": logs,
+        "config": config,
+        "code": code,
+        "out": out,
+        "rows": {
+            Path(r["log"]).relative_to(root).as_posix(): r for r in read_summary(str(summary))
+        },
+        "summary": summary,
+    }
 
 
 def test_the_job_succeeds_on_two_workers(fleet: dict[str, Any]) -> None:
@@ -161,13 +184,21 @@ def read_csv(path: Path) -> dict[str, np.ndarray]:
     return {name: data[:, i] for i, name in enumerate(header)}
 
 
-def assert_row_matches(row: dict[str, Any], js: dict[str, Any], tr: dict[str, np.ndarray],
-                       params: Any) -> None:
+def assert_row_matches(
+    row: dict[str, Any], js: dict[str, Any], tr: dict[str, np.ndarray], params: Any
+) -> None:
     """A summary row against `canest replay --json` (exact) and its `--out` CSV trace (its
     6 significant digits)."""
     assert row["error"] == ""
-    for key in ("frames_read", "frames_mapped", "frames_rejected", "steps", "estimator",
-                "method", "gaps"):
+    for key in (
+        "frames_read",
+        "frames_mapped",
+        "frames_rejected",
+        "steps",
+        "estimator",
+        "method",
+        "gaps",
+    ):
         assert row[key] == js[key], key
     assert row["duration_s"] == js["span_s"]
     assert row["dt_s"] == js["dt"]
@@ -187,8 +218,9 @@ def assert_row_matches(row: dict[str, Any], js: dict[str, Any], tr: dict[str, np
             assert row[f"{axle}_median"] is None and row[f"{axle}_median_std"] is None
             continue
         assert row[f"{axle}_median"] == pytest.approx(np.median(tr[axle][valid]), **rel)
-        assert row[f"{axle}_median_std"] == pytest.approx(np.median(tr[f"{axle}_std"][valid]),
-                                                          rel=1e-3)
+        assert row[f"{axle}_median_std"] == pytest.approx(
+            np.median(tr[f"{axle}_std"][valid]), rel=1e-3
+        )
     vx = tr["vx_in"]
     ok = np.isfinite(vx)
     assert row["speed_min_mps"] == pytest.approx(vx[ok].min(), **rel)
@@ -204,8 +236,9 @@ def assert_row_matches(row: dict[str, Any], js: dict[str, Any], tr: dict[str, np
     kus_valid = tr["KUS_VALID"] == 1
     assert row["k_us_valid_share"] == pytest.approx(kus_valid.mean(), abs=1e-9)
     if kus_valid.any():
-        assert row["k_us_median_deg_per_g"] == pytest.approx(np.median(tr["k_us"][kus_valid]),
-                                                             **csv_k)
+        assert row["k_us_median_deg_per_g"] == pytest.approx(
+            np.median(tr["k_us"][kus_valid]), **csv_k
+        )
     else:
         assert row["k_us_median_deg_per_g"] is None
     # ... which is the model's steady-state gradient of its C_f, C_r by hand: axle stiffness
@@ -248,28 +281,53 @@ def test_the_report_finds_the_planted_outlier(fleet: dict[str, Any], tmp_path: P
 def cluster() -> Any:
     from distributed import LocalCluster
 
-    with LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
-                      dashboard_address=None) as c:
+    with LocalCluster(
+        n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None
+    ) as c:
         yield c
 
 
 @pytest.mark.skipif(not CI and not RAV4_LOG.is_file(), reason=f"RAV4 data not in {RAV4}")
-def test_a_job_on_an_existing_cluster_with_a_vehicle_profile(cluster: Any,
-                                                             tmp_path: Path) -> None:
+def test_a_job_on_an_existing_cluster_with_a_vehicle_profile(cluster: Any, tmp_path: Path) -> None:
     """--scheduler, --vehicle with --vehicle-dbc, a file:// URL and a CSV summary."""
     summary = tmp_path / "rav4.csv"
     url = RAV4_LOG.resolve().as_uri()
-    code, out = run_cli(["fleet", url, str(tmp_path / "missing.log"), "--vehicle",
-                         "toyota-rav4-2018", "--vehicle-dbc", str(RAV4_DBC), "--scheduler",
-                         cluster.scheduler_address, "--out", str(summary), "--no-progress"])
+    code, out = run_cli(
+        [
+            "fleet",
+            url,
+            str(tmp_path / "missing.log"),
+            "--vehicle",
+            "toyota-rav4-2018",
+            "--vehicle-dbc",
+            str(RAV4_DBC),
+            "--scheduler",
+            cluster.scheduler_address,
+            "--out",
+            str(summary),
+            "--no-progress",
+        ]
+    )
     assert code == 0, out
     assert cluster.scheduler_address in out
     rows = {r["log"]: r for r in read_summary(str(summary))}
     assert set(rows) == {str(RAV4_LOG.resolve()), str(tmp_path / "missing.log")}
     assert "no such file" in rows[str(tmp_path / "missing.log")]["error"]
     j, c = tmp_path / "r.json", tmp_path / "r.csv"
-    code, _ = run_cli(["replay", str(RAV4_LOG), "--vehicle", "toyota-rav4-2018",
-                       "--vehicle-dbc", str(RAV4_DBC), "--json", str(j), "--out", str(c)])
+    code, _ = run_cli(
+        [
+            "replay",
+            str(RAV4_LOG),
+            "--vehicle",
+            "toyota-rav4-2018",
+            "--vehicle-dbc",
+            str(RAV4_DBC),
+            "--json",
+            str(j),
+            "--out",
+            str(c),
+        ]
+    )
     assert code == 0
     js, tr = json.loads(j.read_text()), read_csv(c)
     row = rows[str(RAV4_LOG.resolve())]

@@ -29,8 +29,9 @@ ROOT = Path(__file__).resolve().parents[2]
 def log(tmp_path_factory: pytest.TempPathFactory) -> Path:
     path = tmp_path_factory.mktemp("log") / "car-x" / "drive.log"
     path.parent.mkdir()
-    return write_log(load_config(), SynthLog("car-x", "drive.log", "lane-change", 10.0, 3,
-                                             1.7e9), path)
+    return write_log(
+        load_config(), SynthLog("car-x", "drive.log", "lane-change", 10.0, 3, 1.7e9), path
+    )
 
 
 @pytest.mark.parametrize(("cf", "cr"), [(1400.0, 1745.0), (600.0, 1745.0), (1745.0, 900.0)])
@@ -74,22 +75,32 @@ def test_car_of() -> None:
 
 
 def test_error_text_is_one_short_line() -> None:
-    assert summary.error_text(CanestError("log 'a': expected X, got Y")) == \
-        "log 'a': expected X, got Y"
-    assert summary.error_text(ZeroDivisionError("division by zero")) == \
-        "ZeroDivisionError: division by zero"
+    assert (
+        summary.error_text(CanestError("log 'a': expected X, got Y"))
+        == "log 'a': expected X, got Y"
+    )
+    assert (
+        summary.error_text(ZeroDivisionError("division by zero"))
+        == "ZeroDivisionError: division by zero"
+    )
     assert summary.error_text(MemoryError()) == "MemoryError"
     long = summary.error_text(ValueError("a\nb " + "x" * 1000))
     assert "\n" not in long and len(long) == summary.MAX_ERROR_CHARS
 
 
 ROWS = [
-    {**summary.empty_row("/a/car1/x.log", "car1"), "start": datetime(2026, 1, 2, 3, 4, 5,
-                                                                       123456, UTC),
-     "duration_s": 60.5, "cf_final": 1234.5, "cf_final_valid": True, "frames_read": 7,
-     "k_us_deg_per_g": 1.5, "k_us_source": "computed", "trace": "t/00000-x.parquet"},
-    summary.error_row("/a/car2/bad.log", CanestError("log '/a/car2/bad.log': junk"), "car2",
-                      0.25),
+    {
+        **summary.empty_row("/a/car1/x.log", "car1"),
+        "start": datetime(2026, 1, 2, 3, 4, 5, 123456, UTC),
+        "duration_s": 60.5,
+        "cf_final": 1234.5,
+        "cf_final_valid": True,
+        "frames_read": 7,
+        "k_us_deg_per_g": 1.5,
+        "k_us_source": "computed",
+        "trace": "t/00000-x.parquet",
+    },
+    summary.error_row("/a/car2/bad.log", CanestError("log '/a/car2/bad.log': junk"), "car2", 0.25),
 ]
 
 
@@ -102,8 +113,13 @@ def test_summary_table_round_trip(tmp_path: Path, name: str) -> None:
     for got, want in zip(back, ROWS, strict=True):
         assert list(got)[: len(summary.COLUMNS)] == list(summary.COLUMNS)
         assert {k: got[k] for k in summary.COLUMNS} == {
-            k: ("" if want[k] is None and name.endswith(".csv")
-                and summary.COLUMNS[k] == "str" else want[k]) for k in summary.COLUMNS}
+            k: (
+                ""
+                if want[k] is None and name.endswith(".csv") and summary.COLUMNS[k] == "str"
+                else want[k]
+            )
+            for k in summary.COLUMNS
+        }
 
 
 def test_read_summary_refuses_other_tables(tmp_path: Path) -> None:
@@ -145,11 +161,22 @@ def test_expand(tmp_path: Path, log: Path) -> None:
     (tmp_path / "a").mkdir()
     for n in ("1.log", "2.log", "x.txt"):
         (tmp_path / "a" / n).write_text("")
-    got = files.expand([f"{tmp_path}/a/*.log", str(tmp_path / "a" / "1.log"),
-                        f"{tmp_path}/b/*.log", str(tmp_path / "none.log"), log.as_uri()])
-    assert got == [(str(tmp_path / "a" / "1.log"), None), (str(tmp_path / "a" / "2.log"), None),
-                   (f"{tmp_path}/b/*.log", "no file matches it"),
-                   (str(tmp_path / "none.log"), None), (str(log), None)]
+    got = files.expand(
+        [
+            f"{tmp_path}/a/*.log",
+            str(tmp_path / "a" / "1.log"),
+            f"{tmp_path}/b/*.log",
+            str(tmp_path / "none.log"),
+            log.as_uri(),
+        ]
+    )
+    assert got == [
+        (str(tmp_path / "a" / "1.log"), None),
+        (str(tmp_path / "a" / "2.log"), None),
+        (f"{tmp_path}/b/*.log", "no file matches it"),
+        (str(tmp_path / "none.log"), None),
+        (str(log), None),
+    ]
 
 
 def test_a_job_carries_its_dbcs_to_a_worker_without_them(tmp_path: Path) -> None:
@@ -159,17 +186,22 @@ def test_a_job_carries_its_dbcs_to_a_worker_without_them(tmp_path: Path) -> None
     elsewhere = str(tmp_path / "client-only" / "canest.dbc")  # not on this "worker"
     from dataclasses import replace
 
-    moved = replace(spec, config=replace(config, dbc=replace(
-        config.dbc, path=Path(elsewhere), vehicle=Path(elsewhere))),
-        dbc_files={elsewhere: data})
+    moved = replace(
+        spec,
+        config=replace(
+            config, dbc=replace(config.dbc, path=Path(elsewhere), vehicle=Path(elsewhere))
+        ),
+        dbc_files={elsewhere: data},
+    )
     local = moved.local_config()
     assert local.dbc.path == local.dbc.vehicle != Path(elsewhere)
     assert local.dbc.path.read_bytes() == data
     assert spec.local_config() is spec.config  # where the files are, nothing moves
 
 
-def test_usage_errors(capsys: pytest.CaptureFixture[str], log: Path,
-                      monkeypatch: pytest.MonkeyPatch) -> None:
+def test_usage_errors(
+    capsys: pytest.CaptureFixture[str], log: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
     assert main(["fleet", "report", "s.parquet", "--workers", "2"]) == 2
     assert "options of the job" in capsys.readouterr().err
     assert main(["fleet", "report"]) == 2
@@ -208,13 +240,16 @@ def test_the_base_command_runs_without_the_fleet_extra(log: Path) -> None:
         print("exit", code)
         assert not BLOCKED & set(m.split(".")[0] for m in sys.modules)
     """)
-    done = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True,
-                          cwd=ROOT, timeout=120)
+    done = subprocess.run(
+        [sys.executable, "-c", script], capture_output=True, text=True, cwd=ROOT, timeout=120
+    )
     assert done.returncode == 0, done.stderr
     assert done.stdout.strip().endswith("exit 2")
     err = [line for line in done.stderr.splitlines() if line.strip()]
-    assert err == ["canest: error: canest fleet needs the fleet extra: pip install "
-                   "'canest[fleet]' (missing: dask, distributed, pyarrow, fsspec)"]
+    assert err == [
+        "canest: error: canest fleet needs the fleet extra: pip install "
+        "'canest[fleet]' (missing: dask, distributed, pyarrow, fsspec)"
+    ]
 
 
 def test_distance_skips_pauses(log: Path) -> None:
@@ -272,4 +307,5 @@ def test_k_us_is_the_estimators_own_else_computed(log: Path) -> None:
     assert paper["k_us_source"] == "computed"
     assert paper["k_us_std_deg_per_g"] is None and paper["k_us_valid_share"] is None
     assert paper["k_us_deg_per_g"] == pytest.approx(
-        summary._k_us(paper_config, paper["cf_final"], paper["cr_final"]))
+        summary._k_us(paper_config, paper["cf_final"], paper["cr_final"])
+    )

@@ -18,7 +18,9 @@ from pathlib import Path
 def read_link_stats(channel: str) -> dict[str, dict[str, int]]:
     out = subprocess.run(
         ["ip", "-s", "-j", "link", "show", "dev", channel],
-        check=True, capture_output=True, text=True,
+        check=True,
+        capture_output=True,
+        text=True,
     ).stdout
     (info,) = json.loads(out)
     stats = info.get("stats64") or info["stats"]

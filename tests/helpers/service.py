@@ -24,8 +24,9 @@ class Car:
 
         params = sim_params(config, "realistic", False)
         self.codec = Codec(load_dbc(config.dbc.path))
-        self.emu = Emulator(self.codec, get_scenario(scenario, params.vehicle), params, seed=1,
-                            truth=False)
+        self.emu = Emulator(
+            self.codec, get_scenario(scenario, params.vehicle), params, seed=1, truth=False
+        )
         self.stuck_yaw: float | None = None
         self.ids = {n: self.codec[n].frame_id for n in self.NAMES}
 
@@ -48,13 +49,16 @@ class Car:
         te, frames = self.emu.tick()
         assert te == pytest.approx(t)
         if self.stuck_yaw is not None:
-            frames = [self.replace(f, self.stuck_yaw) if f[0] == self.ids["IMU_YAW_RATE"]
-                      else f for f in frames]
+            frames = [
+                self.replace(f, self.stuck_yaw) if f[0] == self.ids["IMU_YAW_RATE"] else f
+                for f in frames
+            ]
         return frames
 
 
-def drive(svc: Service, car: Car, t0: float, t1: float, dt: float = 0.01,
-           mutate=None) -> list[tuple[float, int, int]]:
+def drive(
+    svc: Service, car: Car, t0: float, t1: float, dt: float = 0.01, mutate=None
+) -> list[tuple[float, int, int]]:
     """Feed the car's frames and step from t0 to t1; returns (t, status, health) per tick."""
     out = []
     sent: list[tuple[int, bytes]] = []

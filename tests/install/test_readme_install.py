@@ -33,8 +33,11 @@ def first_command() -> str:
 
 def fresh_checkout(dest: Path) -> Path:
     """The tracked files of the repository (as they are in the work tree), nothing else."""
-    files = subprocess.run(["git", "ls-files", "-z"], cwd=ROOT, check=True,
-                           capture_output=True).stdout.decode().split("\0")
+    files = (
+        subprocess.run(["git", "ls-files", "-z"], cwd=ROOT, check=True, capture_output=True)
+        .stdout.decode()
+        .split("\0")
+    )
     for name in filter(None, files):
         src = ROOT / name
         if src.is_symlink() or src.is_file():
@@ -51,11 +54,21 @@ def test_the_readmes_first_command_works_as_written_on_the_system_python3(tmp_pa
         pytest.skip("no /usr/bin/python3 (the distribution's python3) on this machine")
     command = first_command()
     repo = fresh_checkout(tmp_path / "canest")
-    env = {k: v for k, v in os.environ.items()
-           if k not in ("PYTHONPATH", "VIRTUAL_ENV", "PYTHONHOME", "PIP_BREAK_SYSTEM_PACKAGES")}
+    env = {
+        k: v
+        for k, v in os.environ.items()
+        if k not in ("PYTHONPATH", "VIRTUAL_ENV", "PYTHONHOME", "PIP_BREAK_SYSTEM_PACKAGES")
+    }
     env["PATH"] = "/usr/bin:/bin"  # the distribution's python3 first, nothing of ours
-    res = subprocess.run(["bash", "-c", command], cwd=repo, env=env, capture_output=True,
-                         text=True, timeout=900, stdin=subprocess.DEVNULL)
+    res = subprocess.run(
+        ["bash", "-c", command],
+        cwd=repo,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=900,
+        stdin=subprocess.DEVNULL,
+    )
     assert res.returncode == 0, f"{command!r}:\n{res.stdout[-2000:]}\n{res.stderr[-3000:]}"
     assert "externally-managed-environment" not in res.stderr
     assert "scenario   test1" in res.stdout and "bus        virtual:canest" in res.stdout

@@ -48,8 +48,9 @@ def realistic_samples(n: int, dt: float = 0.001) -> tuple[Sample, ...]:
     return tuple(out)
 
 
-def traced_growth(est: Estimator, warmup: Sequence[Sample], samples: Sequence[Sample]
-                  ) -> tuple[int, int]:
+def traced_growth(
+    est: Estimator, warmup: Sequence[Sample], samples: Sequence[Sample]
+) -> tuple[int, int]:
     """(net growth, peak above start) in bytes of traced memory over `samples` steps.
 
     The `warmup` steps run under tracing too, so that the floats the estimator keeps in its
@@ -134,8 +135,9 @@ def test_a_allocation_test_can_fail(cls: type[PaperEstimator], what: str) -> Non
 
 
 SPECIAL = [math.nan, math.inf, -math.inf, 1e300, -1e300, 0.0, -0.0, 1e-300]
-_speed = hs.one_of(hs.sampled_from([*SPECIAL, -10.0, -1.0, 0.5, 1.99, 2.0, 90.0, 90.1]),
-                   hs.floats(-100.0, 100.0))
+_speed = hs.one_of(
+    hs.sampled_from([*SPECIAL, -10.0, -1.0, 0.5, 1.99, 2.0, 90.0, 90.1]), hs.floats(-100.0, 100.0)
+)
 _rate = hs.one_of(hs.sampled_from(SPECIAL), hs.floats(-3.5, 3.5))
 _acc = hs.one_of(hs.sampled_from(SPECIAL), hs.floats(-25.0, 25.0))
 _steer = hs.one_of(hs.sampled_from(SPECIAL), hs.floats(-0.8, 0.8))
@@ -144,7 +146,9 @@ _steer = hs.one_of(hs.sampled_from(SPECIAL), hs.floats(-0.8, 0.8))
 def expected_hold(params: Params, r: float, ay: float, vx: float, delta: float) -> int:
     g = params.guards
     if not all(math.isfinite(x) for x in (r, ay, vx, delta)) or not (
-        abs(r) <= g.r_in_max and abs(ay) <= g.ay_max and abs(vx) <= g.vx_max
+        abs(r) <= g.r_in_max
+        and abs(ay) <= g.ay_max
+        and abs(vx) <= g.vx_max
         and abs(delta) <= g.delta_max
     ):
         return st.INPUT_INVALID
@@ -165,11 +169,13 @@ def check_outputs(est: Estimator, params: Params) -> None:
 
 
 @pytest.mark.parametrize("name", NAMES)
-@settings(max_examples=150, deadline=None, derandomize=True,
-          suppress_health_check=[HealthCheck.too_slow])
+@settings(
+    max_examples=150, deadline=None, derandomize=True, suppress_health_check=[HealthCheck.too_slow]
+)
 @given(steps=hs.lists(hs.tuples(_rate, _acc, _speed, _steer), min_size=1, max_size=40))
 def test_b_any_input_gives_finite_bounded_outputs_and_status(
-        name: str, steps: list[tuple[float, float, float, float]]) -> None:
+    name: str, steps: list[tuple[float, float, float, float]]
+) -> None:
     params = Params()
     est = make_estimator(name, params)
     for k, (r, ay, vx, delta) in enumerate(steps):
@@ -206,12 +212,18 @@ def test_b_seeded_random_stress(name: str) -> None:
 
 
 @pytest.mark.parametrize("name", NAMES)
-@pytest.mark.parametrize("bad", [
-    (math.nan, 0.0, 10.0, 0.0), (0.0, math.inf, 10.0, 0.0), (0.0, 0.0, -math.inf, 0.0),
-    (0.0, 0.0, 0.0, 0.0), (0.0, 0.0, -3.0, 0.0), (0.0, 0.0, 10.0, 1e9),
-])
-def test_c_resumes_after_invalid_inputs(name: str, bad: tuple[float, float, float, float]
-                                        ) -> None:
+@pytest.mark.parametrize(
+    "bad",
+    [
+        (math.nan, 0.0, 10.0, 0.0),
+        (0.0, math.inf, 10.0, 0.0),
+        (0.0, 0.0, -math.inf, 0.0),
+        (0.0, 0.0, 0.0, 0.0),
+        (0.0, 0.0, -3.0, 0.0),
+        (0.0, 0.0, 10.0, 1e9),
+    ],
+)
+def test_c_resumes_after_invalid_inputs(name: str, bad: tuple[float, float, float, float]) -> None:
     samples = realistic_samples(8000)
     params = Params()
     est = make_estimator(name, params)
@@ -240,8 +252,9 @@ def test_c_resumes_after_invalid_inputs(name: str, bad: tuple[float, float, floa
 @cache
 def straight_run(name: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     params = Params(sensors=NOISE_LEVELS["realistic"])
-    tr = simulate(get_scenario("straight", params.vehicle), make_estimator(name, params),
-                  params, seed=11)
+    tr = simulate(
+        get_scenario("straight", params.vehicle), make_estimator(name, params), params, seed=11
+    )
     return tr.t, tr.cf_est, tr.cr_est
 
 

@@ -75,8 +75,7 @@ def test_the_same_seed_gives_the_same_faults(config, codec):
     spec = FaultSpec(drop=0.1, bad_crc=0.1, burst=500.0, spike="ay", seed=7)
     a = _frames(config, codec, spec)[1]
     b = _frames(config, codec, spec)[1]
-    c = _frames(config, codec, FaultSpec(drop=0.1, bad_crc=0.1, burst=500.0, spike="ay",
-                                         seed=8))[1]
+    c = _frames(config, codec, FaultSpec(drop=0.1, bad_crc=0.1, burst=500.0, spike="ay", seed=8))[1]
     assert a == b and a != c
 
 
@@ -92,8 +91,11 @@ def test_drop_and_bad_crc_act_at_their_rate_inside_the_window(config, codec):
 
 
 def test_spike_stuck_and_bias_keep_a_valid_crc(config, codec):
-    for spec in (FaultSpec(spike="yaw_rate", spike_rate=0.5), FaultSpec(stuck="ay"),
-                 FaultSpec(bias=("steer", 10.0))):
+    for spec in (
+        FaultSpec(spike="yaw_rate", spike_rate=0.5),
+        FaultSpec(stuck="ay"),
+        FaultSpec(bias=("steer", 10.0)),
+    ):
         clean, faulty, _ = _frames(config, codec, spec, ticks=50)
         for (_, (fid, data)), (_, (fid0, data0)) in zip(faulty, clean, strict=True):
             c = codec.by_frame_id[fid]
@@ -104,8 +106,11 @@ def test_spike_stuck_and_bias_keep_a_valid_crc(config, codec):
 
 def test_stuck_freezes_and_bias_offsets_the_value(config, codec):
     _, faulty, _ = _frames(config, codec, FaultSpec(stuck="ay", window=(0.2, 1.0)))
-    ay = [codec.by_frame_id[f[0]].decode(f[1])["ACCEL_Y"] for t, f in faulty
-          if f[0] == 0x0A1 and 0.2 <= t < 1.0]
+    ay = [
+        codec.by_frame_id[f[0]].decode(f[1])["ACCEL_Y"]
+        for t, f in faulty
+        if f[0] == 0x0A1 and 0.2 <= t < 1.0
+    ]
     assert len(set(ay)) == 1
     clean, faulty, _ = _frames(config, codec, FaultSpec(bias=("yaw_rate", 2.0)), ticks=20)
     for (_, a), (_, b) in zip(clean, faulty, strict=True):
@@ -120,7 +125,7 @@ def test_delay_shifts_every_input_frame_and_keeps_the_order(config, codec):
     assert len(faulty) == len(clean) - 4 * 5  # the last 50 ms are still pending
     first = faulty[0][0]
     assert first == pytest.approx(0.05)
-    assert [f for _, f in faulty] == [f for _, f in clean[:len(faulty)]]
+    assert [f for _, f in faulty] == [f for _, f in clean[: len(faulty)]]
 
 
 def test_burst_sends_random_frames_at_its_rate(config, codec):
@@ -130,8 +135,16 @@ def test_burst_sends_random_frames_at_its_rate(config, codec):
     assert dlcs == set(range(9))
 
 
-@pytest.mark.parametrize("bad", [dict(drop=1.5), dict(delay=-1.0), dict(spike="yaw"),
-                                 dict(bias=("ay", math.nan)), dict(window=(5.0, 1.0))])
+@pytest.mark.parametrize(
+    "bad",
+    [
+        dict(drop=1.5),
+        dict(delay=-1.0),
+        dict(spike="yaw"),
+        dict(bias=("ay", math.nan)),
+        dict(window=(5.0, 1.0)),
+    ],
+)
 def test_bad_specs_are_refused(bad):
     with pytest.raises(ValueError):
         FaultSpec(**bad)
@@ -179,8 +192,9 @@ def _run(config, codec, spec: FaultSpec, duration: float = DURATION) -> Run:
         svc.advance(t, lambda i, d: sent.append((i, d)))
         rows.append((t, svc.status, svc.health, est.vy, est.r, est.cf, est.cr))
     a = np.array(rows)
-    return Run(svc, a[:, 0], a[:, 1].astype(int), a[:, 2].astype(int), a[:, 3:], sent,
-               inj.injected.counts)
+    return Run(
+        svc, a[:, 0], a[:, 1].astype(int), a[:, 2].astype(int), a[:, 3:], sent, inj.injected.counts
+    )
 
 
 @pytest.fixture(scope="module")
@@ -261,8 +275,9 @@ def test_all_frames_dropped_makes_inputs_stale_then_recovers(config, codec, clea
     _assert_sane_and_recovered(run, clean, codec)
 
 
-@pytest.mark.parametrize("name, index", [("yaw_rate", YAW_RATE), ("ay", AY), ("vx", VX),
-                                         ("steer", STEER)])
+@pytest.mark.parametrize(
+    "name, index", [("yaw_rate", YAW_RATE), ("ay", AY), ("vx", VX), ("steer", STEER)]
+)
 def test_spikes_are_caught_on_every_input(config, codec, clean, name, index):
     run = _run(config, codec, FaultSpec(spike=name, spike_rate=0.05, window=WINDOW, seed=3))
     c = run.svc.counters
@@ -308,13 +323,46 @@ def test_emulate_options_make_the_spec():
     from canest.commands.emulate import fault_spec
 
     args = build_parser().parse_args(
-        ["emulate", "-i", "virtual", "--drop", "0.1", "--spike", "ay:0.1", "--stuck", "steer",
-         "--fault-bias", "yaw_rate:2", "--bad-crc", "0.2", "--bad-counter", "0.3",
-         "--burst", "50", "--delay", "0.02", "--fault-window", "1:2", "--seed", "4"])
+        [
+            "emulate",
+            "-i",
+            "virtual",
+            "--drop",
+            "0.1",
+            "--spike",
+            "ay:0.1",
+            "--stuck",
+            "steer",
+            "--fault-bias",
+            "yaw_rate:2",
+            "--bad-crc",
+            "0.2",
+            "--bad-counter",
+            "0.3",
+            "--burst",
+            "50",
+            "--delay",
+            "0.02",
+            "--fault-window",
+            "1:2",
+            "--seed",
+            "4",
+        ]
+    )
     spec = fault_spec(args)
-    assert spec == FaultSpec(drop=0.1, delay=0.02, spike="ay", spike_rate=0.1, stuck="steer",
-                             bias=("yaw_rate", 2.0), bad_crc=0.2, bad_counter=0.3, burst=50.0,
-                             window=(1.0, 2.0), seed=4)
+    assert spec == FaultSpec(
+        drop=0.1,
+        delay=0.02,
+        spike="ay",
+        spike_rate=0.1,
+        stuck="steer",
+        bias=("yaw_rate", 2.0),
+        bad_crc=0.2,
+        bad_counter=0.3,
+        burst=50.0,
+        window=(1.0, 2.0),
+        seed=4,
+    )
     plain = fault_spec(build_parser().parse_args(["emulate", "-i", "virtual"]))
     assert not plain.active
 
@@ -323,8 +371,24 @@ def test_emulate_with_faults_runs_on_the_virtual_bus(caplog):
     from canest.cli import main
 
     with caplog.at_level("INFO", logger="canest.emulate"):
-        rc = main(["-v", "emulate", "-i", "virtual", "-c", "test-emulate-faults", "--duration",
-                   "0.5", "--speed", "10", "--bad-crc", "0.5", "--burst", "100"])
+        rc = main(
+            [
+                "-v",
+                "emulate",
+                "-i",
+                "virtual",
+                "-c",
+                "test-emulate-faults",
+                "--duration",
+                "0.5",
+                "--speed",
+                "10",
+                "--bad-crc",
+                "0.5",
+                "--burst",
+                "100",
+            ]
+        )
     assert rc == 0
     assert '"bad_crc": ' in caplog.text and '"burst": ' in caplog.text
     assert main(["emulate", "-i", "virtual", "--drop", "2"]) != 0  # refused, no traceback

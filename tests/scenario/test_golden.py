@@ -29,8 +29,10 @@ golden = _tool()
 @pytest.mark.parametrize("case", golden.CASES, ids=lambda c: c.path.stem)
 def test_the_trace_is_the_golden_one(case) -> None:
     diff = golden.differences(case)
-    assert not diff, ("a change of the estimates: review it, then `python tools/golden.py` "
-                      "and commit tests/golden\n" + "\n".join(diff))
+    assert not diff, (
+        "a change of the estimates: review it, then `python tools/golden.py` "
+        "and commit tests/golden\n" + "\n".join(diff)
+    )
 
 
 def test_a_changed_estimate_shows_as_a_difference(tmp_path, monkeypatch) -> None:

@@ -33,8 +33,14 @@ SEEDS = range(3)
 RECORD = ("std_vy", "var_cf", "var_cr", "mu", "std_mu")
 # v_y RMS over the best baseline's, MB car 1, short runs: the level reached (median of the
 # seeds, measured 4.0, 1.4, 1.6, 0.64, 0.58, 0.75) where the goal of 0.5 is not met
-RATIO_REACHED = {"iso4138-ramp": 5.0, "iso3888-2": 1.8, "sine-dwell": 2.0, "track": 0.8,
-                 "grip-change": 0.75, "snow-limit": 0.95}
+RATIO_REACHED = {
+    "iso4138-ramp": 5.0,
+    "iso3888-2": 1.8,
+    "sine-dwell": 2.0,
+    "track": 0.8,
+    "grip-change": 0.75,
+    "snow-limit": 0.95,
+}
 LINEAR_REACHED = {"iso4138-ramp": 0.10}  # m/s where |a_y| < 4: the goal 0.05 elsewhere
 
 
@@ -57,8 +63,11 @@ def _run(name: str, kind: str, seed: int) -> Run:
     sel = tr.t > 1.0
     err = tr.vy_est - tr.vy_true
     rms = float(np.sqrt(np.mean(err[sel] ** 2)))
-    best = min(v["all"] for k, v in trace_errors(tr, params).items()
-               if k in ("zero", "open_loop", "linear_kf") and v["all"] is not None)
+    best = min(
+        v["all"]
+        for k, v in trace_errors(tr, params).items()
+        if k in ("zero", "open_loop", "linear_kf") and v["all"] is not None
+    )
     lin = sel & (np.abs(tr.ay_true) < 4.0)
     linear = float(np.sqrt(np.mean(err[lin] ** 2))) if lin.any() else 0.0
     return Run(name, kind, tr, int(getattr(est, "changes", 0)), rms / max(best, 1e-9), linear)
@@ -84,16 +93,21 @@ def _beyond(runs: list[Run], bit: int, err, sigma) -> tuple[int, int]:
 MU_PEAK = {"mb": 1.0489, "bicycle": 1.0}  # p_dy1 of the MB tire; the bicycle's road μ
 
 
-@pytest.mark.parametrize("what, bit", [("vy", st.VY_VALID), ("cf", st.CF_VALID),
-                                       ("cr", st.CR_VALID)])
+@pytest.mark.parametrize(
+    "what, bit", [("vy", st.VY_VALID), ("cf", st.CF_VALID), ("cr", st.CR_VALID)]
+)
 def test_flagged_valid_means_within_three_sigma(runs: list[Run], what: str, bit: int) -> None:
     if what == "vy":
-        flagged, beyond = _beyond(runs, bit, lambda t: t.vy_est - t.vy_true,
-                                  lambda t: t.extra["std_vy"])
+        flagged, beyond = _beyond(
+            runs, bit, lambda t: t.vy_est - t.vy_true, lambda t: t.extra["std_vy"]
+        )
     else:
-        flagged, beyond = _beyond(runs, bit, lambda t: getattr(t, f"{what}_est")
-                                  - getattr(t, f"{what}_true"),
-                                  lambda t: np.sqrt(t.extra[f"var_{what}"]))
+        flagged, beyond = _beyond(
+            runs,
+            bit,
+            lambda t: getattr(t, f"{what}_est") - getattr(t, f"{what}_true"),
+            lambda t: np.sqrt(t.extra[f"var_{what}"]),
+        )
     assert flagged > 1000  # the bit is set, often: the test is not vacuous
     assert beyond <= 0.01 * flagged, (what, beyond, flagged)
 

@@ -51,8 +51,15 @@ def test_every_limit_scenario_is_listed_and_has_a_short_variant() -> None:
     from canest.sim.scenarios import scenario_names
 
     names = scenario_names()
-    assert names[:7] == ["test1", "test1-fw", "test2", "straight", "lane-change",
-                         "step-steer", "crawl"]
+    assert names[:7] == [
+        "test1",
+        "test1-fw",
+        "test2",
+        "straight",
+        "lane-change",
+        "step-steer",
+        "crawl",
+    ]
     assert tuple(names[7:]) == LIMIT_SCENARIOS
     for name in LIMIT_SCENARIOS:
         full, short = get_scenario(name), get_scenario(name, short=True)
@@ -103,9 +110,13 @@ def test_sine_with_dwell_reaches_its_amplitude_and_dwells(kind: str) -> None:
     amp = -float(tr.delta[dwell][0])
     assert np.count_nonzero(dwell) >= 45 and np.all(tr.delta[dwell] == -amp)
     assert np.max(tr.delta) == pytest.approx(amp, rel=1e-3)  # the first peak, sampled
-    car = (MbCar(1).linear_car() if kind == "mb"
-           else replace(MbCar(1).linear_car(), m=1270.0, iz=1537.0, lf=1.015, lr=1.9,
-                        cf=1400.0, cr=1745.0))
+    car = (
+        MbCar(1).linear_car()
+        if kind == "mb"
+        else replace(
+            MbCar(1).linear_car(), m=1270.0, iz=1537.0, lf=1.015, lr=1.9, cf=1400.0, cr=1745.0
+        )
+    )
     a_ref = car.steer_for(0.3 * G, 80 / 3.6)
     assert amp == pytest.approx(SINE_SHORT[0] * a_ref, rel=0.01)  # 0.7 Hz sine sampled at 10 ms
     assert np.all(tr.delta[_window(tr, 2.0 + SINE_LENGTH + 0.01, sc.duration)] == 0.0)
@@ -188,8 +199,9 @@ def test_simulate_records_the_truth_and_the_estimators_attributes() -> None:
     spec = PlantSpec("mb", 1)
     sc = get_scenario("snow-limit", None, spec, short=True)
     params = sim_params(DT, "realistic", True, "exact", plant=spec)
-    tr = simulate(sc, make_estimator("ekf", params), params, seed=0, plant=spec,
-                  record=("var_cf", "std_vy"))
+    tr = simulate(
+        sc, make_estimator("ekf", params), params, seed=0, plant=spec, record=("var_cf", "std_vy")
+    )
     assert tr.plant == "mb car 1 (Ford Escort)" and tr.ended is None
     assert tr.steps == 1200 and np.all(tr.mu == 0.3)
     assert np.all(tr.extra["var_cf"] > 0.0) and np.all(tr.extra["std_vy"] > 0.0)
@@ -205,20 +217,48 @@ def test_steering_latency_delays_the_steering_sample() -> None:
     spec = PlantSpec("bicycle")
     sc = get_scenario("sine-dwell", None, spec, short=True)
     params = sim_params(DT, "none", False, "exact")
-    lag = VehicleSim(sc, params, DT, plant=spec,
-                     mounting=replace(IDEAL_MOUNTING, steer_latency=0.02))
+    lag = VehicleSim(
+        sc, params, DT, plant=spec, mounting=replace(IDEAL_MOUNTING, steer_latency=0.02)
+    )
     now = VehicleSim(sc, params, DT, plant=spec, mounting=IDEAL_MOUNTING)
     a = [lag.sample().steer_meas for _ in range(lag.n)]
     b = [now.sample().steer_meas for _ in range(now.n)]
     assert a[2:] == b[:-2] and a[:2] == [b[0], b[0]]
 
 
-def test_the_cli_runs_a_limit_scenario_on_the_mb_plant(capsys: pytest.CaptureFixture[str]
-                                                       ) -> None:
-    assert main(["simulate", "iso3888-2", "--plant", "mb", "--short", "--dt", "0.01",
-                 "--steer-latency", "10"]) == 0
+def test_the_cli_runs_a_limit_scenario_on_the_mb_plant(capsys: pytest.CaptureFixture[str]) -> None:
+    assert (
+        main(
+            [
+                "simulate",
+                "iso3888-2",
+                "--plant",
+                "mb",
+                "--short",
+                "--dt",
+                "0.01",
+                "--steer-latency",
+                "10",
+            ]
+        )
+        == 0
+    )
     out = capsys.readouterr().out
     assert "mb car 1" in out and "v_y RMS    estimator" in out and "linear_kf" in out
-    assert main(["demo", "--scenario", "snow-limit", "--plant", "mb", "--short",
-                 "--duration", "3", "--no-plot"]) == 0
+    assert (
+        main(
+            [
+                "demo",
+                "--scenario",
+                "snow-limit",
+                "--plant",
+                "mb",
+                "--short",
+                "--duration",
+                "3",
+                "--no-plot",
+            ]
+        )
+        == 0
+    )
     assert "decoded from the bus" in capsys.readouterr().out

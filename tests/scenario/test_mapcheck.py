@@ -39,8 +39,24 @@ BO_ 134 LWI_01: 8 Gateway
  SG_ LWI_Lenkradwinkel : 16|13@1+ (0.1,0) [0|800] "deg" XXX
  SG_ LWI_VZ_Lenkradwinkel : 29|1@1+ (1,0) [0|1] "" XXX
 """
-ESP_02_IDS = (0x0A, 0x41, 0x88, 0x1C, 0x3F, 0x65, 0x72, 0xC3, 0x9D, 0x27, 0xB0, 0x58, 0xE4,
-              0x11, 0xD6, 0x93)  # made up: a message of our own
+ESP_02_IDS = (
+    0x0A,
+    0x41,
+    0x88,
+    0x1C,
+    0x3F,
+    0x65,
+    0x72,
+    0xC3,
+    0x9D,
+    0x27,
+    0xB0,
+    0x58,
+    0xE4,
+    0x11,
+    0xD6,
+    0x93,
+)  # made up: a message of our own
 FOREIGN_YAML = """dbc: {vehicle: foreign.dbc, require_protection: true}
 inputs:
   yaw_rate: {message: ESP_02, signal: ESP_Gierrate, unit: deg/s, sign_signal: ESP_VZ_Gierrate}
@@ -58,8 +74,12 @@ integrity:
 def drive(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """30 s of test1 (a sine on the steering wheel at speed) from the emulator, canest's DBC."""
     path = tmp_path_factory.mktemp("check") / "test1.log"
-    assert main(["emulate", "--log", str(path), "--duration", "30", "--scenario", "test1",
-                 "--no-truth"]) == 0
+    assert (
+        main(
+            ["emulate", "--log", str(path), "--duration", "30", "--scenario", "test1", "--no-truth"]
+        )
+        == 0
+    )
     return path
 
 
@@ -81,18 +101,22 @@ def test_a_correct_mapping_gives_no_finding(drive: Path) -> None:
     assert report.stats["steering_ratio_estimate"] == pytest.approx(16.0, rel=0.2)
 
 
-@pytest.mark.parametrize(("change", "key", "value"), [
-    ({"ay": {"sign": -1.0}}, "inputs.ay.sign", "1"),
-    ({"steer": {"sign": -1.0}}, "inputs.steer.sign", "1"),
-    ({"yaw_rate": {"sign": -1.0}}, "inputs.yaw_rate.sign", "1"),
-    ({"yaw_rate": {"unit": "rad/s"}}, "inputs.yaw_rate.unit", "deg/s"),  # deg/s as rad/s
-    ({"vx": {"unit": "km/h"}}, "inputs.vx.unit", "m/s"),  # m/s given as km/h
-    ({"ay": {"unit": "g"}}, "inputs.ay.unit", "m/s2"),
-    ({"steer": {"steering_ratio": 32.0}}, "inputs.steer.steering_ratio", None),
-    ({"steer": {"steering_ratio": 8.0}}, "inputs.steer.steering_ratio", None),
-])
+@pytest.mark.parametrize(
+    ("change", "key", "value"),
+    [
+        ({"ay": {"sign": -1.0}}, "inputs.ay.sign", "1"),
+        ({"steer": {"sign": -1.0}}, "inputs.steer.sign", "1"),
+        ({"yaw_rate": {"sign": -1.0}}, "inputs.yaw_rate.sign", "1"),
+        ({"yaw_rate": {"unit": "rad/s"}}, "inputs.yaw_rate.unit", "deg/s"),  # deg/s as rad/s
+        ({"vx": {"unit": "km/h"}}, "inputs.vx.unit", "m/s"),  # m/s given as km/h
+        ({"ay": {"unit": "g"}}, "inputs.ay.unit", "m/s2"),
+        ({"steer": {"steering_ratio": 32.0}}, "inputs.steer.steering_ratio", None),
+        ({"steer": {"steering_ratio": 8.0}}, "inputs.steer.steering_ratio", None),
+    ],
+)
 def test_each_mapping_mistake_is_found_with_its_key_and_value(
-        drive: Path, change: dict[str, dict[str, object]], key: str, value: str | None) -> None:
+    drive: Path, change: dict[str, dict[str, object]], key: str, value: str | None
+) -> None:
     report = check_log(with_inputs(load_config(), **change), drive)
     found = keys(report.findings)
     assert list(found) == [key]  # that one, and nothing else
@@ -105,8 +129,7 @@ def test_each_mapping_mistake_is_found_with_its_key_and_value(
 def test_replay_points_to_canest_check_when_the_same_signs_show(drive: Path) -> None:
     config = with_inputs(load_config(), yaw_rate={"unit": "rad/s"})
     result = replay(config, drive)
-    assert result.mapping_findings and "inputs.yaw_rate.unit: deg/s" in \
-        result.mapping_findings[0]
+    assert result.mapping_findings and "inputs.yaw_rate.unit: deg/s" in result.mapping_findings[0]
     from canest.replay import format_summary
 
     text = format_summary(result)
@@ -115,7 +138,8 @@ def test_replay_points_to_canest_check_when_the_same_signs_show(drive: Path) -> 
 
 
 def test_the_check_command_exits_1_with_findings_and_0_without(
-        drive: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    drive: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
     bad = tmp_path / "bad.yaml"
     bad.write_text("inputs:\n  yaw_rate: {unit: rad/s}\n")
     assert main(["check", str(drive), "--config", str(bad)]) == 1
@@ -127,15 +151,19 @@ def test_the_check_command_exits_1_with_findings_and_0_without(
 
 # --- a foreign DBC: VW-MQB-like messages, sign-magnitude signals, g and km/h ------------------
 
-def foreign_log(drive: Path, folder: Path, corrupt: float = 0.0,
-                stale_sign: float = 0.0) -> tuple[Path, int]:
+
+def foreign_log(
+    drive: Path, folder: Path, corrupt: float = 0.0, stale_sign: float = 0.0
+) -> tuple[Path, int]:
     """The drive re-encoded into FOREIGN_DBC's ESP_02 and LWI_01 with their CRCs and counters;
     `corrupt` of the ESP_02 frames with a flipped CRC byte, `stale_sign` with the yaw sign bit
     flipped under the old CRC. Returns the log and how many frames were spoiled."""
     (folder / "foreign.dbc").write_text(FOREIGN_DBC)
     (folder / "foreign.yaml").write_text(FOREIGN_YAML)
-    own = Codec(load_dbc(load_config().dbc.path),
-                ["IMU_YAW_RATE", "IMU_ACCEL_Y", "VEHICLE_SPEED", "STEERING_ANGLE"])
+    own = Codec(
+        load_dbc(load_config().dbc.path),
+        ["IMU_YAW_RATE", "IMU_ACCEL_Y", "VEHICLE_SPEED", "STEERING_ANGLE"],
+    )
     db = cantools.database.load_string(FOREIGN_DBC, database_format="dbc")
     esp, lwi = db.get_message_by_name("ESP_02"), db.get_message_by_name("LWI_01")
     from canest.frames.integrity import IntegritySpec
@@ -157,11 +185,16 @@ def foreign_log(drive: Path, folder: Path, corrupt: float = 0.0,
         latest.update(values)
         if c.name == "VEHICLE_SPEED" and "YAW_RATE" in latest and "ACCEL_Y" in latest:
             yaw = latest["YAW_RATE"]
-            data = esp.encode({"CHECKSUM": 0, "COUNTER": 0, "ESP_Gierrate": min(abs(yaw), 163),
-                               "ESP_VZ_Gierrate": 1 if yaw < 0 else 0,
-                               "ESP_Querbeschleunigung": max(-1.27, min(1.27, latest["ACCEL_Y"]
-                                                                        / 9.80665)),
-                               "ESP_V_Signal": latest["SPEED"] * 3.6})
+            data = esp.encode(
+                {
+                    "CHECKSUM": 0,
+                    "COUNTER": 0,
+                    "ESP_Gierrate": min(abs(yaw), 163),
+                    "ESP_VZ_Gierrate": 1 if yaw < 0 else 0,
+                    "ESP_Querbeschleunigung": max(-1.27, min(1.27, latest["ACCEL_Y"] / 9.80665)),
+                    "ESP_V_Signal": latest["SPEED"] * 3.6,
+                }
+            )
             data = bytearray(p_esp.protect(data, n_esp))
             n_esp += 1
             if rng.random() < corrupt:
@@ -173,8 +206,14 @@ def foreign_log(drive: Path, folder: Path, corrupt: float = 0.0,
             lines.append(f"{stamp} can0 101#{bytes(data).hex().upper()}")
         if c.name == "STEERING_ANGLE":
             sw = values["STEER_WHEEL_ANGLE"]
-            data = lwi.encode({"CHECKSUM": 0, "COUNTER": 0, "LWI_Lenkradwinkel": min(abs(sw), 800),
-                               "LWI_VZ_Lenkradwinkel": 1 if sw < 0 else 0})
+            data = lwi.encode(
+                {
+                    "CHECKSUM": 0,
+                    "COUNTER": 0,
+                    "LWI_Lenkradwinkel": min(abs(sw), 800),
+                    "LWI_VZ_Lenkradwinkel": 1 if sw < 0 else 0,
+                }
+            )
             lines.append(f"{stamp} can0 086#{p_lwi.protect(data, n_lwi).hex().upper()}")
             n_lwi += 1
     log = folder / "foreign.log"
@@ -182,8 +221,9 @@ def foreign_log(drive: Path, folder: Path, corrupt: float = 0.0,
     return log, spoiled
 
 
-def test_a_correct_foreign_mapping_is_quiet_and_every_crc_checks(drive: Path,
-                                                                 tmp_path: Path) -> None:
+def test_a_correct_foreign_mapping_is_quiet_and_every_crc_checks(
+    drive: Path, tmp_path: Path
+) -> None:
     log, _ = foreign_log(drive, tmp_path)
     config = load_config(tmp_path / "foreign.yaml")
     report = check_log(config, log)
@@ -193,11 +233,13 @@ def test_a_correct_foreign_mapping_is_quiet_and_every_crc_checks(drive: Path,
     assert result.frames_rejected == 0 and result.mapping_findings == []
     assert {m["message"]: m["protection"] for m in result.messages} == {
         "ESP_02": "VW MQB CRC8 (E2E profile 2) + 4-bit alive counter",
-        "LWI_01": "VW MQB CRC8 (E2E profile 2) + 4-bit alive counter"}
+        "LWI_01": "VW MQB CRC8 (E2E profile 2) + 4-bit alive counter",
+    }
 
 
-def test_foreign_frames_with_a_bad_crc_or_a_stale_one_are_all_rejected(drive: Path,
-                                                                         tmp_path: Path) -> None:
+def test_foreign_frames_with_a_bad_crc_or_a_stale_one_are_all_rejected(
+    drive: Path, tmp_path: Path
+) -> None:
     # GIVEN 1 % of ESP_02 frames with a flipped CRC byte and 1 % with the yaw sign bit flipped
     # under the old CRC (the issue's VW case)
     log, spoiled = foreign_log(drive, tmp_path, corrupt=0.01, stale_sign=0.01)
@@ -212,7 +254,8 @@ def test_foreign_frames_with_a_bad_crc_or_a_stale_one_are_all_rejected(drive: Pa
 
 
 def test_a_message_slower_than_its_cycle_time_and_a_constant_signal_are_found(
-        drive: Path, tmp_path: Path) -> None:
+    drive: Path, tmp_path: Path
+) -> None:
     # GIVEN the drive with every other STEERING_ANGLE frame gone (20 ms, the DBC says 10 ms)
     lines = drive.read_text().splitlines()
     kept, n = [], 0

@@ -34,8 +34,11 @@ RECORD = ("var_cf", "var_cr", "k_us", "var_k_us", "iz_m", "var_iz_m")
 def _run(scenario: str, fm: float, fi: float, seed: int, learn: bool) -> dict[str, Any]:
     p = sim_params(0.01, "realistic", True, "exact")
     v = p.vehicle
-    p = replace(p, nominal=replace(p.nominal, m0=fm * v.m, iz0=fi * v.iz),
-                ekf=replace(p.ekf, learn_inertia=learn))
+    p = replace(
+        p,
+        nominal=replace(p.nominal, m0=fm * v.m, iz0=fi * v.iz),
+        ekf=replace(p.ekf, learn_inertia=learn),
+    )
     est = EkfEstimator(p)
     sc = get_scenario(scenario, v)
     tr = simulate(sc, est, p, seed=seed, record=RECORD)
@@ -45,8 +48,10 @@ def _run(scenario: str, fm: float, fi: float, seed: int, learn: bool) -> dict[st
     k_valid = k_out = 0  # rows flagged KUS_VALID, and of them those beyond 3σ
     for seg in sc.segments:
         sel = (tr.t >= 0.5 * (seg.t0 + seg.t1)) & (tr.t < seg.t1)
-        for est_c, var, true in ((tr.cf_est, ex["var_cf"], seg.cf), (tr.cr_est, ex["var_cr"],
-                                                                      seg.cr)):
+        for est_c, var, true in (
+            (tr.cf_est, ex["var_cf"], seg.cf),
+            (tr.cr_est, ex["var_cr"], seg.cr),
+        ):
             e = float(np.mean(est_c[sel])) - fm * true  # against (m0/m)·C
             c_err.append(abs(e) / (fm * true))
             nees_c.append(e * e / float(np.mean(var[sel])))
@@ -61,19 +66,28 @@ def _run(scenario: str, fm: float, fi: float, seed: int, learn: bool) -> dict[st
     izm_true = v.iz / v.m
     e = float(np.mean(ex["iz_m"][tail])) - izm_true
     var_i = float(np.mean(ex["var_iz_m"][tail]))
-    return {"c": max(c_err), "k": max(k_err), "izm": abs(e) / izm_true,
-            "nees_c": nees_c, "nees_k": nees_k,
-            "nees_i": e * e / var_i if var_i > 0.0 else math.nan,
-            "kus_valid": bool(est.status & st.KUS_VALID), "k_valid": k_valid, "k_out": k_out,
-            "iz_valid": bool(est.status & st.IZ_M_VALID)}
+    return {
+        "c": max(c_err),
+        "k": max(k_err),
+        "izm": abs(e) / izm_true,
+        "nees_c": nees_c,
+        "nees_k": nees_k,
+        "nees_i": e * e / var_i if var_i > 0.0 else math.nan,
+        "kus_valid": bool(est.status & st.KUS_VALID),
+        "k_valid": k_valid,
+        "k_out": k_out,
+        "iz_valid": bool(est.status & st.IZ_M_VALID),
+    }
 
 
 @pytest.fixture(scope="module", params=["test1", "test2"])
 def grid(request: pytest.FixtureRequest) -> dict[str, Any]:
     sc = request.param
-    return {"scenario": sc,
-            "learned": [_run(sc, fm, fi, s, True) for fm, fi in CORNERS for s in SEEDS],
-            "held": [_run(sc, fm, fi, s, False) for fm, fi in CORNERS[:1] for s in SEEDS]}
+    return {
+        "scenario": sc,
+        "learned": [_run(sc, fm, fi, s, True) for fm, fi in CORNERS for s in SEEDS],
+        "held": [_run(sc, fm, fi, s, False) for fm, fi in CORNERS[:1] for s in SEEDS],
+    }
 
 
 def _pct(runs: list[dict[str, Any]], key: str, q: float) -> float:
@@ -89,7 +103,7 @@ def test_the_stiffness_for_the_configured_mass(grid: dict[str, Any]) -> None:
     assert c50 < 0.10 and c90 < 0.16, (c50, c90)
     # what learning the inertia buys: with I_z0/m0 held 1.5× too high the error is larger
     held = _pct(grid["held"], "c", 50)
-    mine = float(np.median([r["c"] for r in runs[:len(SEEDS)]]))  # the same corner
+    mine = float(np.median([r["c"] for r in runs[: len(SEEDS)]]))  # the same corner
     assert mine < held, (mine, held)
 
 

@@ -43,8 +43,10 @@ def test_stiffness_truth_is_the_tire_slope_at_static_load(car: int) -> None:
         assert c == pytest.approx(abs(p.tire.p_ky1) * fz * DEG, rel=1e-7)
         # an independent finite difference of the same function, one-sided, tiny step
         eps = 1e-7
-        slope = -(formula_lateral(eps, 0.0, fz, p.tire)[0]
-                  - formula_lateral(0.0, 0.0, fz, p.tire)[0]) / eps
+        slope = (
+            -(formula_lateral(eps, 0.0, fz, p.tire)[0] - formula_lateral(0.0, 0.0, fz, p.tire)[0])
+            / eps
+        )
         assert c == pytest.approx(slope * DEG, rel=1e-5)
     # the road scales the friction, not the small-slip stiffness (up to the difference's
     # own error, which grows with the curve's sharpness B = K_y/(C·D), D ∝ μ)
@@ -89,8 +91,9 @@ def test_a_left_turn_is_left_and_the_body_rolls_outward() -> None:
     assert st.roll > 0.0  # positive roll: right side down, outward in a left turn
     assert st.ay == pytest.approx(st.vx * st.r, rel=0.02)  # steady: v̇_y ≈ 0
     # the accelerometer on the rolled body reads more than v̇_y + V_x·r, by ≈ g·sin(roll)
-    _, ay_s = sensor_site(Mounting(imu_x=0.0), st.ay, st.r, st.rdot, st.roll, st.roll_rate,
-                          st.roll_acc)
+    _, ay_s = sensor_site(
+        Mounting(imu_x=0.0), st.ay, st.r, st.rdot, st.roll, st.roll_rate, st.roll_acc
+    )
     assert ay_s > st.ay
     assert ay_s - st.ay == pytest.approx(G * math.sin(st.roll), rel=0.05)
     assert 0.01 < st.roll / st.ay < 0.025  # rad/(m/s²): the soft ≈ 9°/g of the parameter sets
@@ -146,7 +149,8 @@ def test_cache_off_and_a_broken_file(monkeypatch: pytest.MonkeyPatch, tmp_path) 
 
 
 def test_without_the_extra_plant_mb_is_a_one_line_error(
-        monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]) -> None:
+    monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
     monkeypatch.setitem(sys.modules, "vehiclemodels", None)  # import raises ImportError
     with pytest.raises(PlantUnavailable, match=r"canest\[sim\]"):
         MbPlant(MbCar(1))
@@ -165,8 +169,7 @@ def test_a_nan_input_ends_the_run_cleanly_on_both_plants() -> None:
         def steer(t: float) -> float:
             return math.nan if t > 1.0 else 0.0
 
-        bad = replace(sc, maneuver=Maneuver(v0=man.v0, speed=man.speed,
-                                            steering=OpenLoop(steer)))
+        bad = replace(sc, maneuver=Maneuver(v0=man.v0, speed=man.speed, steering=OpenLoop(steer)))
         run = run_truth(bad, spec, 0.01, use_cache=False)
         assert run.ended is not None and "not finite" in run.ended, (kind, run.ended)
         assert 95 <= run.n <= 101 and np.all(np.isfinite(run.vy))

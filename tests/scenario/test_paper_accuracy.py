@@ -41,8 +41,10 @@ def test_paper_test1_within_5_percent_of_m0_over_m_truth(seed: int) -> None:
     errors = {}
     for seg in scenario.segments:
         sel = (tr.t >= 0.5 * (seg.t0 + seg.t1)) & (tr.t < seg.t1)
-        errors[seg.name] = (float(np.mean(tr.cf_est[sel])) / (ratio * seg.cf) - 1.0,
-                            float(np.mean(tr.cr_est[sel])) / (ratio * seg.cr) - 1.0)
+        errors[seg.name] = (
+            float(np.mean(tr.cf_est[sel])) / (ratio * seg.cf) - 1.0,
+            float(np.mean(tr.cr_est[sel])) / (ratio * seg.cr) - 1.0,
+        )
     assert set(errors) == {"snow", "wet", "dry"}
     for name, (cf_err, cr_err) in errors.items():
         assert abs(cf_err) < 0.05 and abs(cr_err) < 0.05, (name, errors)

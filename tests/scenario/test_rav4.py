@@ -25,8 +25,10 @@ from canest.frames.mapping import InputSpec
 from canest.replay import ReplayResult, replay
 from canest.vehicles import load_vehicle_config
 
-DATA = Path(os.environ.get("CANEST_RAV4_DIR")
-            or Path(__file__).resolve().parents[2].parent / "shared" / "data" / "rav4")
+DATA = Path(
+    os.environ.get("CANEST_RAV4_DIR")
+    or Path(__file__).resolve().parents[2].parent / "shared" / "data" / "rav4"
+)
 LOG = DATA / "rav4_2018-08-02_seg40.log.gz"
 DBC = DATA / "toyota_2017.dbc"
 
@@ -51,8 +53,7 @@ def result() -> ReplayResult:
     return replay(config, LOG)
 
 
-def test_every_frame_is_read_and_none_of_the_mapped_ones_is_rejected(
-        result: ReplayResult) -> None:
+def test_every_frame_is_read_and_none_of_the_mapped_ones_is_rejected(result: ReplayResult) -> None:
     # 53,800 frames; the mapping reads KINEMATICS (0x24), STEER_ANGLE_SENSOR (0x25) at ~89 Hz
     # and SPEED (0xB4) at ~42 Hz. Every frame has its DBC length (the conversion padded them)
     # and its Toyota checksum right (the profile checks all three): nothing is rejected.
@@ -60,11 +61,13 @@ def test_every_frame_is_read_and_none_of_the_mapped_ones_is_rejected(
     assert result.mapped_by_id == {0x24: 4974, 0x25: 4974, 0xB4: 2487}
     assert result.frames_rejected == 0
     assert result.span_s == pytest.approx(60.0, abs=0.1)
-    assert [(m["message"], m["protection"], m["accepted"], m["rejected"])
-            for m in result.messages] == [
+    assert [
+        (m["message"], m["protection"], m["accepted"], m["rejected"]) for m in result.messages
+    ] == [
         ("KINEMATICS", "Toyota checksum", 4974, {}),
         ("STEER_ANGLE_SENSOR", "Toyota checksum", 4974, {}),
-        ("SPEED", "Toyota checksum", 2487, {})]
+        ("SPEED", "Toyota checksum", 2487, {}),
+    ]
 
 
 def test_a_flipped_byte_in_a_mapped_frame_fails_its_toyota_checksum(tmp_path: Path) -> None:
@@ -98,8 +101,12 @@ def test_a_flipped_byte_in_a_mapped_frame_fails_its_toyota_checksum(tmp_path: Pa
 def test_inputs_are_never_stale_and_nothing_goes_non_finite(result: ReplayResult) -> None:
     tr = result.trace
     assert result.summary()["non_finite"] == 0
-    stale = int(InputHealth.YAW_STALE | InputHealth.AY_STALE | InputHealth.VX_STALE
-                | InputHealth.STEER_STALE)
+    stale = int(
+        InputHealth.YAW_STALE
+        | InputHealth.AY_STALE
+        | InputHealth.VX_STALE
+        | InputHealth.STEER_STALE
+    )
     assert tr.health[0] & stale and not np.any(tr.health[1:] & stale)  # first step: no frame yet
     assert not np.any(tr.status & int(Status.INPUT_INVALID | Status.SPEED_LOW))
     # The only faults are the service's stuck check on the yaw rate (see the next test)
@@ -158,7 +165,8 @@ def test_r_tracks_the_measured_yaw_rate(result: ReplayResult) -> None:
 
 
 def test_stiffness_is_learned_only_while_excited_and_stays_in_its_bounds(
-        result: ReplayResult) -> None:
+    result: ReplayResult,
+) -> None:
     tr = result.trace
     status = tr.status
     excited = (status & int(Status.EXCITED)) != 0
@@ -176,12 +184,16 @@ def test_stiffness_is_learned_only_while_excited_and_stays_in_its_bounds(
         assert np.all((c >= ekf.c_lower - 1e-9) & (c <= ekf.c_upper + 1e-9))
 
 
-def test_speed_from_the_wheel_speed_mean_agrees_with_the_speed_signal(
-        result: ReplayResult) -> None:
+def test_speed_from_the_wheel_speed_mean_agrees_with_the_speed_signal(result: ReplayResult) -> None:
     config = load_vehicle_config(vehicle="toyota-rav4-2018", vehicle_dbc=DBC)
     wheels = ("WHEEL_SPEED_FL", "WHEEL_SPEED_FR", "WHEEL_SPEED_RL", "WHEEL_SPEED_RR")
-    vx = InputSpec("WHEEL_SPEEDS", wheels, "km/h", combine="mean",
-                   invalid_signal=tuple(f"{w}_FAULT" for w in wheels))
+    vx = InputSpec(
+        "WHEEL_SPEEDS",
+        wheels,
+        "km/h",
+        combine="mean",
+        invalid_signal=tuple(f"{w}_FAULT" for w in wheels),
+    )
     res = replay(replace(config, inputs=replace(config.inputs, vx=vx)), LOG)
     assert res.frames_rejected == 0
     assert not np.any(res.trace.health[1:] & int(InputHealth.VX_FAULT | InputHealth.VX_STALE))
@@ -195,7 +207,8 @@ def test_speed_from_the_wheel_speed_mean_agrees_with_the_speed_signal(
 
 
 def test_the_toyota_dbc_loads_non_strictly_with_a_warning_when_strict_is_unset(
-        caplog: pytest.LogCaptureFixture) -> None:
+    caplog: pytest.LogCaptureFixture,
+) -> None:
     from canest.frames.mapping import load_vehicle_dbc
 
     with caplog.at_level(logging.WARNING, logger="canest.frames.mapping"):
@@ -204,16 +217,16 @@ def test_the_toyota_dbc_loads_non_strictly_with_a_warning_when_strict_is_unset(
     assert "PCS_HUD" in caplog.text and "strict=False" in caplog.text
 
 
-def test_the_block_path_gives_the_per_frame_results_on_the_real_log(
-        result: ReplayResult) -> None:
+def test_the_block_path_gives_the_per_frame_results_on_the_real_log(result: ReplayResult) -> None:
     # Two inputs in one message (KINEMATICS: yaw rate and a_y, each the other's stuck
     # reference), no E2E, a coarsely quantized yaw rate: the trace is the per-frame one.
     config = load_vehicle_config(vehicle="toyota-rav4-2018", vehicle_dbc=DBC)
     exact = replay(config, LOG, exact=True)
     assert result.method == "vectorised" and exact.method == "exact"
     for col in result.trace.COLUMNS:
-        np.testing.assert_array_equal(getattr(result.trace, col), getattr(exact.trace, col),
-                                      err_msg=col, strict=True)
+        np.testing.assert_array_equal(
+            getattr(result.trace, col), getattr(exact.trace, col), err_msg=col, strict=True
+        )
     assert result.input_checks == exact.input_checks
 
 
@@ -227,7 +240,6 @@ def test_the_mapping_check_is_quiet_on_the_profile_and_finds_km_h_read_as_m_s() 
     assert report.stats["ay_per_vx_r"] > 0.7  # a_y ≈ V_x·r was tested (8 s of turns)
     assert 12.0 < report.stats["steering_ratio_estimate"] < 22.0
     # WHEN SPEED (km/h) is declared m/s, THEN the check says so, naming the key and value
-    wrong = replace(config, inputs=replace(config.inputs,
-                                           vx=replace(config.inputs.vx, unit="m/s")))
+    wrong = replace(config, inputs=replace(config.inputs, vx=replace(config.inputs.vx, unit="m/s")))
     found = {f.key: f.value for f in check_log(wrong, LOG).findings}
     assert found == {"inputs.vx.unit": "km/h"}

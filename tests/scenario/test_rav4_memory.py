@@ -17,8 +17,10 @@ from pathlib import Path
 
 import pytest
 
-DATA = Path(os.environ.get("CANEST_RAV4_DIR")
-            or Path(__file__).resolve().parents[2].parent / "shared" / "data" / "rav4")
+DATA = Path(
+    os.environ.get("CANEST_RAV4_DIR")
+    or Path(__file__).resolve().parents[2].parent / "shared" / "data" / "rav4"
+)
 LOG = DATA / "rav4_2018-08-02_seg40.log.gz"
 DBC = DATA / "toyota_2017.dbc"
 ROOT = Path(__file__).resolve().parents[2]
@@ -34,30 +36,49 @@ GROWTH_MIB = 10.0  # what 3 more minutes of log may add to the peak (noise; not 
 
 def concatenated(copies: int, out: Path) -> Path:
     lines = gzip.decompress(LOG.read_bytes()).decode("ascii").splitlines(keepends=True)
-    t = [float(line[1:line.index(")")]) for line in lines]
+    t = [float(line[1 : line.index(")")]) for line in lines]
     span = max(t) - min(t) + 0.1
     with gzip.open(out, "wt", encoding="ascii", compresslevel=1) as f:
         for c in range(copies):
-            f.write("".join(f"({tk + c * span:.6f}{line[line.index(')'):]}"
-                            for tk, line in zip(t, lines, strict=True)))
+            f.write(
+                "".join(
+                    f"({tk + c * span:.6f}{line[line.index(')') :]}"
+                    for tk, line in zip(t, lines, strict=True)
+                )
+            )
     return out
 
 
 PEAK = (
     "import resource, subprocess, sys\n"
     "subprocess.run(sys.argv[1:], check=True, stdout=subprocess.DEVNULL)\n"
-    "print(resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss)\n")
+    "print(resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss)\n"
+)
 """Run a command from a small process and print its peak RSS (KiB): a child forked from this
 big one would count the pages it shares with it at the fork (Linux keeps that peak over exec)."""
 
 
 def peak_rss_mib(log: Path, tmp: Path) -> tuple[float, dict[str, object], int]:
     """Peak RSS (MiB) of `canest replay LOG --out CSV --json JSON`, its summary, CSV rows."""
-    cmd = [sys.executable, "-m", "canest", "replay", str(log), "--vehicle", "toyota-rav4-2018",
-           "--vehicle-dbc", str(DBC), "--out", str(tmp / "x.csv"), "--json", str(tmp / "x.json")]
+    cmd = [
+        sys.executable,
+        "-m",
+        "canest",
+        "replay",
+        str(log),
+        "--vehicle",
+        "toyota-rav4-2018",
+        "--vehicle-dbc",
+        str(DBC),
+        "--out",
+        str(tmp / "x.csv"),
+        "--json",
+        str(tmp / "x.json"),
+    ]
     env = dict(os.environ, PYTHONPATH=str(ROOT))
-    out = subprocess.run([sys.executable, "-c", PEAK, *cmd], env=env, check=True,
-                         capture_output=True, text=True).stdout
+    out = subprocess.run(
+        [sys.executable, "-c", PEAK, *cmd], env=env, check=True, capture_output=True, text=True
+    ).stdout
     with (tmp / "x.csv").open() as f:
         rows = sum(1 for _ in f) - 1
     return int(out) / 1024.0, json.loads((tmp / "x.json").read_text()), rows

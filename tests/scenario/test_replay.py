@@ -61,8 +61,12 @@ FOREIGN_YAML: dict[str, Any] = {
         "yaw_rate": {"message": "YAW_ACC", "signal": "YAW_RATE", "unit": "deg/s"},
         "ay": {"message": "YAW_ACC", "signal": "ACCEL_Y", "unit": "g"},
         "vx": {"message": "SPEED", "signal": "SPEED_KPH", "unit": "km/h"},
-        "steer": {"message": "STEER", "signal": "STEER_MAG", "sign_signal": "STEER_SIGN",
-                  "unit": "deg"},
+        "steer": {
+            "message": "STEER",
+            "signal": "STEER_MAG",
+            "sign_signal": "STEER_SIGN",
+            "unit": "deg",
+        },
     },
 }
 DT = 0.01
@@ -88,19 +92,29 @@ def foreign(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
         s = car.sample()
         t = 100.0 + k * DT
         sw = s.steer_meas / DEG  # the scenario's ratio is the vehicle's: a steering-wheel angle
-        for j, (msg, values) in enumerate((
+        for j, (msg, values) in enumerate(
+            (
                 (yaw, {"YAW_RATE": s.r_meas / DEG, "ACCEL_Y": s.ay_meas / G0}),
                 (steer, {"STEER_MAG": abs(sw), "STEER_SIGN": int(sw < 0)}),
-                (speed, {"SPEED_KPH": s.vx_meas * 3.6}))):
-            writer.on_message_received(can.Message(
-                timestamp=t + 0.0001 * j, arbitration_id=msg.frame_id, is_extended_id=False,
-                data=msg.encode(values, strict=False), channel="can0"))
+                (speed, {"SPEED_KPH": s.vx_meas * 3.6}),
+            )
+        ):
+            writer.on_message_received(
+                can.Message(
+                    timestamp=t + 0.0001 * j,
+                    arbitration_id=msg.frame_id,
+                    is_extended_id=False,
+                    data=msg.encode(values, strict=False),
+                    channel="can0",
+                )
+            )
     writer.stop()
     return {"dir": d, "log": log, "config": config, "scenario": scenario, "sensors": sensors}
 
 
 def test_a_replayed_foreign_dbc_drive_gives_the_simulator_estimates(
-        foreign: dict[str, Any]) -> None:
+    foreign: dict[str, Any],
+) -> None:
     # GIVEN the drive's frames in a Motorola / sign-magnitude / g / km/h DBC
     config: Config = foreign["config"]
     # WHEN it is replayed
@@ -137,9 +151,11 @@ def test_the_replayed_inputs_are_the_samples_within_half_an_lsb(foreign: dict[st
     params = replace(config.params, sensors=foreign["sensors"])
     sim = simulate(foreign["scenario"], make_estimator("ekf", params), params, seed=3)
     tr = res.trace
-    for got, want, lsb in ((tr.yaw_rate, sim.r_meas, LSB["r_lsb"]),
-                           (tr.ay, sim.ay_meas, LSB["ay_lsb"]),
-                           (tr.delta, sim.steer_meas / 16.0, LSB["steer_lsb"] / 16.0)):
+    for got, want, lsb in (
+        (tr.yaw_rate, sim.r_meas, LSB["r_lsb"]),
+        (tr.ay, sim.ay_meas, LSB["ay_lsb"]),
+        (tr.delta, sim.steer_meas / 16.0, LSB["steer_lsb"] / 16.0),
+    ):
         err = np.abs(got[1:] - want[:-1])
         assert np.max(err) <= 0.5 * lsb * (1 + 1e-9)
         assert np.max(err) > 0.25 * lsb  # and the rounding does happen
@@ -164,17 +180,40 @@ def test_outputs_csv_frame_log_and_plot(foreign: dict[str, Any], tmp_path: Path)
     assert len(frames) == res.frames_tx == sink.frames
     assert frames[0].timestamp == pytest.approx(100.0)
     names = {own.get_message_by_frame_id(f.arbitration_id).name for f in frames}
-    assert names == {"CANEST_STATE", "CANEST_STIFFNESS", "CANEST_GRIP", "CANEST_HANDLING",
-                     "CANEST_STATUS"}
-    states = [own.decode_message(f.arbitration_id, f.data) for f in frames
-              if f.arbitration_id == own.get_message_by_name("CANEST_STATE").frame_id]
+    assert names == {
+        "CANEST_STATE",
+        "CANEST_STIFFNESS",
+        "CANEST_GRIP",
+        "CANEST_HANDLING",
+        "CANEST_STATUS",
+    }
+    states = [
+        own.decode_message(f.arbitration_id, f.data)
+        for f in frames
+        if f.arbitration_id == own.get_message_by_name("CANEST_STATE").frame_id
+    ]
     assert states[-1]["VY"] == pytest.approx(res.trace.vy[-1], abs=0.0005)
     # CSV: one row per step, the documented columns, written as the rows were made
     with out_csv.open() as f:
         rows = list(csv.DictReader(f))
     assert len(rows) == len(res.trace)
-    for key in ("t", "timestamp", "vy", "r", "cf", "cr", "status", "health", "VY_VALID",
-                "CF_VALID", "inputs_ok", "yaw_rate_in", "ay_in", "vx_in", "steer_in"):
+    for key in (
+        "t",
+        "timestamp",
+        "vy",
+        "r",
+        "cf",
+        "cr",
+        "status",
+        "health",
+        "VY_VALID",
+        "CF_VALID",
+        "inputs_ok",
+        "yaw_rate_in",
+        "ay_in",
+        "vx_in",
+        "steer_in",
+    ):
         assert key in rows[0]
     assert float(rows[-1]["vy"]) == pytest.approx(res.trace.vy[-1], rel=1e-5, abs=1e-9)
     assert rows[0]["inputs_ok"] == "0" and rows[-1]["inputs_ok"] == "1"
@@ -184,7 +223,8 @@ def test_outputs_csv_frame_log_and_plot(foreign: dict[str, Any], tmp_path: Path)
 
 
 def test_error_remote_and_malformed_frames_are_skipped_or_counted(
-        foreign: dict[str, Any], tmp_path: Path) -> None:
+    foreign: dict[str, Any], tmp_path: Path
+) -> None:
     config: Config = foreign["config"]
     log = tmp_path / "bad.log"
     w = can.Logger(log)
@@ -192,13 +232,24 @@ def test_error_remote_and_malformed_frames_are_skipped_or_counted(
     for m in frames:
         w.on_message_received(m)
     t = frames[-1].timestamp
-    w.on_message_received(can.Message(timestamp=t + 0.001, arbitration_id=0x100,
-                                      data=b"\x00" * 4, is_extended_id=False))  # short
-    w.on_message_received(can.Message(timestamp=t + 0.002, arbitration_id=0x101,
-                                      is_remote_frame=True, dlc=8, is_extended_id=False))
+    w.on_message_received(
+        can.Message(
+            timestamp=t + 0.001, arbitration_id=0x100, data=b"\x00" * 4, is_extended_id=False
+        )
+    )  # short
+    w.on_message_received(
+        can.Message(
+            timestamp=t + 0.002,
+            arbitration_id=0x101,
+            is_remote_frame=True,
+            dlc=8,
+            is_extended_id=False,
+        )
+    )
     w.on_message_received(can.Message(timestamp=t + 0.003, is_error_frame=True))
-    w.on_message_received(can.Message(timestamp=t + 0.004, arbitration_id=0x7FF,
-                                      data=b"\x01", is_extended_id=False))  # not mapped
+    w.on_message_received(
+        can.Message(timestamp=t + 0.004, arbitration_id=0x7FF, data=b"\x01", is_extended_id=False)
+    )  # not mapped
     w.stop()
     res = replay(config, log)
     assert res.frames_read == 302 and res.frames_skipped == 2
@@ -206,10 +257,19 @@ def test_error_remote_and_malformed_frames_are_skipped_or_counted(
 
 
 def test_the_cli_prints_the_summary_and_writes_every_output(
-        foreign: dict[str, Any], tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    foreign: dict[str, Any], tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
     out, js = tmp_path / "o.csv", tmp_path / "s.json"
-    argv = ["replay", str(foreign["log"]), "--config", str(_drive_config(foreign)),
-            "--out", str(out), "--json", str(js)]
+    argv = [
+        "replay",
+        str(foreign["log"]),
+        "--config",
+        str(_drive_config(foreign)),
+        "--out",
+        str(out),
+        "--json",
+        str(js),
+    ]
     assert main(argv) == 0
     text = capsys.readouterr().out
     assert "6000 frames over 20.0 s" in text and "0 rejected" in text and "real time" in text
@@ -221,15 +281,23 @@ def test_the_cli_prints_the_summary_and_writes_every_output(
     assert len(list(can.LogReader(tmp_path / "o.asc"))) == summary["frames_tx"]
 
 
-@pytest.mark.parametrize(("extra", "needle"), [
-    (["--vehicle", "toyota-rav4"], "did you mean 'toyota-rav4-2018'"),
-    (["--vehicle", "toyota-rav4-2018", "--config", "x.yaml"], "got both"),
-    (["--vehicle", "toyota-rav4-2018"], "--vehicle-dbc"),
-    (["--config", "CONFIG", "--out", "x.unknown"], "unknown"),
-])
-def test_cli_usage_errors_exit_2(foreign: dict[str, Any], monkeypatch: pytest.MonkeyPatch,
-                                 capsys: pytest.CaptureFixture[str], tmp_path: Path,
-                                 extra: list[str], needle: str) -> None:
+@pytest.mark.parametrize(
+    ("extra", "needle"),
+    [
+        (["--vehicle", "toyota-rav4"], "did you mean 'toyota-rav4-2018'"),
+        (["--vehicle", "toyota-rav4-2018", "--config", "x.yaml"], "got both"),
+        (["--vehicle", "toyota-rav4-2018"], "--vehicle-dbc"),
+        (["--config", "CONFIG", "--out", "x.unknown"], "unknown"),
+    ],
+)
+def test_cli_usage_errors_exit_2(
+    foreign: dict[str, Any],
+    monkeypatch: pytest.MonkeyPatch,
+    capsys: pytest.CaptureFixture[str],
+    tmp_path: Path,
+    extra: list[str],
+    needle: str,
+) -> None:
     monkeypatch.delenv(DBC_PATH_ENV, raising=False)
     monkeypatch.chdir(tmp_path)
     extra = [str(_drive_config(foreign)) if a == "CONFIG" else a for a in extra]
@@ -244,12 +312,15 @@ def test_a_missing_log_exits_2(capsys: pytest.CaptureFixture[str], tmp_path: Pat
 
 
 def test_the_rav4_profile_names_its_dbc_and_the_readme_vehicle(
-        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
     assert "toyota-rav4-2018" in vehicle_names()
     fake = tmp_path / "toyota_2017.dbc"
     fake.write_text(FOREIGN_DBC)  # only its existence is checked when the config is read
-    for cfg in (load_vehicle_config(vehicle="toyota-rav4-2018", vehicle_dbc=fake),
-                _with_env(monkeypatch, tmp_path)):
+    for cfg in (
+        load_vehicle_config(vehicle="toyota-rav4-2018", vehicle_dbc=fake),
+        _with_env(monkeypatch, tmp_path),
+    ):
         assert cfg.dbc.vehicle == fake.resolve()
         assert cfg.dbc.strict is False
         v = cfg.params.vehicle
@@ -268,7 +339,8 @@ def _with_env(monkeypatch: pytest.MonkeyPatch, folder: Path) -> Config:
 
 
 def test_realtime_replay_sends_the_recording_and_the_estimates_at_its_pace(
-        foreign: dict[str, Any], tmp_path: Path) -> None:
+    foreign: dict[str, Any], tmp_path: Path
+) -> None:
     # The first 0.5 s of the drive, 5 × faster, onto a virtual bus.
     short = tmp_path / "short.log"
     w = can.Logger(short)
@@ -290,15 +362,17 @@ def test_realtime_replay_sends_the_recording_and_the_estimates_at_its_pace(
 
 
 def test_a_log_of_canest_frames_replays_with_the_default_config_and_checks_e2e(
-        tmp_path: Path) -> None:
+    tmp_path: Path,
+) -> None:
     # GIVEN 2 s of the emulator's input frames (canest's DBC, E2E protected), one CRC corrupted
     from canest.config import load_config
     from canest.emulator import Emulator
     from canest.frames.codec import Codec, load_dbc
 
     config = load_config()
-    emu = Emulator(Codec(load_dbc(config.dbc.path)), get_scenario("test1"), config.params,
-                   seed=0, truth=False)
+    emu = Emulator(
+        Codec(load_dbc(config.dbc.path)), get_scenario("test1"), config.params, seed=0, truth=False
+    )
     log = tmp_path / "canest.log"
     w = can.Logger(log)
     for k in range(200):
@@ -306,8 +380,9 @@ def test_a_log_of_canest_frames_replays_with_the_default_config_and_checks_e2e(
         for fid, data in frames:
             if k == 100 and fid == 0xA0:
                 data = bytes([data[0] ^ 0xFF]) + data[1:]
-            w.on_message_received(can.Message(timestamp=t, arbitration_id=fid, data=data,
-                                              is_extended_id=False))
+            w.on_message_received(
+                can.Message(timestamp=t, arbitration_id=fid, data=data, is_extended_id=False)
+            )
     w.stop()
     # WHEN it is replayed with no --config THEN that frame alone is rejected, as E2E
     res = replay(config, log)
@@ -332,8 +407,11 @@ def test_the_fast_candump_reader_yields_what_logreader_yields(tmp_path: Path) ->
     packed = tmp_path / "x.log.gz"
     with gzip.open(packed, "wt") as f:
         f.write(text)
-    want = [(m.timestamp, bus_id(m.arbitration_id, m.is_extended_id), bytes(m.data))
-            for m in can.LogReader(plain) if not (m.is_error_frame or m.is_remote_frame)]
+    want = [
+        (m.timestamp, bus_id(m.arbitration_id, m.is_extended_id), bytes(m.data))
+        for m in can.LogReader(plain)
+        if not (m.is_error_frame or m.is_remote_frame)
+    ]
     assert any(w[1] & CAN_EFF_FLAG for w in want)  # extended IDs: flagged, never standard
     n_skipped = sum(1 for m in can.LogReader(plain) if m.is_error_frame or m.is_remote_frame)
     assert len(want) > 2500 and n_skipped == 180
@@ -350,7 +428,8 @@ def test_the_fast_candump_reader_yields_what_logreader_yields(tmp_path: Path) ->
 
 
 def test_the_foreign_drive_replays_vectorised_with_the_per_frame_results(
-        foreign: dict[str, Any]) -> None:
+    foreign: dict[str, Any],
+) -> None:
     # Motorola signals, a negative scale, sign-magnitude steering, g and km/h, no E2E, three
     # messages 0.1 ms apart: the vectorised decode must give the compiled decoder's values.
     config: Config = foreign["config"]
@@ -358,8 +437,9 @@ def test_the_foreign_drive_replays_vectorised_with_the_per_frame_results(
     exact = replay(config, foreign["log"], exact=True)
     assert (fast.method, exact.method) == ("vectorised", "exact")
     for col in fast.trace.COLUMNS:
-        np.testing.assert_array_equal(getattr(fast.trace, col), getattr(exact.trace, col),
-                                      err_msg=col, strict=True)
+        np.testing.assert_array_equal(
+            getattr(fast.trace, col), getattr(exact.trace, col), err_msg=col, strict=True
+        )
     a, b = fast.summary(), exact.summary()
     for key in ("wall_s", "speed_x_realtime", "method", "fallback", "frames_exact"):
         a.pop(key)
@@ -370,16 +450,20 @@ def test_the_foreign_drive_replays_vectorised_with_the_per_frame_results(
 # --- hostile and mistaken input (issue 12: items 19, 22, 23) --------------------------------------
 
 
-@pytest.mark.parametrize(("line", "expected"), [
-    ("(1.5) can0 root:x:0:0:root:/root:/bin/bash", "line 3: expected a frame ID#DATA"),
-    ("(1.5) can0 0A0#zz", "line 3: expected the data as pairs of hex digits"),
-    ("(1.5) can0 0A0#00 extra words here", "line 3: expected a candump line"),
-    ("(soon) can0 0A0#00", "line 3: expected a time stamp"),
-    ("(1.5) can0 123456789#00", "line 3: expected a frame ID of 1 to 8 hex digits"),
-    ("(1.5) can0 0A0#" + "00" * 65, "line 3: expected at most 64 data bytes, got 65"),
-])
+@pytest.mark.parametrize(
+    ("line", "expected"),
+    [
+        ("(1.5) can0 root:x:0:0:root:/root:/bin/bash", "line 3: expected a frame ID#DATA"),
+        ("(1.5) can0 0A0#zz", "line 3: expected the data as pairs of hex digits"),
+        ("(1.5) can0 0A0#00 extra words here", "line 3: expected a candump line"),
+        ("(soon) can0 0A0#00", "line 3: expected a time stamp"),
+        ("(1.5) can0 123456789#00", "line 3: expected a frame ID of 1 to 8 hex digits"),
+        ("(1.5) can0 0A0#" + "00" * 65, "line 3: expected at most 64 data bytes, got 65"),
+    ],
+)
 def test_a_bad_log_line_is_reported_by_its_number_without_its_content(
-        tmp_path: Path, capsys: pytest.CaptureFixture[str], line: str, expected: str) -> None:
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], line: str, expected: str
+) -> None:
     """Item 23: GIVEN a candump log with a bad third line, THEN the error names the file and
     the line number and says what was expected, without quoting the line."""
     log = tmp_path / "bad.log"
@@ -394,7 +478,8 @@ def test_a_bad_log_line_is_reported_by_its_number_without_its_content(
 
 
 def test_replay_of_a_folder_or_a_garbage_blf_is_a_one_line_error(
-        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
     """Items 23 and 19: `replay DIRECTORY` says it got a folder (not "got none"); a .blf that
     is none is a one-line error (not a BLFParseError traceback), as is a .asc of garbage."""
     assert main(["replay", str(tmp_path)]) == 2
@@ -410,8 +495,9 @@ def test_replay_of_a_folder_or_a_garbage_blf_is_a_one_line_error(
         assert "Traceback" not in err
 
 
-def test_a_fully_stale_input_reads_100_percent(tmp_path: Path,
-                                               capsys: pytest.CaptureFixture[str]) -> None:
+def test_a_fully_stale_input_reads_100_percent(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
     """Item 23: `yaw_stale 1e+02 %` reads `yaw_stale 100.0 %`."""
     log = tmp_path / "stale.log"
     log.write_text("".join(f"({1.0 + 0.01 * k:.2f}) can0 7FF#00\n" for k in range(100)))
@@ -421,7 +507,8 @@ def test_a_fully_stale_input_reads_100_percent(tmp_path: Path,
 
 
 def test_realtime_replay_drops_canests_own_recorded_frames_and_says_so(
-        foreign: dict[str, Any], tmp_path: Path) -> None:
+    foreign: dict[str, Any], tmp_path: Path
+) -> None:
     """Item 22: GIVEN a log recorded beside a running canest (its estimate frames in it),
     WHEN it is replayed in real time, THEN the recorded estimate frames are not sent again
     beside the new ones (counted, and the summary says so), unless asked to keep them."""
@@ -432,8 +519,11 @@ def test_realtime_replay_drops_canests_own_recorded_frames_and_says_so(
     for k, m in enumerate(list(can.LogReader(foreign["log"]))[:150]):
         w.on_message_received(m)
         if k % 3 == 0:  # an old estimate frame of canest's beside each input triple
-            w.on_message_received(can.Message(timestamp=m.timestamp, arbitration_id=0x300,
-                                              data=bytes(8), is_extended_id=False))
+            w.on_message_received(
+                can.Message(
+                    timestamp=m.timestamp, arbitration_id=0x300, data=bytes(8), is_extended_id=False
+                )
+            )
     w.stop()
     kw: dict[str, Any] = {"interface": "virtual", "channel": "canest-replay-own"}
     for keep in (False, True):
@@ -448,8 +538,7 @@ def test_realtime_replay_drops_canests_own_recorded_frames_and_says_so(
         else:
             assert res.own_dropped == 50 and len(own) == len(res.trace) == 50
             assert all(m.data != bytes(8) for m in own)
-            assert "50 frames of canest's own IDs in the log not sent again" in \
-                format_summary(res)
+            assert "50 frames of canest's own IDs in the log not sent again" in format_summary(res)
 
 
 def test_realtime_replay_cuts_a_long_pause_short(foreign: dict[str, Any], tmp_path: Path) -> None:
@@ -462,9 +551,14 @@ def test_realtime_replay_cuts_a_long_pause_short(foreign: dict[str, Any], tmp_pa
     w = can.Logger(log)
     for shift in (0.0, 5.0):
         for m in frames:
-            w.on_message_received(can.Message(
-                timestamp=m.timestamp + shift, arbitration_id=m.arbitration_id, data=m.data,
-                is_extended_id=False))
+            w.on_message_received(
+                can.Message(
+                    timestamp=m.timestamp + shift,
+                    arbitration_id=m.arbitration_id,
+                    data=m.data,
+                    is_extended_id=False,
+                )
+            )
     w.stop()
     with can.Bus(interface="virtual", channel="canest-replay-pause") as tx:
         res = replay(foreign["config"], log, realtime_bus=tx)
@@ -473,7 +567,8 @@ def test_realtime_replay_cuts_a_long_pause_short(foreign: dict[str, Any], tmp_pa
 
 
 def test_a_service_handed_over_is_the_one_driven_with_the_same_results(
-        foreign: dict[str, Any]) -> None:
+    foreign: dict[str, Any],
+) -> None:
     # GIVEN a Service built from the configuration (as for its checks)
     from canest.service import Service
 
@@ -485,8 +580,9 @@ def test_a_service_handed_over_is_the_one_driven_with_the_same_results(
     own = replay(config, foreign["log"])
     assert svc.counters.steps == handed.steps == own.steps > 0
     for col in own.trace.COLUMNS:
-        assert np.array_equal(getattr(handed.trace, col), getattr(own.trace, col),
-                              equal_nan=True), col
+        assert np.array_equal(
+            getattr(handed.trace, col), getattr(own.trace, col), equal_nan=True
+        ), col
     # AND a Service already stepped is refused, as are Service arguments beside one
     with pytest.raises(ValueError, match="not yet stepped"):
         replay(config, foreign["log"], service=svc)

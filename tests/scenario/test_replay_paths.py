@@ -49,14 +49,16 @@ def drive(seconds: float = 5.0, dt: float = 0.001) -> list[Row]:
     rows: list[Row] = []
     for k in range(round(seconds / dt)):
         s = car.sample()
-        for j, v in enumerate((s.r_meas / DEG, s.ay_meas, s.vx_meas,
-                               s.steer_meas * ratio_out / DEG)):
+        for j, v in enumerate(
+            (s.r_meas / DEG, s.ay_meas, s.vx_meas, s.steer_meas * ratio_out / DEG)
+        ):
             rows.append({"t": T0 + s.t, "j": j, "value": v, "counter": k % 16, "flag": 0})
     return rows
 
 
-def write_log(path: Path, rows: list[Row],
-              corrupt: Callable[[int, bytes], bytes] | None = None) -> Path:
+def write_log(
+    path: Path, rows: list[Row], corrupt: Callable[[int, bytes], bytes] | None = None
+) -> Path:
     """The rows as a candump -L log of canest.dbc's input frames (E2E protected)."""
     config = load_config()
     codec = Codec(load_dbc(config.dbc.path), INPUT_MESSAGES)
@@ -84,8 +86,9 @@ def assert_same(fast: ReplayResult, exact: ReplayResult) -> None:
     """Every trace column bit for bit (NaN where NaN), and every count of the summary."""
     assert exact.method == "exact"
     for col in ReplayTrace.COLUMNS:
-        np.testing.assert_array_equal(getattr(fast.trace, col), getattr(exact.trace, col),
-                                      err_msg=col, strict=True)
+        np.testing.assert_array_equal(
+            getattr(fast.trace, col), getattr(exact.trace, col), err_msg=col, strict=True
+        )
     a, b = fast.summary(), exact.summary()
     for key in ("log", "wall_s", "speed_x_realtime", "method", "fallback", "frames_exact"):
         a.pop(key)
@@ -105,17 +108,20 @@ def clean_log(rows: list[Row], tmp_path_factory: pytest.TempPathFactory) -> Path
     return write_log(tmp_path_factory.mktemp("fast") / "clean.log", rows)
 
 
-@pytest.mark.parametrize(("name", "dt"), [("ekf", 0.001), ("paper", 0.001), ("ekf", 0.01),
-                                          ("paper", 0.01)])
+@pytest.mark.parametrize(
+    ("name", "dt"), [("ekf", 0.001), ("paper", 0.001), ("ekf", 0.01), ("paper", 0.01)]
+)
 def test_a_clean_log_takes_the_vectorised_path_with_the_exact_results(
-        clean_log: Path, name: str, dt: float) -> None:
+    clean_log: Path, name: str, dt: float
+) -> None:
     # GIVEN 5 s of the four inputs at 1 kHz, every frame valid
     config = config_for(name, dt)
     sent: dict[str, list[tuple[float, int, bytes]]] = {"fast": [], "exact": []}
     # WHEN it is replayed both ways, every estimate frame kept
     fast = replay(config, clean_log, sink=lambda t, i, d: sent["fast"].append((t, i, d)))
-    exact = replay(config, clean_log, exact=True,
-                   sink=lambda t, i, d: sent["exact"].append((t, i, d)))
+    exact = replay(
+        config, clean_log, exact=True, sink=lambda t, i, d: sent["exact"].append((t, i, d))
+    )
     # THEN the vectorised path ran, and the trace, frames and counters are the same
     assert fast.method == "vectorised" and fast.fallback == ""
     assert_same(fast, exact)
@@ -123,8 +129,9 @@ def test_a_clean_log_takes_the_vectorised_path_with_the_exact_results(
     assert exact.steps > 0 and exact.frames_mapped == len(clean_log.read_text().splitlines())
 
 
-def test_the_exact_path_can_be_forced(clean_log: Path, monkeypatch: pytest.MonkeyPatch,
-                                      capsys: pytest.CaptureFixture[str]) -> None:
+def test_the_exact_path_can_be_forced(
+    clean_log: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
     monkeypatch.setenv(EXACT_ENV, "1")
     res = replay(config_for(), clean_log)
     assert res.method == "exact" and "asked" in res.fallback
@@ -171,17 +178,33 @@ def _out_of_range(rows: list[Row]) -> None:
     rows[4 * 800 + 1]["value"] = 25.0  # m/s² of a_y: inside the DBC's range, not the guards'
 
 
-@pytest.mark.parametrize(("fault", "why"), [
-    ("crc", "CRC"), ("length", "length"), ("spike", "spike"), ("backwards", "earlier"),
-    ("stuck", "stuck"), ("flag", "flagged"), ("repeated", "counter"), ("range", "range"),
-])
-def test_a_log_with_a_fault_goes_per_frame_from_the_fault_on(rows: list[Row], tmp_path: Path,
-                                                            fault: str, why: str) -> None:
+@pytest.mark.parametrize(
+    ("fault", "why"),
+    [
+        ("crc", "CRC"),
+        ("length", "length"),
+        ("spike", "spike"),
+        ("backwards", "earlier"),
+        ("stuck", "stuck"),
+        ("flag", "flagged"),
+        ("repeated", "counter"),
+        ("range", "range"),
+    ],
+)
+def test_a_log_with_a_fault_goes_per_frame_from_the_fault_on(
+    rows: list[Row], tmp_path: Path, fault: str, why: str
+) -> None:
     # GIVEN the clean drive with one fault the per-frame path reacts to
     faulty = [dict(r) for r in rows]
     corrupt = {"crc": _bad_crc, "length": _short}.get(fault)
-    mutate = {"spike": _spike, "backwards": _backwards, "stuck": _stuck, "flag": _flagged,
-              "repeated": _repeated, "range": _out_of_range}.get(fault)
+    mutate = {
+        "spike": _spike,
+        "backwards": _backwards,
+        "stuck": _stuck,
+        "flag": _flagged,
+        "repeated": _repeated,
+        "range": _out_of_range,
+    }.get(fault)
     if mutate is not None:
         mutate(faulty)
     log = write_log(tmp_path / f"{fault}.log", faulty, corrupt)
@@ -192,20 +215,25 @@ def test_a_log_with_a_fault_goes_per_frame_from_the_fault_on(rows: list[Row], tm
     assert res.method == "vectorised+exact" and why in res.fallback
     assert_same(res, replay(config, log, exact=True))
     s = res.summary()
-    assert s["frames_rejected"] or any(any(v) for v in s["input_checks"].values()) \
+    assert (
+        s["frames_rejected"]
+        or any(any(v) for v in s["input_checks"].values())
         or s["input_health"]["AY_FAULT"] > 0
+    )
 
 
-def test_what_the_per_frame_path_accepts_stays_vectorised(rows: list[Row],
-                                                          tmp_path: Path) -> None:
+def test_what_the_per_frame_path_accepts_stays_vectorised(rows: list[Row], tmp_path: Path) -> None:
     # GIVEN a lost frame (counter step 2: accepted), frames canest does not map, remote and
     # error frames, repeated time stamps, and a gzipped copy
     lossy = [dict(r) for r in rows]
     del lossy[4 * 900 + 1]
     log = write_log(tmp_path / "lossy.log", lossy)
     lines = log.read_text().splitlines(keepends=True)
-    extra = [f"({T0 + 0.0105:.6f}) vcan0 7FF#0102 T\n", f"({T0 + 0.0205:.6f}) vcan0 123#R\n",
-             f"({T0 + 0.0305:.6f}) vcan0 20000080#0000000000000000\n"]
+    extra = [
+        f"({T0 + 0.0105:.6f}) vcan0 7FF#0102 T\n",
+        f"({T0 + 0.0205:.6f}) vcan0 123#R\n",
+        f"({T0 + 0.0305:.6f}) vcan0 20000080#0000000000000000\n",
+    ]
     for at, line in ((124, extra[2]), (84, extra[1]), (44, extra[0])):  # after ms 30, 20, 10
         lines.insert(at, line)
     log.write_text("".join(lines))
@@ -222,7 +250,8 @@ def test_what_the_per_frame_path_accepts_stays_vectorised(rows: list[Row],
 
 
 def test_a_log_with_a_late_start_of_one_input_is_stale_until_it_comes(
-        rows: list[Row], tmp_path: Path) -> None:
+    rows: list[Row], tmp_path: Path
+) -> None:
     # The speed frames start 1 s late: every step before is stale, as per frame.
     late = [r for r in rows if not (r["j"] == 2 and r["t"] < T0 + 1.0)]
     log = write_log(tmp_path / "late.log", late)
@@ -234,8 +263,9 @@ def test_a_log_with_a_late_start_of_one_input_is_stale_until_it_comes(
 
 
 @pytest.mark.parametrize("variant", ["plain", "gz", "no final newline", "one shape"])
-def test_the_vectorised_reader_reads_what_the_candump_reader_reads(tmp_path: Path,
-                                                                   variant: str) -> None:
+def test_the_vectorised_reader_reads_what_the_candump_reader_reads(
+    tmp_path: Path, variant: str
+) -> None:
     text = random_candump(7)
     if variant == "no final newline":
         text = text.rstrip("\n")
@@ -253,9 +283,12 @@ def test_the_vectorised_reader_reads_what_the_candump_reader_reads(tmp_path: Pat
     blocks = CandumpBlocks(path, chunk_bytes=4096)  # many blocks
     parts = list(blocks)
     assert len(parts) > 5 and blocks.line_blocks < len(parts)  # the parser read most of them
-    got = FrameArrays(np.concatenate([b.t for b in parts]),
-                      np.concatenate([b.ids for b in parts]),
-                      np.concatenate([b.lengths for b in parts]), np.zeros(0))
+    got = FrameArrays(
+        np.concatenate([b.t for b in parts]),
+        np.concatenate([b.ids for b in parts]),
+        np.concatenate([b.lengths for b in parts]),
+        np.zeros(0),
+    )
     assert len(got) == len(want) and blocks.skipped == rules.skipped
     assert blocks.lines == rules.line
     assert got.t.tolist() == [w[0] for w in want]  # the same floats, not just close
@@ -263,24 +296,26 @@ def test_the_vectorised_reader_reads_what_the_candump_reader_reads(tmp_path: Pat
     assert [b.payload(k) for b in parts for k in range(len(b))] == [w[2] for w in want]
 
 
-@pytest.mark.parametrize("text", [
-    "(1.0) can0 123#00\r\n(2.0) can0 123#01\r\n",  # \r: text mode reads other lines
-    "(1.0) can0 123#00\n(2.0)\tcan0 123#01\n",  # a tab
-    "(1.0) can0 123#00\n(2.0) can0 123#0\n",  # odd hex: the per-frame reader's error
-    "(1.0) can0 123#00\n(2.0) can0\n",  # a line that is no frame
-    "(1.0) can0 123#00\n(2.0) cän0 123#01\n",  # non-ASCII
-])
-def test_text_the_vectorised_reader_cannot_match_exactly_is_left_to_the_reader(
-        text: str) -> None:
+@pytest.mark.parametrize(
+    "text",
+    [
+        "(1.0) can0 123#00\r\n(2.0) can0 123#01\r\n",  # \r: text mode reads other lines
+        "(1.0) can0 123#00\n(2.0)\tcan0 123#01\n",  # a tab
+        "(1.0) can0 123#00\n(2.0) can0 123#0\n",  # odd hex: the per-frame reader's error
+        "(1.0) can0 123#00\n(2.0) can0\n",  # a line that is no frame
+        "(1.0) can0 123#00\n(2.0) cän0 123#01\n",  # non-ASCII
+    ],
+)
+def test_text_the_vectorised_reader_cannot_match_exactly_is_left_to_the_reader(text: str) -> None:
     assert parse_candump(text.encode()) is None
 
 
-def test_inputs_held_while_their_references_rest_stay_vectorised(rows: list[Row],
-                                                                 tmp_path: Path) -> None:
+def test_inputs_held_while_their_references_rest_stay_vectorised(
+    rows: list[Row], tmp_path: Path
+) -> None:
     # GIVEN a parked car: every input one value for 5 s (the stuck check's first condition
     # holds for seconds, but no reference input moves), a_y dithering in its last LSBs
-    parked = [dict(r, value=(0.002 * (k % 3) if r["j"] == 1 else 0.0))
-              for k, r in enumerate(rows)]
+    parked = [dict(r, value=(0.002 * (k % 3) if r["j"] == 1 else 0.0)) for k, r in enumerate(rows)]
     log = write_log(tmp_path / "parked.log", parked)
     config = config_for("ekf", 0.01)
     fast = replay(config, log)
@@ -320,13 +355,19 @@ def _same(a: Any, b: Any) -> bool:
 
 @pytest.mark.parametrize("fault", ["crc", "spike", "stuck", "flag", "range", "backwards"])
 def test_a_block_leaves_the_service_as_the_per_frame_path_does(
-        rows: list[Row], tmp_path: Path, fault: str) -> None:
+    rows: list[Row], tmp_path: Path, fault: str
+) -> None:
     # GIVEN a log with a fault part-way, read as one block
     from canest.service import Service
 
     faulty = [dict(r) for r in rows]
-    mutate = {"spike": _spike, "stuck": _stuck, "flag": _flagged, "range": _out_of_range,
-              "backwards": _backwards}.get(fault)
+    mutate = {
+        "spike": _spike,
+        "stuck": _stuck,
+        "flag": _flagged,
+        "range": _out_of_range,
+        "backwards": _backwards,
+    }.get(fault)
     if mutate is not None:
         mutate(faulty)
     log = write_log(tmp_path / f"{fault}.log", faulty, _bad_crc if fault == "crc" else None)
@@ -352,18 +393,19 @@ def test_a_block_leaves_the_service_as_the_per_frame_path_does(
     # service (also any added later), its outputs, its input checker, the counters
     a, b = fast.snapshot(), slow.snapshot()
     assert {"_good_since", "_next_step", "outputs", "inputs"} <= set(b)
-    assert {"value", "stamp", "_lp", "_const_since", "_ref_lo", "_last_rx", "integrity"} \
-        <= set(b["inputs"])
+    assert {"value", "stamp", "_lp", "_const_since", "_ref_lo", "_last_rx", "integrity"} <= set(
+        b["inputs"]
+    )
     assert a.keys() == b.keys()
     for name in b:
         assert _same(a[name], b[name]), name
 
 
 def test_a_message_of_the_wrong_length_throughout_is_left_to_the_per_frame_path(
-        rows: list[Row], tmp_path: Path) -> None:
+    rows: list[Row], tmp_path: Path
+) -> None:
     # The speed frames are all 6 bytes (the DBC says 8): each is rejected (dlc), from the first.
-    log = write_log(tmp_path / "dlc.log", rows[:2000],
-                    lambda n, d: d[:6] if n % 4 == 2 else d)
+    log = write_log(tmp_path / "dlc.log", rows[:2000], lambda n, d: d[:6] if n % 4 == 2 else d)
     res = replay(config_for(), log)
     assert res.method == "vectorised+exact" and "length" in res.fallback
     assert_same(res, replay(config_for(), log, exact=True))
@@ -371,9 +413,11 @@ def test_a_message_of_the_wrong_length_throughout_is_left_to_the_per_frame_path(
 
 
 def test_a_fault_in_the_first_frame_leaves_it_all_to_the_per_frame_path(
-        rows: list[Row], tmp_path: Path) -> None:
-    log = write_log(tmp_path / "first.log", rows[:400],
-                    lambda n, d: bytes([d[0] ^ 1]) + d[1:] if n == 0 else d)
+    rows: list[Row], tmp_path: Path
+) -> None:
+    log = write_log(
+        tmp_path / "first.log", rows[:400], lambda n, d: bytes([d[0] ^ 1]) + d[1:] if n == 0 else d
+    )
     res = replay(config_for(), log)
     assert res.method == "exact" and "CRC" in res.fallback and res.rejected_e2e == 1
     assert_same(res, replay(config_for(), log, exact=True))
@@ -394,7 +438,8 @@ def _bounded_sink(limit: int = 200_000) -> Callable[[float, int, bytes], None]:
 
 
 def test_a_log_with_pauses_and_a_day_long_gap_replays_the_same_both_ways(
-        rows: list[Row], tmp_path: Path) -> None:
+    rows: list[Row], tmp_path: Path
+) -> None:
     """Item 3: GIVEN the drive with a 1.5 s pause after 1 s and a one-day gap after 3 s,
     WHEN it is replayed, THEN neither path steps through the gaps (two gaps counted, the steps
     of the drive only), the vectorised path takes it all, with the per-frame results."""
@@ -424,11 +469,12 @@ def test_the_issues_two_line_log_with_a_huge_gap_ends_at_once(tmp_path: Path) ->
 
 @pytest.mark.parametrize("stamps", [("nan",), ("inf", "-inf"), ("1e308",), ("nan", "1e308")])
 def test_time_stamps_that_are_no_numbers_are_counted_and_skipped_both_ways(
-        rows: list[Row], tmp_path: Path, stamps: tuple[str, ...]) -> None:
+    rows: list[Row], tmp_path: Path, stamps: tuple[str, ...]
+) -> None:
     """Items 3 and 17: GIVEN the drive with frames stamped NaN, ±inf or 1e308, THEN each is
     counted (bad_time; the mapped ones rejected by the service), no clock moves to it (no
     hang, no memory growth) and both paths give the same results."""
-    log = write_log(tmp_path / "times.log", rows[:4 * 2000])
+    log = write_log(tmp_path / "times.log", rows[: 4 * 2000])
     lines = log.read_text().splitlines(keepends=True)
     for k, stamp in enumerate(stamps):
         at = 4000 + 400 * k
@@ -444,12 +490,13 @@ def test_time_stamps_that_are_no_numbers_are_counted_and_skipped_both_ways(
     assert exact.span_s == pytest.approx(1.999, abs=1e-6) and s["gaps"] == 0
 
 
-def test_extended_ids_are_not_the_standard_ids_of_their_low_bits(rows: list[Row],
-                                                                   tmp_path: Path) -> None:
+def test_extended_ids_are_not_the_standard_ids_of_their_low_bits(
+    rows: list[Row], tmp_path: Path
+) -> None:
     """Item 12: GIVEN the drive with an extended copy (000000A2#...) of each speed frame,
     THEN the copies are not taken as the standard 0x0A2 (no repeated counters rejected), on
     either path alike."""
-    log = write_log(tmp_path / "ext.log", rows[:4 * 1000])
+    log = write_log(tmp_path / "ext.log", rows[: 4 * 1000])
     lines = []
     for line in log.read_text().splitlines(keepends=True):
         lines.append(line)
@@ -462,12 +509,13 @@ def test_extended_ids_are_not_the_standard_ids_of_their_low_bits(rows: list[Row]
     assert exact.frames_rejected == 0 and exact.mapped_by_id[0xA2] == 1000
 
 
-def test_ids_written_with_the_eff_flag_read_alike_on_both_paths(rows: list[Row],
-                                                                 tmp_path: Path) -> None:
+def test_ids_written_with_the_eff_flag_read_alike_on_both_paths(
+    rows: list[Row], tmp_path: Path
+) -> None:
     """Item 12: GIVEN every frame's ID written in 8 digits (800000A0, 000000A1, ...: one line
     shape, the vectorised reader's fast case), THEN both paths read extended IDs, none of
     canest's standard inputs, and agree."""
-    log = write_log(tmp_path / "eff.log", rows[:4 * 500])
+    log = write_log(tmp_path / "eff.log", rows[: 4 * 500])
     text = log.read_text()
     for j, fid in enumerate((0xA0, 0xA1, 0xA2, 0xA3)):
         text = text.replace(f" {fid:03X}#", f" {(0x80000000 if j == 0 else 0) | fid:08X}#")
@@ -481,7 +529,8 @@ def test_ids_written_with_the_eff_flag_read_alike_on_both_paths(rows: list[Row],
 
 
 def test_one_over_long_line_costs_no_memory_and_is_reported_by_number(
-        rows: list[Row], tmp_path: Path) -> None:
+    rows: list[Row], tmp_path: Path
+) -> None:
     """Item 6: GIVEN a 0.6 MB log with one 32 kB line (and one of 5 MB), THEN the vectorised
     parser does not allocate frames × the widest payload (it leaves the log to the per-frame
     reader), and the replay is a one-line error naming that line's number."""
@@ -505,6 +554,9 @@ def test_one_over_long_line_costs_no_memory_and_is_reported_by_number(
     huge.write_text(lines[0] + "(1.0) vcan0 0A0#" + "ab" * 2_500_000 + "\n")
     for path, number in ((log, 10_001), (huge, 2)):
         for exact in (False, True):
-            with pytest.raises(CanestError, match=rf"line {number}: expected a candump line "
-                                                  r"of at most 512 characters"):
+            with pytest.raises(
+                CanestError,
+                match=rf"line {number}: expected a candump line "
+                r"of at most 512 characters",
+            ):
                 replay(config_for(), path, exact=exact)

@@ -22,8 +22,9 @@ def test_open_loop_settles_at_the_linear_models_steady_state() -> None:
     n, v, delta, cf, cr = 3000, 20.0, 0.02, 1400.0, 1745.0
     t = np.arange(n) * 0.001
     vy, r = open_loop(t, v, delta, CAR, cf, cr)
-    m11, m12, m21, m22, n1, n2 = state_matrices(v, cf / DEG, cr / DEG, CAR.m, CAR.iz,
-                                                CAR.lf, CAR.lr)
+    m11, m12, m21, m22, n1, n2 = state_matrices(
+        v, cf / DEG, cr / DEG, CAR.m, CAR.iz, CAR.lf, CAR.lr
+    )
     # 0 = M·x + N·δ
     x = np.linalg.solve(np.array([[m11, m12], [m21, m22]]), -np.array([n1, n2]) * delta)
     assert vy[-1] == pytest.approx(x[0], rel=1e-6)
@@ -37,5 +38,3 @@ def test_the_low_ay_mask_and_the_skipped_start() -> None:
     assert errs["rows"] == {"all": 300, "low_ay": 100}  # 1 s skipped; |a_y| < 4 until 2 s
     assert errs["zero"]["low_ay"] == pytest.approx(0.1)
     assert AY_LOW == 4.0
-
-

@@ -48,6 +48,7 @@ def fake_estimator(monkeypatch: pytest.MonkeyPatch) -> None:
     estimator_names()  # the built-in estimators first, so they are not re-registered over it
     monkeypatch.setitem(estimator_module._REGISTRY, "test-fake", FakeEstimator)
 
+
 FAKE = ["--estimator", "test-fake"]
 
 
@@ -78,13 +79,16 @@ def test_unknown_estimator_exits_2_naming_the_choices(capsys: pytest.CaptureFixt
     assert "Traceback" not in err
 
 
-@pytest.mark.parametrize("argv", [
-    ["simulate", "test1", "--dt", "-1"],
-    ["simulate", "test1", "--dt", "abc"],
-    ["simulate", "test1", "--noise", "loud"],
-    ["simulate", "test1", "--nominal", "guess"],
-    ["simulate", "test1", "--seed", "1.5"],
-])
+@pytest.mark.parametrize(
+    "argv",
+    [
+        ["simulate", "test1", "--dt", "-1"],
+        ["simulate", "test1", "--dt", "abc"],
+        ["simulate", "test1", "--noise", "loud"],
+        ["simulate", "test1", "--nominal", "guess"],
+        ["simulate", "test1", "--seed", "1.5"],
+    ],
+)
 def test_bad_options_exit_2(argv: list[str], capsys: pytest.CaptureFixture[str]) -> None:
     assert main(argv) == 2
     assert "error" in capsys.readouterr().err
@@ -97,8 +101,20 @@ def test_too_large_dt_is_a_usage_error(capsys: pytest.CaptureFixture[str]) -> No
 
 def test_report_has_the_keys(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     out = tmp_path / "sub" / "r.json"
-    code = main(["simulate", "test1", *FAKE, "--duration", "2", "--seed", "4", "--bias",
-                 "--report", str(out)])
+    code = main(
+        [
+            "simulate",
+            "test1",
+            *FAKE,
+            "--duration",
+            "2",
+            "--seed",
+            "4",
+            "--bias",
+            "--report",
+            str(out),
+        ]
+    )
     assert code == 0
     rep = json.loads(out.read_text())
     assert set(rep) == {*REPORT_KEYS, "bias", "seed", "dt"}
@@ -118,8 +134,26 @@ def test_report_has_the_keys(tmp_path: Path, capsys: pytest.CaptureFixture[str])
 
 def test_nominal_exact_and_noise_none(tmp_path: Path) -> None:
     out = tmp_path / "r.json"
-    assert main(["simulate", "test2", *FAKE, "--duration", "1.5", "--nominal", "exact",
-                 "--noise", "none", "--dt", "0.01", "--report", str(out)]) == 0
+    assert (
+        main(
+            [
+                "simulate",
+                "test2",
+                *FAKE,
+                "--duration",
+                "1.5",
+                "--nominal",
+                "exact",
+                "--noise",
+                "none",
+                "--dt",
+                "0.01",
+                "--report",
+                str(out),
+            ]
+        )
+        == 0
+    )
     rep = json.loads(out.read_text())
     assert rep["nominal"] == "exact" and rep["noise"] == "none"
     assert rep["steps"] == 150 and rep["dt"] == 0.01
@@ -128,17 +162,20 @@ def test_nominal_exact_and_noise_none(tmp_path: Path) -> None:
 
 
 def test_unwritable_report_is_an_error_not_a_traceback(
-        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
     blocker = tmp_path / "file"
     blocker.write_text("")
-    code = main(["simulate", "test1", *FAKE, "--duration", "0.1",
-                 "--report", str(blocker / "r.json")])
+    code = main(
+        ["simulate", "test1", *FAKE, "--duration", "0.1", "--report", str(blocker / "r.json")]
+    )
     assert code == 2
     assert capsys.readouterr().err.startswith("canest: error: cannot write the report")
 
 
-def test_canest_error_exits_2(monkeypatch: pytest.MonkeyPatch,
-                              capsys: pytest.CaptureFixture[str]) -> None:
+def test_canest_error_exits_2(
+    monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
     import canest.sim.run
 
     def boom(*args: object, **kwargs: object) -> None:
@@ -149,8 +186,9 @@ def test_canest_error_exits_2(monkeypatch: pytest.MonkeyPatch,
     assert capsys.readouterr().err == "canest: error: the bus is on fire\n"
 
 
-def test_ctrl_c_exits_130_quietly(monkeypatch: pytest.MonkeyPatch,
-                                  capsys: pytest.CaptureFixture[str]) -> None:
+def test_ctrl_c_exits_130_quietly(
+    monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
     import canest.sim.run
 
     def interrupted(*args: object, **kwargs: object) -> None:
@@ -162,8 +200,13 @@ def test_ctrl_c_exits_130_quietly(monkeypatch: pytest.MonkeyPatch,
 
 
 def test_python_dash_m_canest() -> None:
-    done = subprocess.run([sys.executable, "-m", "canest", "--version"], capture_output=True,
-                          text=True, timeout=60, check=False)
+    done = subprocess.run(
+        [sys.executable, "-m", "canest", "--version"],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        check=False,
+    )
     assert done.returncode == 0
     assert done.stdout.strip() == "canest 0.1.0"
 
@@ -210,7 +253,8 @@ def no_dbc_path(monkeypatch: pytest.MonkeyPatch, tmp_path: Path) -> Path:
 
 @pytest.mark.parametrize("command", ["run", "monitor"])
 def test_run_and_monitor_help_list_the_vehicle_options(
-        command: str, capsys: pytest.CaptureFixture[str]) -> None:
+    command: str, capsys: pytest.CaptureFixture[str]
+) -> None:
     assert main([command, "--help"]) == 0
     out = capsys.readouterr().out
     assert "--vehicle NAME" in out and "--vehicle-dbc PATH" in out
@@ -218,34 +262,62 @@ def test_run_and_monitor_help_list_the_vehicle_options(
 
 
 @pytest.mark.parametrize("command", ["run", "monitor"])
-@pytest.mark.parametrize(("extra", "needle"), [
-    (["--vehicle", "toyota-rav4"], "expected a vehicle profile, one of toyota-rav4-2018, got "
-                                   "'toyota-rav4' (did you mean 'toyota-rav4-2018'?)"),
-    (["--vehicle", "nope"], "expected a vehicle profile, one of toyota-rav4-2018, got 'nope'"),
-    (["--vehicle", "toyota-rav4-2018", "--config", "x.yaml"],
-     "expected --config FILE.yaml or --vehicle NAME, got both"),
-])
+@pytest.mark.parametrize(
+    ("extra", "needle"),
+    [
+        (
+            ["--vehicle", "toyota-rav4"],
+            "expected a vehicle profile, one of toyota-rav4-2018, got "
+            "'toyota-rav4' (did you mean 'toyota-rav4-2018'?)",
+        ),
+        (["--vehicle", "nope"], "expected a vehicle profile, one of toyota-rav4-2018, got 'nope'"),
+        (
+            ["--vehicle", "toyota-rav4-2018", "--config", "x.yaml"],
+            "expected --config FILE.yaml or --vehicle NAME, got both",
+        ),
+    ],
+)
 def test_run_and_monitor_refuse_a_bad_vehicle_choice(
-        command: str, extra: list[str], needle: str, no_dbc_path: Path,
-        capsys: pytest.CaptureFixture[str]) -> None:
-    assert main([command, "-i", "virtual", "-c", "test-cli-vehicle", *extra,
-                 "--duration", "0.1"]) == 2
+    command: str,
+    extra: list[str],
+    needle: str,
+    no_dbc_path: Path,
+    capsys: pytest.CaptureFixture[str],
+) -> None:
+    assert (
+        main([command, "-i", "virtual", "-c", "test-cli-vehicle", *extra, "--duration", "0.1"]) == 2
+    )
     err = capsys.readouterr().err
     assert needle in err and "Traceback" not in err
 
 
 def test_run_needs_the_vehicle_dbc_and_says_where_to_put_it(
-        no_dbc_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
-    assert main(["run", "-i", "virtual", "-c", "test-cli-vehicle", "--vehicle",
-                 "toyota-rav4-2018", "--duration", "0.1"]) == 2
+    no_dbc_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    assert (
+        main(
+            [
+                "run",
+                "-i",
+                "virtual",
+                "-c",
+                "test-cli-vehicle",
+                "--vehicle",
+                "toyota-rav4-2018",
+                "--duration",
+                "0.1",
+            ]
+        )
+        == 2
+    )
     err = capsys.readouterr().err
     assert "config key 'dbc.vehicle'" in err and "toyota_2017.dbc" in err
     assert "--vehicle-dbc PATH" in err and "CANEST_DBC_PATH" in err
 
 
 def test_run_with_a_vehicle_profile_and_its_dbc_from_the_option_or_the_path(
-        no_dbc_path: Path, monkeypatch: pytest.MonkeyPatch,
-        caplog: pytest.LogCaptureFixture) -> None:
+    no_dbc_path: Path, monkeypatch: pytest.MonkeyPatch, caplog: pytest.LogCaptureFixture
+) -> None:
     import logging
 
     from canest.vehicles import DBC_PATH_ENV
@@ -254,8 +326,17 @@ def test_run_with_a_vehicle_profile_and_its_dbc_from_the_option_or_the_path(
     folder.mkdir()
     (folder / "toyota_2017.dbc").write_text(TOYOTA_LIKE_DBC)
     caplog.set_level(logging.INFO, logger="canest.run")
-    argv = ["run", "-i", "virtual", "-c", "test-cli-vehicle", "--vehicle", "toyota-rav4-2018",
-            "--duration", "0.2"]
+    argv = [
+        "run",
+        "-i",
+        "virtual",
+        "-c",
+        "test-cli-vehicle",
+        "--vehicle",
+        "toyota-rav4-2018",
+        "--duration",
+        "0.2",
+    ]
     assert main([*argv, "--vehicle-dbc", str(folder / "toyota_2017.dbc")]) == 0
     monkeypatch.setenv(DBC_PATH_ENV, f"/nonexistent:{folder}")
     assert main(argv) == 0
@@ -266,8 +347,8 @@ def test_run_with_a_vehicle_profile_and_its_dbc_from_the_option_or_the_path(
 
 
 def test_run_finds_a_config_files_vehicle_dbc_in_canest_dbc_path(
-        no_dbc_path: Path, monkeypatch: pytest.MonkeyPatch,
-        capsys: pytest.CaptureFixture[str]) -> None:
+    no_dbc_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
     import shutil
 
     from canest.frames import default_dbc_path
@@ -278,8 +359,17 @@ def test_run_finds_a_config_files_vehicle_dbc_in_canest_dbc_path(
     shutil.copy(default_dbc_path(), folder / "my-car.dbc")
     cfg = no_dbc_path / "my-car.yaml"
     cfg.write_text("dbc: {vehicle: my-car.dbc}\n")
-    argv = ["run", "-i", "virtual", "-c", "test-cli-dbc-path", "--config", str(cfg),
-            "--duration", "0.1"]
+    argv = [
+        "run",
+        "-i",
+        "virtual",
+        "-c",
+        "test-cli-dbc-path",
+        "--config",
+        str(cfg),
+        "--duration",
+        "0.1",
+    ]
     assert main(argv) == 2
     assert "CANEST_DBC_PATH" in capsys.readouterr().err
     monkeypatch.setenv(DBC_PATH_ENV, str(folder))
@@ -287,11 +377,22 @@ def test_run_finds_a_config_files_vehicle_dbc_in_canest_dbc_path(
 
 
 def test_monitor_takes_a_vehicle_profile_without_its_dbc(
-        no_dbc_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    no_dbc_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
     """The monitor reads canest's own frames only: the car's DBC is not needed, unless given
     (then it must exist)."""
-    argv = ["monitor", "-i", "virtual", "-c", "test-cli-monitor", "--vehicle",
-            "toyota-rav4-2018", "--once", "--duration", "0.1"]
+    argv = [
+        "monitor",
+        "-i",
+        "virtual",
+        "-c",
+        "test-cli-monitor",
+        "--vehicle",
+        "toyota-rav4-2018",
+        "--once",
+        "--duration",
+        "0.1",
+    ]
     assert main(argv) == 1  # it ran: no canest frame on the bus
     assert "error" not in capsys.readouterr().err
     assert main([*argv, "--vehicle-dbc", str(no_dbc_path / "none.dbc")]) == 2
@@ -299,8 +400,10 @@ def test_monitor_takes_a_vehicle_profile_without_its_dbc(
 
 
 def test_run_takes_a_real_time_priority_and_goes_on_without_it(
-        monkeypatch: pytest.MonkeyPatch, caplog: pytest.LogCaptureFixture,
-        capsys: pytest.CaptureFixture[str]) -> None:
+    monkeypatch: pytest.MonkeyPatch,
+    caplog: pytest.LogCaptureFixture,
+    capsys: pytest.CaptureFixture[str],
+) -> None:
     import logging
     import os
 
@@ -328,7 +431,8 @@ def test_run_takes_a_real_time_priority_and_goes_on_without_it(
 
 
 def test_a_bus_that_cannot_be_opened_is_a_one_line_error_saying_why(
-        monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]) -> None:
+    monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
     """Item 19: `canest demo -i socketcan -c vcan0` where the bus cannot be opened (a kernel
     without CAN: errno 97) is a one-line error that says so, not a traceback."""
     import errno
@@ -339,11 +443,11 @@ def test_a_bus_that_cannot_be_opened_is_a_one_line_error_saying_why(
         raise OSError(errno.EAFNOSUPPORT, "Address family not supported by protocol")
 
     monkeypatch.setattr(can, "Bus", no_can)
-    for argv in (["demo", "-i", "socketcan", "-c", "vcan0", "--duration", "1", "--no-plot"],
-                 ["run", "-i", "socketcan", "-c", "vcan0", "--duration", "1"]):
+    for argv in (
+        ["demo", "-i", "socketcan", "-c", "vcan0", "--duration", "1", "--no-plot"],
+        ["run", "-i", "socketcan", "-c", "vcan0", "--duration", "1"],
+    ):
         assert main(argv) == 2
         err = capsys.readouterr().err
         assert "cannot open the bus socketcan vcan0: this kernel has no SocketCAN" in err, err
         assert "Traceback" not in err and err.count("\n") == 1
-
-

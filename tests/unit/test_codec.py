@@ -82,7 +82,8 @@ def cantools_encode(msg: Message, values: dict[str, float]) -> bytes:
 
 
 def test_encode_equals_cantools_bit_for_bit_for_every_message(
-    own_db: Database, vehicle_db: Database,
+    own_db: Database,
+    vehicle_db: Database,
 ) -> None:
     rng = random.Random(1)
     for msg in all_messages(own_db, vehicle_db):
@@ -96,7 +97,8 @@ def test_encode_equals_cantools_bit_for_bit_for_every_message(
 
 
 def test_decode_equals_cantools_for_random_payloads_of_every_message(
-    own_db: Database, vehicle_db: Database,
+    own_db: Database,
+    vehicle_db: Database,
 ) -> None:
     rng = random.Random(2)
     for msg in all_messages(own_db, vehicle_db):
@@ -130,8 +132,9 @@ def test_an_out_of_range_value_is_clamped_to_the_dbc_range_and_flagged(own_db: D
     vy, r = codec.signal("VY"), codec.signal("YAW_RATE")
     payload, clamped = codec.encode([20.0, -0.1, 0.0, 0.0])
     assert clamped == 0b01
-    assert payload == cantools_encode(msg, {"VY": vy.maximum, "YAW_RATE": -0.1, "VY_STD": 0.0,
-                                            "YAW_RATE_STD": 0.0})
+    assert payload == cantools_encode(
+        msg, {"VY": vy.maximum, "YAW_RATE": -0.1, "VY_STD": 0.0, "YAW_RATE_STD": 0.0}
+    )
     payload, clamped = codec.encode([0.3, -9.0, 0.0, 0.0])
     assert clamped == 0b10
     assert codec.decode(payload)["YAW_RATE"] == r.minimum
@@ -235,7 +238,8 @@ def test_generated_source_is_straight_line_code(own_db: Database) -> None:
 
 
 def test_a_dbc_loaded_again_is_the_same_database_and_a_changed_one_is_parsed_afresh(
-        tmp_path: Path) -> None:
+    tmp_path: Path,
+) -> None:
     # GIVEN a DBC file, loaded once
     path = tmp_path / "car.dbc"
     path.write_text(VEHICLE_DBC)
@@ -269,5 +273,8 @@ def test_a_dbc_loads_as_cantools_load_file_does_crlf_and_cp1252(tmp_path: Path) 
     # THEN the two agree
     assert isinstance(ref, Database)
     assert [m.name for m in db.messages] == [m.name for m in ref.messages]
-    assert (db.get_message_by_name("STEER_ANGLE_SENSOR").comment
-            == ref.get_message_by_name("STEER_ANGLE_SENSOR").comment == "Lenkwinkel °")
+    assert (
+        db.get_message_by_name("STEER_ANGLE_SENSOR").comment
+        == ref.get_message_by_name("STEER_ANGLE_SENSOR").comment
+        == "Lenkwinkel °"
+    )

@@ -58,9 +58,7 @@ def test_the_brief_example_error_message(tmp_path: Path) -> None:
         tmp_path, "inputs:\n  yaw_rate: {message: IMU_YAW_RATE, signal: YAW_RATE, unit: degs}\n"
     )
     assert err.key == "inputs.yaw_rate.unit"
-    assert "config key 'inputs.yaw_rate.unit': expected one of deg/s, rad/s, got 'degs'" in str(
-        err
-    )
+    assert "config key 'inputs.yaw_rate.unit': expected one of deg/s, rad/s, got 'degs'" in str(err)
     assert str(err).startswith(str(tmp_path))  # the file is named too
     assert isinstance(err, CanestError)
 
@@ -100,14 +98,26 @@ def test_an_unknown_key_is_named_with_a_suggestion(
         ("ekf: [1, 2]\n", "ekf", "expected a section to be a mapping"),
         ("inputs: {vx: {message: M, unit: m/s}}\n", "inputs.vx.signal", "missing"),
         ("inputs: {vx: {message: M, signal: [], unit: m/s}}\n", "inputs.vx.signal", "non-empty"),
-        ("inputs: {vx: {message: M, signal: S, unit: m/s, sign: 2}}\n", "inputs.vx.sign",
-         "expected 1 or -1"),
-        ("inputs: {vx: {message: M, signal: S, unit: m/s, steering_ratio: 2}}\n",
-         "inputs.vx.steering_ratio", "unknown key"),
-        ("inputs: {steer: {message: M, signal: S, unit: deg, steering_ratio: -3}}\n",
-         "inputs.steer.steering_ratio", "expected a ratio from 1 to 40, got -3.0"),
-        ("inputs: {ay: {message: M, signal: S, unit: m/s2, combine: max}}\n",
-         "inputs.ay.combine", "expected one of sum, mean"),
+        (
+            "inputs: {vx: {message: M, signal: S, unit: m/s, sign: 2}}\n",
+            "inputs.vx.sign",
+            "expected 1 or -1",
+        ),
+        (
+            "inputs: {vx: {message: M, signal: S, unit: m/s, steering_ratio: 2}}\n",
+            "inputs.vx.steering_ratio",
+            "unknown key",
+        ),
+        (
+            "inputs: {steer: {message: M, signal: S, unit: deg, steering_ratio: -3}}\n",
+            "inputs.steer.steering_ratio",
+            "expected a ratio from 1 to 40, got -3.0",
+        ),
+        (
+            "inputs: {ay: {message: M, signal: S, unit: m/s2, combine: max}}\n",
+            "inputs.ay.combine",
+            "expected one of sum, mean",
+        ),
         ("timeouts: {vx: -1}\n", "timeouts.vx", "expected a timeout > 0 s"),
         ("state: {interval: 0}\n", "state.interval", "expected an interval > 0 s"),
     ],
@@ -225,9 +235,16 @@ def test_the_checks_default_to_the_input_checks_of_the_code(tmp_path: Path) -> N
     from canest.config import InputChecks
 
     today = InputChecks(  # the values InputChecks() had before the section existed
-        jump=(1.0, 15.0, 3.0, 0.1), spike_accept=3, stuck_s=(0.5, 0.5, float("inf"), 1.0),
-        stuck_ref=(1, 0, -1, 0), stuck_move=(0.5, 0.05, float("inf"), 0.05),
-        stuck_ref_tau=0.1, fault_hold_s=0.5, recover_s=0.5, reset_hold_s=0.3)
+        jump=(1.0, 15.0, 3.0, 0.1),
+        spike_accept=3,
+        stuck_s=(0.5, 0.5, float("inf"), 1.0),
+        stuck_ref=(1, 0, -1, 0),
+        stuck_move=(0.5, 0.05, float("inf"), 0.05),
+        stuck_ref_tau=0.1,
+        fault_hold_s=0.5,
+        recover_s=0.5,
+        reset_hold_s=0.3,
+    )
     assert InputChecks() == today
     assert load_config().checks == today  # the packaged default.yaml spells every value out
     assert load_config(write(tmp_path, "")).checks == today
@@ -235,17 +252,19 @@ def test_the_checks_default_to_the_input_checks_of_the_code(tmp_path: Path) -> N
 
 
 def test_a_partial_checks_section_keeps_the_other_defaults(tmp_path: Path) -> None:
-    c = load_config(write(
-        tmp_path,
-        "checks:\n"
-        "  jump: {ay: 2.5, steer: null}\n"
-        "  stuck_s: {yaw_rate: 1.5, vx: 2.0}\n"
-        "  stuck_ref: {vx: ay}\n"
-        "  stuck_move: {vx: 0.3}\n"
-        "  spike_accept: 5\n"
-        "  fault_hold_s: 0\n"
-        "  stuck_ref_tau: 1e-1\n",
-    )).checks
+    c = load_config(
+        write(
+            tmp_path,
+            "checks:\n"
+            "  jump: {ay: 2.5, steer: null}\n"
+            "  stuck_s: {yaw_rate: 1.5, vx: 2.0}\n"
+            "  stuck_ref: {vx: ay}\n"
+            "  stuck_move: {vx: 0.3}\n"
+            "  spike_accept: 5\n"
+            "  fault_hold_s: 0\n"
+            "  stuck_ref_tau: 1e-1\n",
+        )
+    ).checks
     inf = float("inf")
     assert c.jump == (1.0, 2.5, 3.0, inf)  # null: no spike check on the steering
     assert c.stuck_s == (1.5, 0.5, 2.0, 1.0)
@@ -258,8 +277,11 @@ def test_a_partial_checks_section_keeps_the_other_defaults(tmp_path: Path) -> No
     ("text", "key", "expected"),
     [
         ("checks: {jmp: {ay: 1}}\n", "checks.jmp", "unknown key (did you mean 'jump'?)"),
-        ("checks: {jump: {delta: 1}}\n", "checks.jump.delta", "expected one of yaw_rate, ay, "
-                                                              "vx, steer"),
+        (
+            "checks: {jump: {delta: 1}}\n",
+            "checks.jump.delta",
+            "expected one of yaw_rate, ay, vx, steer",
+        ),
         ("checks: {stuck_s: {yaw: 1}}\n", "checks.stuck_s.yaw", "did you mean 'yaw_rate'"),
         ("checks: {jump: 1.0}\n", "checks.jump", "expected a mapping of yaw_rate, ay, vx, steer"),
         ("checks: {jump: {ay: -1}}\n", "checks.jump.ay", "expected a change per 10 ms > 0"),
@@ -268,18 +290,29 @@ def test_a_partial_checks_section_keeps_the_other_defaults(tmp_path: Path) -> No
         ("checks: {jump: {ay: .inf}}\n", "checks.jump.ay", "expected a finite number"),
         ("checks: {stuck_s: {ay: -0.5}}\n", "checks.stuck_s.ay", "expected a time > 0 s"),
         ("checks: {stuck_move: {ay: -0.1}}\n", "checks.stuck_move.ay", "expected a range >= 0"),
-        ("checks: {stuck_move: {ay: true}}\n", "checks.stuck_move.ay",
-         "expected a finite number, got True"),
-        ("checks: {stuck_ref: {ay: ay}}\n", "checks.stuck_ref.ay",
-         "expected one of yaw_rate, vx, steer, got 'ay'"),
-        ("checks: {stuck_ref: {ay: yawrate}}\n", "checks.stuck_ref.ay",
-         "did you mean 'yaw_rate'"),
-        ("checks: {stuck_ref: {ay: null}}\n", "checks.stuck_ref.ay",
-         "expected the input that must move while ay is unchanged (or set checks.stuck_s.ay: "
-         "null to turn the check off), got none"),
+        (
+            "checks: {stuck_move: {ay: true}}\n",
+            "checks.stuck_move.ay",
+            "expected a finite number, got True",
+        ),
+        (
+            "checks: {stuck_ref: {ay: ay}}\n",
+            "checks.stuck_ref.ay",
+            "expected one of yaw_rate, vx, steer, got 'ay'",
+        ),
+        ("checks: {stuck_ref: {ay: yawrate}}\n", "checks.stuck_ref.ay", "did you mean 'yaw_rate'"),
+        (
+            "checks: {stuck_ref: {ay: null}}\n",
+            "checks.stuck_ref.ay",
+            "expected the input that must move while ay is unchanged (or set checks.stuck_s.ay: "
+            "null to turn the check off), got none",
+        ),
         ("checks: {stuck_s: {vx: 1.0}}\n", "checks.stuck_ref.vx", "expected the input"),
-        ("checks: {stuck_s: {vx: 1.0}, stuck_ref: {vx: ay}}\n", "checks.stuck_move.vx",
-         "expected how far ay must move while vx is unchanged"),
+        (
+            "checks: {stuck_s: {vx: 1.0}, stuck_ref: {vx: ay}}\n",
+            "checks.stuck_move.vx",
+            "expected how far ay must move while vx is unchanged",
+        ),
         ("checks: {spike_accept: 0}\n", "checks.spike_accept", "expected a count >= 1, got 0"),
         ("checks: {spike_accept: 2.5}\n", "checks.spike_accept", "expected an integer"),
         ("checks: {stuck_ref_tau: 0}\n", "checks.stuck_ref_tau", "expected a time constant > 0"),
@@ -322,8 +355,11 @@ def test_stuck_checks_can_be_turned_off(tmp_path: Path) -> None:
         ("vehicle: {lf: 0, lr: 0}\n", "vehicle.lf", "from 0.05 to 10 m, got 0.0"),
         ("vehicle: {lr: 0}\n", "vehicle.lr", "from 0.05 to 10 m, got 0.0"),
         ("vehicle: {steering_ratio: 0}\n", "vehicle.steering_ratio", "from 1 to 40, got 0.0"),
-        ("inputs: {steer: {steering_ratio: 0}}\n", "inputs.steer.steering_ratio",
-         "from 1 to 40, got 0.0"),
+        (
+            "inputs: {steer: {steering_ratio: 0}}\n",
+            "inputs.steer.steering_ratio",
+            "from 1 to 40, got 0.0",
+        ),
     ],
 )
 def test_physical_parameters_outside_their_range_are_refused(
@@ -346,8 +382,10 @@ def test_the_range_edges_are_accepted(tmp_path: Path) -> None:
         for key, v in edge.items():
             section, _, name = key.partition(".")
             sections.setdefault(section, {})[name] = v
-        text = "".join(f"{s}: {{{', '.join(f'{n}: {v!r}' for n, v in d.items())}}}\n"
-                       for s, d in sections.items())
+        text = "".join(
+            f"{s}: {{{', '.join(f'{n}: {v!r}' for n, v in d.items())}}}\n"
+            for s, d in sections.items()
+        )
         c = load_config(write(tmp_path, text))
         assert c.estimator.dt == edge["estimator.dt"] and c.params.vehicle.m == edge["vehicle.m"]
 
@@ -357,8 +395,10 @@ def test_the_range_edges_are_accepted(tmp_path: Path) -> None:
     [
         # (nested 2,000 deep, ~1.5 s of parsing: tests/scenario/test_config_nested.py)
         # a 5,000-digit integer: named by its key, not "Exceeds the limit (4300 digits)"
-        (b"vehicle: {m: " + b"9" * 5000 + b"}\n",
-         "config key 'vehicle.m': expected a finite number, got an integer of 5000 digits"),
+        (
+            b"vehicle: {m: " + b"9" * 5000 + b"}\n",
+            "config key 'vehicle.m': expected a finite number, got an integer of 5000 digits",
+        ),
         (b"vehicle: {m: " + b"9" * 400 + b"}\n", "config key 'vehicle.m': expected a finite"),
         # not UTF-8: the file is named
         (b"vehicle: {m: 1200}\n# \xff\xfe\n", "expected UTF-8 text, got the byte 0xff"),
@@ -376,11 +416,14 @@ def test_hostile_yaml_is_a_one_line_error_naming_the_file(
     assert len(text) < 300
 
 
-@pytest.mark.parametrize("content", [
-    "root:$6$Gq.secret.hash:19000:0:99999:7:::\ndaemon:*:19000:0:99999:7:::\n",
-    "root:x:0:0:root:/root:/bin/bash\n  nobody: [\n",
-    "secret-token-1234\n",
-])
+@pytest.mark.parametrize(
+    "content",
+    [
+        "root:$6$Gq.secret.hash:19000:0:99999:7:::\ndaemon:*:19000:0:99999:7:::\n",
+        "root:x:0:0:root:/root:/bin/bash\n  nobody: [\n",
+        "secret-token-1234\n",
+    ],
+)
 def test_a_mistaken_config_path_is_never_quoted(tmp_path: Path, content: str) -> None:
     """Item 10: GIVEN --config naming a file that is no configuration (a password file), THEN
     the error says what was expected and where, without quoting the file."""

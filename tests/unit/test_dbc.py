@@ -24,16 +24,22 @@ EXPECTED: dict[str, tuple[int, int, str, dict[str, tuple[int, int, bool, float, 
     "IMU_YAW_RATE": (0x0A0, 10, "VEHICLE", {"YAW_RATE": (16, 16, True, 0.005, "deg/s")}),
     "IMU_ACCEL_Y": (0x0A1, 10, "VEHICLE", {"ACCEL_Y": (16, 16, True, 0.001, "m/s2")}),
     "VEHICLE_SPEED": (0x0A2, 10, "VEHICLE", {"SPEED": (16, 16, True, 0.01, "m/s")}),
-    "STEERING_ANGLE": (
-        0x0A3, 10, "VEHICLE", {"STEER_WHEEL_ANGLE": (16, 18, True, 0.01, "deg")}
-    ),
+    "STEERING_ANGLE": (0x0A3, 10, "VEHICLE", {"STEER_WHEEL_ANGLE": (16, 18, True, 0.01, "deg")}),
     "CANEST_STATE": (
-        0x300, 10, "CANEST",
-        {"VY": (16, 16, True, 0.0005, "m/s"), "YAW_RATE": (32, 16, True, 0.0001, "rad/s"),
-         "VY_STD": (48, 8, False, 0.005, "m/s"), "YAW_RATE_STD": (56, 8, False, 0.0005, "rad/s")},
+        0x300,
+        10,
+        "CANEST",
+        {
+            "VY": (16, 16, True, 0.0005, "m/s"),
+            "YAW_RATE": (32, 16, True, 0.0001, "rad/s"),
+            "VY_STD": (48, 8, False, 0.005, "m/s"),
+            "YAW_RATE_STD": (56, 8, False, 0.0005, "rad/s"),
+        },
     ),
     "CANEST_STIFFNESS": (
-        0x301, 100, "CANEST",
+        0x301,
+        100,
+        "CANEST",
         {
             "CF": (12, 16, False, 0.1, "N/deg"),
             "CR": (28, 16, False, 0.1, "N/deg"),
@@ -42,26 +48,44 @@ EXPECTED: dict[str, tuple[int, int, str, dict[str, tuple[int, int, bool, float, 
         },
     ),
     "CANEST_STATUS": (
-        0x302, 100, "CANEST",
-        {"ESTIMATOR": (12, 4, False, 1, None), "FRAMES_REJECTED": (40, 13, False, 1, "frames"),
-         "REJECT_REASON": (53, 3, False, 1, None)},
+        0x302,
+        100,
+        "CANEST",
+        {
+            "ESTIMATOR": (12, 4, False, 1, None),
+            "FRAMES_REJECTED": (40, 13, False, 1, "frames"),
+            "REJECT_REASON": (53, 3, False, 1, None),
+        },
     ),
     "CANEST_GRIP": (
-        0x303, 100, "CANEST",
+        0x303,
+        100,
+        "CANEST",
         {"MU": (16, 10, False, 0.002, None), "MU_STD": (26, 8, False, 0.002, None)},
     ),
     "CANEST_HANDLING": (
-        0x304, 100, "CANEST",
-        {"K_US": (12, 13, True, 0.004, "deg/g"), "K_US_STD": (25, 8, False, 0.01, "deg/g"),
-         "V_CHAR": (33, 10, False, 0.25, "m/s"), "V_CHAR_STD": (43, 7, False, 0.5, "m/s"),
-         "IZ_M": (50, 9, False, 0.01, "m2"), "IZ_M_STD": (59, 5, False, 0.02, "m2")},
+        0x304,
+        100,
+        "CANEST",
+        {
+            "K_US": (12, 13, True, 0.004, "deg/g"),
+            "K_US_STD": (25, 8, False, 0.01, "deg/g"),
+            "V_CHAR": (33, 10, False, 0.25, "m/s"),
+            "V_CHAR_STD": (43, 7, False, 0.5, "m/s"),
+            "IZ_M": (50, 9, False, 0.01, "m2"),
+            "IZ_M_STD": (59, 5, False, 0.02, "m2"),
+        },
     ),
     "SIM_TRUTH_STATE": (
-        0x310, 10, "SIM",
+        0x310,
+        10,
+        "SIM",
         {"VY": (16, 16, True, 0.0005, "m/s"), "YAW_RATE": (32, 16, True, 0.0001, "rad/s")},
     ),
     "SIM_TRUTH_STIFFNESS": (
-        0x311, 100, "SIM",
+        0x311,
+        100,
+        "SIM",
         {"CF": (12, 16, False, 0.1, "N/deg"), "CR": (28, 16, False, 0.1, "N/deg")},
     ),
 }
@@ -90,7 +114,11 @@ def test_messages_ids_cycle_times_and_senders_are_as_specified(db: Database) -> 
         for sig, (start, length, signed, scale, unit) in signals.items():
             s = m.get_signal_by_name(sig)
             assert (s.start, s.length, s.is_signed, s.scale, s.unit) == (
-                start, length, signed, scale, unit
+                start,
+                length,
+                signed,
+                scale,
+                unit,
             ), f"{name}.{sig}"
 
 
@@ -135,7 +163,7 @@ def test_every_message_is_e2e_profile2_with_its_derived_data_ids(db: Database) -
     # no two messages share a data ID at the same counter: a frame under another ID fails
     names = list(lists)
     for i, a in enumerate(names):
-        for b in names[i + 1:]:
+        for b in names[i + 1 :]:
             assert all(x != y for x, y in zip(lists[a], lists[b], strict=True)), (a, b)
 
 

@@ -48,7 +48,8 @@ def no_parsing(*_: object) -> None:
 
 
 def test_what_a_service_reads_is_the_same_from_the_cache_as_from_cantools(
-        cache: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    cache: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
     # GIVEN canest's DBC, as cantools loads it
     ref = load_dbc(default_dbc_path())
     # WHEN it is loaded through the cache: once parsed, then (a new process) from the file
@@ -57,25 +58,66 @@ def test_what_a_service_reads_is_the_same_from_the_cache_as_from_cantools(
     monkeypatch.setattr(dbcache, "parse_dbc", no_parsing)
     cached = dbcache.load(default_dbc_path())
     # THEN both are the cantools database's messages, signal for signal
-    assert [m.name for m in first.messages] == [m.name for m in cached.messages] == [
-        m.name for m in ref.messages]
+    assert (
+        [m.name for m in first.messages]
+        == [m.name for m in cached.messages]
+        == [m.name for m in ref.messages]
+    )
     for db in (first, cached):
         for m in ref.messages:
             c = db.get_message_by_name(m.name)
-            assert (c.frame_id, c.is_extended_frame, c.length, c.cycle_time, c.comment,
-                    list(c.senders)) == (m.frame_id, m.is_extended_frame, m.length,
-                                         m.cycle_time, m.comment, list(m.senders))
+            assert (
+                c.frame_id,
+                c.is_extended_frame,
+                c.length,
+                c.cycle_time,
+                c.comment,
+                list(c.senders),
+            ) == (
+                m.frame_id,
+                m.is_extended_frame,
+                m.length,
+                m.cycle_time,
+                m.comment,
+                list(m.senders),
+            )
             for s in m.signals:
                 d = c.get_signal_by_name(s.name)
-                assert (d.start, d.length, d.byte_order, d.is_signed, d.is_float, d.scale,
-                        d.offset, d.minimum, d.maximum, d.unit, d.is_multiplexer) == (
-                    s.start, s.length, s.byte_order, s.is_signed, s.is_float, s.scale,
-                    s.offset, s.minimum, s.maximum, s.unit, s.is_multiplexer)
+                assert (
+                    d.start,
+                    d.length,
+                    d.byte_order,
+                    d.is_signed,
+                    d.is_float,
+                    d.scale,
+                    d.offset,
+                    d.minimum,
+                    d.maximum,
+                    d.unit,
+                    d.is_multiplexer,
+                ) == (
+                    s.start,
+                    s.length,
+                    s.byte_order,
+                    s.is_signed,
+                    s.is_float,
+                    s.scale,
+                    s.offset,
+                    s.minimum,
+                    s.maximum,
+                    s.unit,
+                    s.is_multiplexer,
+                )
                 assert {k: str(v) for k, v in (s.choices or {}).items()} == dict(d.choices or {})
         # AND the compiled codecs (layouts, generated code, E2E) are the same
         for a, b in zip(Codec(ref), Codec(db), strict=True):
             assert (a.source, a.e2e, a.layouts, a.cycle_time_s, a.bus_id) == (
-                b.source, b.e2e, b.layouts, b.cycle_time_s, b.bus_id)
+                b.source,
+                b.e2e,
+                b.layouts,
+                b.cycle_time_s,
+                b.bus_id,
+            )
 
 
 def test_a_changed_dbc_is_parsed_afresh_whatever_its_time_stamps(cache: Path) -> None:
@@ -94,11 +136,15 @@ def test_a_changed_dbc_is_parsed_afresh_whatever_its_time_stamps(cache: Path) ->
 
 
 def test_a_damaged_or_foreign_cache_file_is_rebuilt_and_an_unwritable_one_left(
-        cache: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    cache: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
     dbcache.load(default_dbc_path())
     (file,) = cache.glob("*.json")
-    for damage in ("{not json", json.dumps({"format": dbcache.FORMAT, "messages": [{}]}),
-                   json.dumps({"format": dbcache.FORMAT + 1, "messages": []})):
+    for damage in (
+        "{not json",
+        json.dumps({"format": dbcache.FORMAT, "messages": [{}]}),
+        json.dumps({"format": dbcache.FORMAT + 1, "messages": []}),
+    ):
         # GIVEN a cache file that is cut short, holds other data, or is of another format
         file.write_text(damage)
         forget()
@@ -116,7 +162,8 @@ def test_a_damaged_or_foreign_cache_file_is_rebuilt_and_an_unwritable_one_left(
 
 
 def test_a_dbc_refused_strictly_is_refused_from_the_cache_too_and_the_fallback_warns(
-        cache: Path, monkeypatch: pytest.MonkeyPatch, caplog: pytest.LogCaptureFixture) -> None:
+    cache: Path, monkeypatch: pytest.MonkeyPatch, caplog: pytest.LogCaptureFixture
+) -> None:
     # GIVEN a DBC with overlapping signals, loaded with dbc.strict unset (cached)
     path = cache.parent / "car.dbc"
     path.write_text(OVERLAPPING)
@@ -136,17 +183,19 @@ def test_a_dbc_refused_strictly_is_refused_from_the_cache_too_and_the_fallback_w
         load_vehicle_dbc(path, strict=True)
 
 
-def test_a_start_with_a_warm_cache_imports_neither_cantools_nor_python_can(
-        tmp_path: Path) -> None:
+def test_a_start_with_a_warm_cache_imports_neither_cantools_nor_python_can(tmp_path: Path) -> None:
     # GIVEN a fresh process that builds canest's service (the default configuration)
-    script = ("import sys\nfrom canest.config import load_config\n"
-              "from canest.service import Service\nService.from_config(load_config())\n"
-              "print('cantools' in sys.modules, 'can' in sys.modules)\n")
+    script = (
+        "import sys\nfrom canest.config import load_config\n"
+        "from canest.service import Service\nService.from_config(load_config())\n"
+        "print('cantools' in sys.modules, 'can' in sys.modules)\n"
+    )
     env = dict(os.environ, PYTHONPATH=str(ROOT), CANEST_DBC_CACHE=str(tmp_path / "c"))
 
     def run() -> str:
-        return subprocess.run([sys.executable, "-c", script], env=env, check=True,
-                              capture_output=True, text=True).stdout.strip()
+        return subprocess.run(
+            [sys.executable, "-c", script], env=env, check=True, capture_output=True, text=True
+        ).stdout.strip()
 
     # WHEN it runs with an empty cache, then again
     # THEN the first parses the DBC with cantools, the second needs neither library

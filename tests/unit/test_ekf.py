@@ -40,13 +40,15 @@ def test_tire_derivatives_match_finite_differences(tire, alpha: float) -> None: 
     c, pmax = 900.0, 40.0  # N/deg per tire, N/deg·rad (μ·F_z·DEG/2 of ~4.6 kN at μ 1)
     phi, dphi_da, dphi_dc, dphi_dmax = tire(alpha, c, pmax)
     e = 1e-7
-    assert dphi_da == pytest.approx((tire(alpha + e, c, pmax)[0] - tire(alpha - e, c, pmax)[0])
-                                    / (2 * e), rel=1e-5, abs=1e-6)
-    assert dphi_dc == pytest.approx((tire(alpha, c + 1e-3, pmax)[0]
-                                     - tire(alpha, c - 1e-3, pmax)[0]) / 2e-3, rel=1e-5, abs=1e-9)
-    assert dphi_dmax == pytest.approx((tire(alpha, c, pmax + 1e-5)[0]
-                                       - tire(alpha, c, pmax - 1e-5)[0]) / 2e-5,
-                                      rel=1e-4, abs=1e-6)
+    assert dphi_da == pytest.approx(
+        (tire(alpha + e, c, pmax)[0] - tire(alpha - e, c, pmax)[0]) / (2 * e), rel=1e-5, abs=1e-6
+    )
+    assert dphi_dc == pytest.approx(
+        (tire(alpha, c + 1e-3, pmax)[0] - tire(alpha, c - 1e-3, pmax)[0]) / 2e-3, rel=1e-5, abs=1e-9
+    )
+    assert dphi_dmax == pytest.approx(
+        (tire(alpha, c, pmax + 1e-5)[0] - tire(alpha, c, pmax - 1e-5)[0]) / 2e-5, rel=1e-4, abs=1e-6
+    )
     assert abs(phi) <= pmax + 1e-12
     assert tire(-alpha, c, pmax)[0] == pytest.approx(-phi)  # odd
 
@@ -87,10 +89,13 @@ def _expm(a: np.ndarray) -> np.ndarray:
     return out
 
 
-@pytest.mark.parametrize(("h", "vx", "tol"), [(0.01, 10.0, 1e-7), (0.01, 2.5, 1e-7),
-                                              (0.04, 25.0, 1e-6), (0.001, 10.0, 1e-10)])
-def test_model_step_is_the_exact_discretization_of_the_linear_bicycle(h: float, vx: float,
-                                                                      tol: float) -> None:
+@pytest.mark.parametrize(
+    ("h", "vx", "tol"),
+    [(0.01, 10.0, 1e-7), (0.01, 2.5, 1e-7), (0.04, 25.0, 1e-6), (0.001, 10.0, 1e-10)],
+)
+def test_model_step_is_the_exact_discretization_of_the_linear_bicycle(
+    h: float, vx: float, tol: float
+) -> None:
     m0, iz0, lf, lr = 1270.0, 1537.0, 1.015, 1.9
     model = BicycleModel(m0, iz0, lf, lr, "linear")
     cf, cr = 900.0, 1100.0
@@ -99,8 +104,12 @@ def test_model_step_is_the_exact_discretization_of_the_linear_bicycle(h: float, 
     dp, delta = 0.01, 0.012
     w = [0.0] * 6
     vy, r = model.step(float(x[0]), float(x[1]), w, cf, cr, dp, delta, vx, vx, h, 0.0, 0.5)
-    a = np.array([[-gm * (cf + cr) / vx, gm * (lr * cr - lf * cf) / vx - vx],
-                  [gi * (lr * cr - lf * cf) / vx, -gi * (lf * lf * cf + lr * lr * cr) / vx]])
+    a = np.array(
+        [
+            [-gm * (cf + cr) / vx, gm * (lr * cr - lf * cf) / vx - vx],
+            [gi * (lr * cr - lf * cf) / vx, -gi * (lf * lf * cf + lr * lr * cr) / vx],
+        ]
+    )
     b = np.array([gm * cf, gi * lf * cf])
     # ẋ = A x + B u(s), u(s) = dp + (δ − dp)·s/h: augmented matrix with the input's ramp
     big = np.zeros((4, 4))
@@ -121,6 +130,7 @@ def test_model_sensitivity_matches_a_finite_difference(tire: str) -> None:
     args = (0.02, 0.02, vx, vx, h, 0.0, 0.5)  # a constant steering angle (a step at t = 0)
     state = (0.1, 0.15)
     cf, cr = 900.0, 1100.0
+
     # W after many steps from W = 0: the derivative of the simulated state wrt C_f, C_r, s_I
     def run(cf_: float, cr_: float, s_: float) -> tuple[float, float, list[float]]:
         model.set_inertia(s_)
@@ -129,6 +139,7 @@ def test_model_sensitivity_matches_a_finite_difference(tire: str) -> None:
         for _ in range(100):
             vy, r = model.step(vy, r, w, cf_, cr_, args[0], args[1], *args[2:])
         return vy, r, w
+
     _, _, w = run(cf, cr, 1.0)
     for col, (dcf, dcr, ds) in enumerate([(1.0, 0, 0), (0, 1.0, 0), (0, 0, 1e-4)]):
         p = run(cf + dcf, cr + dcr, 1.0 + ds)
@@ -143,13 +154,17 @@ def test_model_sensitivity_matches_a_finite_difference(tire: str) -> None:
 
 
 def test_fusion_is_the_generators_output() -> None:
-    out = subprocess.run([sys.executable, str(ROOT / "tools" / "gen_fusion.py"), "--check"],
-                         capture_output=True, text=True)
+    out = subprocess.run(
+        [sys.executable, str(ROOT / "tools" / "gen_fusion.py"), "--check"],
+        capture_output=True,
+        text=True,
+    )
     assert out.returncode == 0, out.stderr
 
 
-@pytest.mark.parametrize("mask", [(1, 1, 1, 1, 1, 1), (1, 1, 0, 1, 1, 0), (0, 0, 0, 1, 1, 0),
-                                  (1, 1, 1, 0, 0, 0)])
+@pytest.mark.parametrize(
+    "mask", [(1, 1, 1, 1, 1, 1), (1, 1, 0, 1, 1, 0), (0, 0, 0, 1, 1, 0), (1, 1, 1, 0, 0, 0)]
+)
 def test_fusion_is_the_schmidt_kalman_update(mask: tuple[int, ...]) -> None:
     rng = np.random.default_rng(7)
     lmat = rng.standard_normal((N_PARAMS, N_PARAMS))
@@ -281,13 +296,17 @@ def test_detector_fires_on_a_common_mode_jump_and_not_on_noise() -> None:
     tu = EkfTuning()
     rng = np.random.default_rng(3)
     quiet = ChangeDetector(tu, 0.01)
-    fired = [quiet.update(rng.standard_normal(), 1.0, 1.0, rng.standard_normal(), 1.0, 1.0)
-             for _ in range(60_000)]  # 10 min of white innovations
+    fired = [
+        quiet.update(rng.standard_normal(), 1.0, 1.0, rng.standard_normal(), 1.0, 1.0)
+        for _ in range(60_000)
+    ]  # 10 min of white innovations
     assert sum(1 for e in fired if e != 0.0) <= 1
     jump = ChangeDetector(tu, 0.01)
     # a +20 % stiffness jump with g = 5σ: each innovation is ε·g = 1σ plus noise
-    hits = [jump.update(1.0 + rng.standard_normal(), 1.0, 5.0,
-                        1.0 + rng.standard_normal(), 1.0, 5.0) for _ in range(100)]
+    hits = [
+        jump.update(1.0 + rng.standard_normal(), 1.0, 5.0, 1.0 + rng.standard_normal(), 1.0, 5.0)
+        for _ in range(100)
+    ]
     assert any(e != 0.0 for e in hits)
 
 
@@ -316,8 +335,13 @@ def test_published_values_stay_inside_their_bounds_on_absurd_but_finite_input() 
     rng = np.random.default_rng(5)
     g = params.guards
     for k in range(3000):
-        est.step(k * 0.01, float(rng.uniform(-2.9, 2.9)), float(rng.uniform(-19.0, 19.0)),
-                 float(rng.uniform(2.5, 60.0)), float(rng.uniform(-0.6, 0.6)))
+        est.step(
+            k * 0.01,
+            float(rng.uniform(-2.9, 2.9)),
+            float(rng.uniform(-19.0, 19.0)),
+            float(rng.uniform(2.5, 60.0)),
+            float(rng.uniform(-0.6, 0.6)),
+        )
         assert abs(est.vy) <= g.vy_max and abs(est.r) <= g.r_max
         assert params.ekf.c_lower <= est.cf <= params.ekf.c_upper
         assert params.ekf.c_lower <= est.cr <= params.ekf.c_upper
@@ -333,7 +357,8 @@ def test_a_restored_prior_is_not_valid_before_the_data_confirm_it() -> None:
     # own share (c_model_std) on top, as for any stiffness published
     tu = EkfTuning()
     assert math.sqrt(est.var_cf) / est.cf == pytest.approx(
-        math.hypot(tu.restore_std_min, tu.c_model_std))
+        math.hypot(tu.restore_std_min, tu.c_model_std)
+    )
     word = est.step(0.0, 0.0, 0.0, 10.0, 0.0)
     assert not word & (st.VY_VALID | st.R_VALID | st.CF_VALID | st.CR_VALID)
     est.restore(Learned(1e9, 1300.0, 1.0, 1.0))  # out of bounds: ignored

@@ -26,21 +26,36 @@ from canest.frames.e2e import E2EStatus, Profile2Checker, profile2_crc
 from canest.frames.integrity import SCHEMES, Field, IntegritySpec, MessageIntegrity, byte_field
 
 
-def checker(kind: str, fid: int, n: int = 8, ids: tuple[int, ...] = (), ext: bool = False,
-            checksum: Field | None = None, counter: Field | None = None,
-            no_counter: bool = False) -> MessageIntegrity:
+def checker(
+    kind: str,
+    fid: int,
+    n: int = 8,
+    ids: tuple[int, ...] = (),
+    ext: bool = False,
+    checksum: Field | None = None,
+    counter: Field | None = None,
+    no_counter: bool = False,
+) -> MessageIntegrity:
     s = SCHEMES[kind]
     cs = checksum if checksum is not None else (s.checksum_at(n) if s.checksum_at else None)
-    co = None if no_counter else counter if counter is not None else (
-        s.counter_at(n) if s.counter_at else None)
+    co = (
+        None
+        if no_counter
+        else counter
+        if counter is not None
+        else (s.counter_at(n) if s.counter_at else None)
+    )
     return MessageIntegrity(s, fid, ext, n, cs, co, ids)
 
 
 # --- vectors ------------------------------------------------------------------------------------
 
 RAV4 = [  # (ID, payload) from rav4_2018-08-02_seg40: KINEMATICS, STEER_ANGLE_SENSOR, SPEED
-    (0x24, "01FE01D541F980BB"), (0x24, "01FE01DA41FA80C1"), (0x25, "00001000C00000FD"),
-    (0xB4, "000000001D0B7A5E"), (0xB4, "00000000210B7D65"),
+    (0x24, "01FE01D541F980BB"),
+    (0x24, "01FE01DA41FA80C1"),
+    (0x25, "00001000C00000FD"),
+    (0xB4, "000000001D0B7A5E"),
+    (0xB4, "00000000210B7D65"),
 ]
 
 
@@ -54,25 +69,67 @@ def test_toyota_checksum_matches_real_rav4_frames(fid: int, hexdata: str) -> Non
 
 
 LWI_01 = [  # opendbc test_checksums.py, LWI_01 (0x86, magic byte 0x86), counters 0..15
-    "6b00bd0000000000", "ee010a0000000000", "d802a90000000000", "0303bea212000000",
-    "7b04312003000000", "8b05e28509000000", "6306132100000000", "6607050000000000",
-    "49080d0000000000", "5f097e6001000000", "af0a722000000000", "590b1b0000000000",
-    "a80c060000000000", "bc0d722000000000", "f90e0f0000000000", "600f62c000000000",
+    "6b00bd0000000000",
+    "ee010a0000000000",
+    "d802a90000000000",
+    "0303bea212000000",
+    "7b04312003000000",
+    "8b05e28509000000",
+    "6306132100000000",
+    "6607050000000000",
+    "49080d0000000000",
+    "5f097e6001000000",
+    "af0a722000000000",
+    "590b1b0000000000",
+    "a80c060000000000",
+    "bc0d722000000000",
+    "f90e0f0000000000",
+    "600f62c000000000",
 ]
 ESP_21 = [  # opendbc test_checksums.py, ESP_21 (0xFD, 16 magic bytes)
-    "66d01f8045050000", "87d11f8052050000", "cdd21f8050060000", "fdd31f8035020000",
-    "fad41f8022050000", "fdd51f8084040000", "2ed61f80f0030000", "9fd71f8000000000",
-    "1ed81f80b3030000", "61d91f806d050000", "44da1f8047020000", "86db1f803a020000",
-    "39dc1f80cb010000", "19dd1f8000000000", "8cde1f80ba040000", "fbdf1f8046000000",
+    "66d01f8045050000",
+    "87d11f8052050000",
+    "cdd21f8050060000",
+    "fdd31f8035020000",
+    "fad41f8022050000",
+    "fdd51f8084040000",
+    "2ed61f80f0030000",
+    "9fd71f8000000000",
+    "1ed81f80b3030000",
+    "61d91f806d050000",
+    "44da1f8047020000",
+    "86db1f803a020000",
+    "39dc1f80cb010000",
+    "19dd1f8000000000",
+    "8cde1f80ba040000",
+    "fbdf1f8046000000",
 ]
-ESP_21_IDS = (0xB4, 0xEF, 0xF8, 0x49, 0x1E, 0xE5, 0xC2, 0xC0, 0x97, 0x19, 0x3C, 0xC9, 0xF1,
-              0x98, 0xD6, 0x61)  # opendbc common.cc crc_mqb_constants[0xFD]
+ESP_21_IDS = (
+    0xB4,
+    0xEF,
+    0xF8,
+    0x49,
+    0x1E,
+    0xE5,
+    0xC2,
+    0xC0,
+    0x97,
+    0x19,
+    0x3C,
+    0xC9,
+    0xF1,
+    0x98,
+    0xD6,
+    0x61,
+)  # opendbc common.cc crc_mqb_constants[0xFD]
 
 
-@pytest.mark.parametrize(("fid", "frames", "ids"), [
-    (0x86, LWI_01, (0x86,)), (0xFD, ESP_21, ESP_21_IDS)])
-def test_vw_mqb_crc_matches_opendbcs_recorded_frames(fid: int, frames: list[str],
-                                                      ids: tuple[int, ...]) -> None:
+@pytest.mark.parametrize(
+    ("fid", "frames", "ids"), [(0x86, LWI_01, (0x86,)), (0xFD, ESP_21, ESP_21_IDS)]
+)
+def test_vw_mqb_crc_matches_opendbcs_recorded_frames(
+    fid: int, frames: list[str], ids: tuple[int, ...]
+) -> None:
     c = checker("vw_mqb", fid, ids=ids)
     statuses = [c.check(bytes.fromhex(h)) for h in frames]
     assert statuses == [E2EStatus.INITIAL] + [E2EStatus.OK] * 15
@@ -130,17 +187,28 @@ def test_the_profile_2_schemes_and_the_dbc_messages_checker_are_one_crc() -> Non
         assert last.protect(f[:7] + b"\0")[7] == crc
         assert last.check(f[:7] + bytes([crc])) != E2EStatus.CRC_ERROR
         assert last.check(f[:7] + bytes([crc ^ 0x10])) == E2EStatus.CRC_ERROR
-    good = np.array([[*f[:7], compute_profile2_crc(bytes([0]) + f[:7], ids[f[1] & 15])]
-                     for f in frames], dtype=np.uint8)
-    assert E2EStatus.CRC_ERROR not in checker("autosar_p2", 0x123, ids=ids,
-                                              checksum=byte_field(7, 8)).check_array(good)
+    good = np.array(
+        [[*f[:7], compute_profile2_crc(bytes([0]) + f[:7], ids[f[1] & 15])] for f in frames],
+        dtype=np.uint8,
+    )
+    assert E2EStatus.CRC_ERROR not in checker(
+        "autosar_p2", 0x123, ids=ids, checksum=byte_field(7, 8)
+    ).check_array(good)
 
 
 def _crccheck(data: bytes, poly: int, init: int, xor: int) -> int:
     """A CRC-8 by crccheck (an implementation independent of ours)."""
-    cls: Any = type("C", (Crc8Base,), {"_poly": poly, "_initvalue": init,
-                                        "_reflect_input": False, "_reflect_output": False,
-                                        "_xor_output": xor})
+    cls: Any = type(
+        "C",
+        (Crc8Base,),
+        {
+            "_poly": poly,
+            "_initvalue": init,
+            "_reflect_input": False,
+            "_reflect_output": False,
+            "_xor_output": xor,
+        },
+    )
     return int(cls.calc(data))
 
 
@@ -150,11 +218,13 @@ def test_autosar_profile_1_and_hyundai_crc8_match_an_independent_crc() -> None:
         payload = bytearray(rng.randbytes(8))
         payload[1] = payload[1] & 0xF0 | rng.randrange(15)
         data_id = rng.randrange(65536)
-        want = _crccheck(bytes([data_id & 0xFF, data_id >> 8]) + bytes(payload[1:]), 0x1D,
-                         0x00, 0x00)
+        want = _crccheck(
+            bytes([data_id & 0xFF, data_id >> 8]) + bytes(payload[1:]), 0x1D, 0x00, 0x00
+        )
         payload[0] = want
-        assert checker("autosar_p1", 0x10, ids=(data_id,)).check(bytes(payload)) \
-            == E2EStatus.INITIAL
+        assert (
+            checker("autosar_p1", 0x10, ids=(data_id,)).check(bytes(payload)) == E2EStatus.INITIAL
+        )
         # Hyundai LKAS11: the checksum in byte 6, over bytes 0-5 and 7 (hyundaican.py)
         h = checker("hyundai_crc8", 0x340, checksum=byte_field(6, 8))
         payload[6] = _crccheck(bytes(payload[:6] + payload[7:]), 0x1D, 0xFD ^ 0xDF, 0xDF)
@@ -173,6 +243,7 @@ def test_profile_1s_counter_runs_0_to_14() -> None:
 
 
 # --- the reference formulas, transcribed from opendbc's common.cc / hyundai.h ---------------------
+
 
 def ref_honda(fid: int, d: bytes, ext: bool) -> int:
     s = 0
@@ -223,18 +294,25 @@ def test_honda_subaru_xor_and_hyundai_sums_match_the_reference_formulas(ext: boo
         nib = checker("hyundai_nibble", 0x421, checksum=byte_field(7, 8, 4, 4))
         assert nib.check(bytes(d)) == E2EStatus.OK
         d[6] = (sum(d[:6]) + d[7]) & 0xFF  # LKAS11, Kia Stinger: bytes 0-5 and 7
-        assert checker("hyundai_sum", 0x340, checksum=byte_field(6, 8)).check(bytes(d)) \
-            == E2EStatus.OK
+        assert (
+            checker("hyundai_sum", 0x340, checksum=byte_field(6, 8)).check(bytes(d)) == E2EStatus.OK
+        )
 
 
 # --- the array path gives what the per-frame path gives ------------------------------------------
+
 
 @pytest.mark.parametrize("kind", sorted(SCHEMES))
 def test_every_scheme_over_arrays_gives_the_per_frame_statuses(kind: str) -> None:
     rng = random.Random(kind)
     s = SCHEMES[kind]
-    ids = (tuple(rng.randrange(256) for _ in range(16)) if s.data_ids == 16
-           else (rng.randrange(1 << s.id_bits),) if s.data_ids else ())
+    ids = (
+        tuple(rng.randrange(256) for _ in range(16))
+        if s.data_ids == 16
+        else (rng.randrange(1 << s.id_bits),)
+        if s.data_ids
+        else ()
+    )
     checksum = s.checksum_at(8) if s.checksum_at else (byte_field(7, 8) if s.frame else None)
     counter = s.counter_at(8) if s.counter_at else byte_field(6, 8, 4)
     make = lambda: MessageIntegrity(s, 0x2A5, False, 8, checksum, counter, ids)  # noqa: E731
@@ -264,6 +342,7 @@ def test_every_scheme_over_arrays_gives_the_per_frame_statuses(kind: str) -> Non
 
 # --- the configuration: one-line errors naming the key; dbc.require_protection -------------------
 
+
 def service_error(tmp_path: Path, text: str) -> str:
     from canest.config import load_config
     from canest.errors import ConfigError
@@ -277,24 +356,49 @@ def service_error(tmp_path: Path, text: str) -> str:
     return str(err.value)
 
 
-@pytest.mark.parametrize(("text", "key", "says"), [
-    ("integrity: {IMU_YAW_RATE: {kind: crc32}}", "integrity.IMU_YAW_RATE.kind",
-     "expected one of counter, toyota"),
-    ("integrity: {IMU_YAW_RATE: {checksum_signal: CRC}}", "integrity.IMU_YAW_RATE.kind",
-     "missing"),
-    ("integrity: {IMU_YAW_RATE: {kind: toyota, cheksum_signal: CRC}}",
-     "integrity.IMU_YAW_RATE.cheksum_signal", "did you mean 'checksum_signal'"),
-    ("integrity: {IMU_YAW_RATE: {kind: autosar_p2, data_id: [1, 2]}}",
-     "integrity.IMU_YAW_RATE.data_id", "expected one data ID or a list of 16"),
-    ("integrity: {IMU_YAW_RATE: {kind: toyota, checksum_signal: CKSUM}}",
-     "integrity.IMU_YAW_RATE.checksum_signal", "expected a signal of message IMU_YAW_RATE"),
-    ("integrity: {IMU_YAW_RAT: {kind: toyota}}", "integrity.IMU_YAW_RAT",
-     "did you mean 'IMU_YAW_RATE'"),
-    ("integrity: {IMU_YAW_RATE: {kind: autosar_p1, data_id: 70000}}",
-     "integrity.IMU_YAW_RATE.data_id", "expected data IDs from 0 to 65535"),
-])
-def test_a_wrong_integrity_entry_names_its_key(tmp_path: Path, text: str, key: str,
-                                               says: str) -> None:
+@pytest.mark.parametrize(
+    ("text", "key", "says"),
+    [
+        (
+            "integrity: {IMU_YAW_RATE: {kind: crc32}}",
+            "integrity.IMU_YAW_RATE.kind",
+            "expected one of counter, toyota",
+        ),
+        (
+            "integrity: {IMU_YAW_RATE: {checksum_signal: CRC}}",
+            "integrity.IMU_YAW_RATE.kind",
+            "missing",
+        ),
+        (
+            "integrity: {IMU_YAW_RATE: {kind: toyota, cheksum_signal: CRC}}",
+            "integrity.IMU_YAW_RATE.cheksum_signal",
+            "did you mean 'checksum_signal'",
+        ),
+        (
+            "integrity: {IMU_YAW_RATE: {kind: autosar_p2, data_id: [1, 2]}}",
+            "integrity.IMU_YAW_RATE.data_id",
+            "expected one data ID or a list of 16",
+        ),
+        (
+            "integrity: {IMU_YAW_RATE: {kind: toyota, checksum_signal: CKSUM}}",
+            "integrity.IMU_YAW_RATE.checksum_signal",
+            "expected a signal of message IMU_YAW_RATE",
+        ),
+        (
+            "integrity: {IMU_YAW_RAT: {kind: toyota}}",
+            "integrity.IMU_YAW_RAT",
+            "did you mean 'IMU_YAW_RATE'",
+        ),
+        (
+            "integrity: {IMU_YAW_RATE: {kind: autosar_p1, data_id: 70000}}",
+            "integrity.IMU_YAW_RATE.data_id",
+            "expected data IDs from 0 to 65535",
+        ),
+    ],
+)
+def test_a_wrong_integrity_entry_names_its_key(
+    tmp_path: Path, text: str, key: str, says: str
+) -> None:
     msg = service_error(tmp_path, text)
     assert f"config key {key!r}" in msg and says in msg
 
@@ -310,7 +414,8 @@ def test_require_protection_refuses_a_mapped_message_without_a_check(tmp_path: P
     p.write_text("dbc: {require_protection: true}\n")
     svc = Service.from_config(load_config(p))
     assert set(svc.inputs.protection.values()) == {
-        "AUTOSAR E2E profile 2 (DBC) + 4-bit alive counter"}
+        "AUTOSAR E2E profile 2 (DBC) + 4-bit alive counter"
+    }
     # WHEN the same messages have no check (the DBC's E2E not used), THEN it is refused,
     # naming a message, the key and what to set
     with pytest.raises(ConfigError) as err:
@@ -318,7 +423,9 @@ def test_require_protection_refuses_a_mapped_message_without_a_check(tmp_path: P
     assert err.value.key == "integrity.IMU_YAW_RATE"
     assert "dbc.require_protection" in str(err.value) and "kind: counter" in str(err.value)
     # AND a configured check of each makes it start again
-    both = {n: IntegritySpec("counter") for n in ("IMU_YAW_RATE", "IMU_ACCEL_Y",
-                                                  "VEHICLE_SPEED", "STEERING_ANGLE")}
+    both = {
+        n: IntegritySpec("counter")
+        for n in ("IMU_YAW_RATE", "IMU_ACCEL_Y", "VEHICLE_SPEED", "STEERING_ANGLE")
+    }
     checks, what = build_integrity(svc.mapper, both, require=True, check_e2e=False)
     assert len(checks) == 4 and set(what.values()) == {"4-bit alive counter"}

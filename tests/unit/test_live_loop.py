@@ -95,8 +95,7 @@ def config():
 
 def _yaw_frames(config, n: int) -> list[tuple[int, bytes, float]]:
     yaw = Codec(load_dbc(config.dbc.path))["IMU_YAW_RATE"]
-    return [(yaw.frame_id, yaw.pack([0.0] * len(yaw.signal_names), k)[0], 0.004)
-            for k in range(n)]
+    return [(yaw.frame_id, yaw.pack([0.0] * len(yaw.signal_names), k)[0], 0.004) for k in range(n)]
 
 
 def _loop(config, ports, clock, **kw):
@@ -115,8 +114,10 @@ def test_frames_reach_the_service_with_the_steps_due_before_them(config):
     frames: list[float] = []
     inner_step, inner_receive = svc._step, svc.receive
     svc._step = lambda t: (steps.append(t), inner_step(t))[1]  # type: ignore[method-assign]
-    svc.receive = (lambda i, d, t: (frames.append(t),  # type: ignore[method-assign]
-                                    inner_receive(i, d, t))[1])
+    svc.receive = lambda i, d, t: (
+        frames.append(t),  # type: ignore[method-assign]
+        inner_receive(i, d, t),
+    )[1]
     loop.run(duration=0.2)
     assert svc.counters.frames_rx == 25 and svc.counters.frames_rejected == 0
     # a frame at t comes after every step due at or before t: 4 ms apart, a step per 10 ms
@@ -138,7 +139,8 @@ def test_a_failing_sink_is_counted_and_logged_once(config, caplog):
 
 
 def test_a_source_that_says_the_interface_is_gone_is_reopened_through_the_port_factory(
-        config, caplog):
+    config, caplog
+):
     clock = Clock()
     made: list[Port] = []
 

@@ -67,7 +67,6 @@ VEHICLE_SPECS = InputSpecs(
 
 
 @pytest.fixture(scope="module")
-
 def db() -> Database:
     return load_dbc(DBC)
 
@@ -86,8 +85,9 @@ class Sender:
         self.codec = Codec(db)
         self.counters: dict[str, AliveCounter] = {}
 
-    def frame(self, name: str, value: float, qf: int = 0, counter: int | None = None
-              ) -> tuple[int, bytes]:
+    def frame(
+        self, name: str, value: float, qf: int = 0, counter: int | None = None
+    ) -> tuple[int, bytes]:
         c = self.codec[name]
         if counter is None:
             counter = self.counters.setdefault(name, AliveCounter()).next()
@@ -157,8 +157,10 @@ def test_frames_failing_e2e_or_length_are_rejected_saying_why(db: Database) -> N
 
     assert why(m.feed(fid, bytes(corrupt), t=0.01)) == Reject.CRC
     assert why(m.feed(fid, good, t=0.02)) == Reject.REPEATED  # counter 0 again
-    assert why(m.feed(fid, s.frame("VEHICLE_SPEED", 30.0, counter=9)[1], t=0.03)) \
-        == Reject.WRONG_SEQUENCE  # a jump
+    assert (
+        why(m.feed(fid, s.frame("VEHICLE_SPEED", 30.0, counter=9)[1], t=0.03))
+        == Reject.WRONG_SEQUENCE
+    )  # a jump
     assert why(m.feed(fid, good[:6], t=0.04)) == Reject.DLC
     assert m.value[VX] == pytest.approx(12.0) and m.stamp[VX] == 0.0
     assert m.feed(fid, s.frame("VEHICLE_SPEED", 31.0, counter=10)[1], t=0.05) == 1 << VX
@@ -183,8 +185,12 @@ def test_a_vehicle_dbc_maps_sums_means_signs_and_units(vehicle_db: Database) -> 
     m.feed(steer.frame_id, steer.encode({"STEER_ANGLE": -30.0, "STEER_FRACTION": -0.6}), 0.5)
     assert m.value[STEER] == pytest.approx(-30.6 * DEG / 14.0)
     wheels = vehicle_db.get_message_by_name("WHEEL_SPEEDS")
-    speeds = {"WHEEL_SPEED_FR": 36.0, "WHEEL_SPEED_FL": 36.5, "WHEEL_SPEED_RR": 35.5,
-              "WHEEL_SPEED_RL": 36.0}
+    speeds = {
+        "WHEEL_SPEED_FR": 36.0,
+        "WHEEL_SPEED_FL": 36.5,
+        "WHEEL_SPEED_RR": 35.5,
+        "WHEEL_SPEED_RL": 36.0,
+    }
     m.feed(wheels.frame_id, wheels.encode(speeds), 0.5)
     assert m.value[VX] == pytest.approx(10.0)  # 36 km/h
     # timeouts: 5 × 30 ms where the DBC gives a cycle time, else the default 0.1 s
@@ -195,8 +201,10 @@ def test_a_vehicle_dbc_maps_sums_means_signs_and_units(vehicle_db: Database) -> 
 
 
 def test_steering_ratio_one_means_a_front_wheel_angle(vehicle_db: Database) -> None:
-    specs = replace(VEHICLE_SPECS, steer=replace(VEHICLE_SPECS.steer, steering_ratio=1.0,
-                                                 signals=("STEER_ANGLE",)))
+    specs = replace(
+        VEHICLE_SPECS,
+        steer=replace(VEHICLE_SPECS.steer, steering_ratio=1.0, signals=("STEER_ANGLE",)),
+    )
     m = fed(vehicle_db, specs)
     steer = vehicle_db.get_message_by_name("STEER_ANGLE_SENSOR")
     m.feed(steer.frame_id, steer.encode({"STEER_ANGLE": 3.0, "STEER_FRACTION": 0.0}), 0.0)
@@ -208,8 +216,9 @@ def test_a_missing_message_or_signal_names_the_config_key(vehicle_db: Database) 
     msg = r"'inputs\.yaw_rate\.message'.*did you mean 'KINEMATICS'"
     with pytest.raises(ConfigError, match=msg):
         InputMapper(vehicle_db, bad)
-    bad = replace(VEHICLE_SPECS, steer=replace(VEHICLE_SPECS.steer,
-                                               signals=("STEER_ANGLE", "STEER_FRACTON")))
+    bad = replace(
+        VEHICLE_SPECS, steer=replace(VEHICLE_SPECS.steer, signals=("STEER_ANGLE", "STEER_FRACTON"))
+    )
     with pytest.raises(ConfigError, match=r"'inputs\.steer\.signal'.*'STEER_FRACTON'"):
         InputMapper(vehicle_db, bad)
     bad = replace(VEHICLE_SPECS, ay=replace(VEHICLE_SPECS.ay, invalid_signal="ACC_FLT"))

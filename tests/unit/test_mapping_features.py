@@ -62,19 +62,34 @@ BA_ "GenMsgCycleTime" BO_ 258 24;
 
 # The same mapping as YAML sees it (a configuration change only, no code).
 FOREIGN_INPUTS: dict[str, Any] = {
-    "yaw_rate": {"message": "YAW_ACC", "signal": "YAW_RATE", "unit": "deg/s",
-                 "invalid_signal": "YAW_QUALIFIER", "invalid_values": [2, 3]},
+    "yaw_rate": {
+        "message": "YAW_ACC",
+        "signal": "YAW_RATE",
+        "unit": "deg/s",
+        "invalid_signal": "YAW_QUALIFIER",
+        "invalid_values": [2, 3],
+    },
     "ay": {"message": "YAW_ACC", "signal": "ACCEL_Y", "unit": "g", "invalid_signal": "AY_FAULT"},
-    "vx": {"message": "SPEED", "signal": "SPEED_KPH", "unit": "km/h",
-           "invalid_signal": "SPEED_KPH", "invalid_values": 655.35},
-    "steer": {"message": "STEER", "signal": "STEER_MAG", "sign_signal": "STEER_SIGN",
-              "unit": "deg", "steering_ratio": 15.0, "invalid_signal": "STEER_VALID",
-              "invalid_values": [0]},
+    "vx": {
+        "message": "SPEED",
+        "signal": "SPEED_KPH",
+        "unit": "km/h",
+        "invalid_signal": "SPEED_KPH",
+        "invalid_values": 655.35,
+    },
+    "steer": {
+        "message": "STEER",
+        "signal": "STEER_MAG",
+        "sign_signal": "STEER_SIGN",
+        "unit": "deg",
+        "steering_ratio": 15.0,
+        "invalid_signal": "STEER_VALID",
+        "invalid_values": [0],
+    },
 }
 
 
 @pytest.fixture(scope="module")
-
 def db() -> Database:
     d = cantools.database.load_string(FOREIGN_DBC, database_format="dbc", strict=True)
     assert isinstance(d, Database)
@@ -106,10 +121,10 @@ def test_motorola_signals_with_a_negative_scale_and_g_decode_to_si(db: Database)
 
 @pytest.mark.parametrize("angle", [123.4, -123.4, 0.0, -0.1, 3276.7, -3276.7])
 def test_sign_magnitude_steering_is_negative_while_the_sign_bit_is_set(
-        db: Database, angle: float) -> None:
+    db: Database, angle: float
+) -> None:
     m = fed(db, specs_from_yaml(FOREIGN_INPUTS))
-    fid, data = encode(db, "STEER", STEER_MAG=abs(angle), STEER_SIGN=int(angle < 0),
-                       STEER_VALID=1)
+    fid, data = encode(db, "STEER", STEER_MAG=abs(angle), STEER_SIGN=int(angle < 0), STEER_VALID=1)
     assert m.feed(fid, data, 0.0) == 1 << STEER
     assert m.value[STEER] == pytest.approx(angle * DEG / 15.0, rel=1e-12, abs=1e-15)
 
@@ -124,7 +139,8 @@ def test_a_valid_bit_of_0_invalidates_through_invalid_values(db: Database) -> No
 
 @pytest.mark.parametrize(("qualifier", "valid"), [(0, True), (1, True), (2, False), (3, False)])
 def test_a_qualifier_invalidates_only_at_its_listed_values(
-        db: Database, qualifier: int, valid: bool) -> None:
+    db: Database, qualifier: int, valid: bool
+) -> None:
     m = fed(db, specs_from_yaml(FOREIGN_INPUTS))
     got = m.feed(*encode(db, "YAW_ACC", YAW_RATE=5.0, YAW_QUALIFIER=qualifier), 0.0)
     assert bool(got & (1 << YAW_RATE)) is valid
@@ -142,18 +158,31 @@ def test_a_not_available_code_of_the_value_signal_itself_invalidates(db: Databas
 
 
 def test_a_list_of_fault_bits_invalidates_on_any_and_wheel_speeds_average_in_mph(
-        db: Database) -> None:
+    db: Database,
+) -> None:
     # Wheel speeds in mph, averaged; each wheel's "fault" is its 0xFFFF code here.
     wheels = ["WHL_FL", "WHL_FR", "WHL_RL", "WHL_RR"]
-    inputs = {**FOREIGN_INPUTS, "vx": {"message": "WHEELS", "signal": wheels, "combine": "mean",
-                                       "unit": "mph", "invalid_signal": wheels,
-                                       "invalid_values": [655.35]}}
+    inputs = {
+        **FOREIGN_INPUTS,
+        "vx": {
+            "message": "WHEELS",
+            "signal": wheels,
+            "combine": "mean",
+            "unit": "mph",
+            "invalid_signal": wheels,
+            "invalid_values": [655.35],
+        },
+    }
     m = fed(db, specs_from_yaml(inputs))
-    assert m.feed(*encode(db, "WHEELS", WHL_FL=30.0, WHL_FR=31.0, WHL_RL=29.0, WHL_RR=30.0),
-                  0.0) == 1 << VX
+    assert (
+        m.feed(*encode(db, "WHEELS", WHL_FL=30.0, WHL_FR=31.0, WHL_RL=29.0, WHL_RR=30.0), 0.0)
+        == 1 << VX
+    )
     assert m.value[VX] == pytest.approx(30.0 * 0.44704)
-    assert m.feed(*encode(db, "WHEELS", WHL_FL=30.0, WHL_FR=31.0, WHL_RL=655.35, WHL_RR=30.0),
-                  0.01) == 0
+    assert (
+        m.feed(*encode(db, "WHEELS", WHL_FL=30.0, WHL_FR=31.0, WHL_RL=655.35, WHL_RR=30.0), 0.01)
+        == 0
+    )
     assert m.flagged == InputHealth.VX_FAULT
 
 
@@ -172,27 +201,34 @@ def test_sign_minus_one_flips_and_units_rad_and_m_s_pass_through(db: Database) -
 
 
 def test_a_list_of_one_invalid_signal_is_the_same_as_the_name() -> None:
-    a = specs_from_yaml({"ay": {"message": "M", "signal": "A", "unit": "g",
-                                "invalid_signal": ["F"]}})
-    b = specs_from_yaml({"ay": {"message": "M", "signal": "A", "unit": "g",
-                                "invalid_signal": "F"}})
+    a = specs_from_yaml(
+        {"ay": {"message": "M", "signal": "A", "unit": "g", "invalid_signal": ["F"]}}
+    )
+    b = specs_from_yaml({"ay": {"message": "M", "signal": "A", "unit": "g", "invalid_signal": "F"}})
     assert a == b and a.ay.invalid_signals == ("F",)
 
 
-@pytest.mark.parametrize(("entry", "key", "needle"), [
-    ({"invalid_values": [1]}, "inputs.ay.invalid_values", "expected an invalid_signal"),
-    ({"invalid_signal": "F", "invalid_values": []}, "inputs.ay.invalid_values", "non-empty"),
-    ({"invalid_signal": "F", "invalid_values": ["x"]}, "inputs.ay.invalid_values[0]",
-     "finite number"),
-    ({"sign_signal": "A"}, "inputs.ay.sign_signal", "other than"),
-    ({"invalid_signal": "A"}, "inputs.ay.invalid_values", "values of A that mean invalid"),
-    ({"sign_signal": 3}, "inputs.ay.sign_signal", "non-empty string"),
-    ({"invalid_signal": []}, "inputs.ay.invalid_signal", "non-empty list"),
-    ({"unit": "ft/s2"}, "inputs.ay.unit", "expected one of m/s2, g"),
-    ({"sign_sgnal": "S"}, "inputs.ay.sign_sgnal", "did you mean 'sign_signal'"),
-])
+@pytest.mark.parametrize(
+    ("entry", "key", "needle"),
+    [
+        ({"invalid_values": [1]}, "inputs.ay.invalid_values", "expected an invalid_signal"),
+        ({"invalid_signal": "F", "invalid_values": []}, "inputs.ay.invalid_values", "non-empty"),
+        (
+            {"invalid_signal": "F", "invalid_values": ["x"]},
+            "inputs.ay.invalid_values[0]",
+            "finite number",
+        ),
+        ({"sign_signal": "A"}, "inputs.ay.sign_signal", "other than"),
+        ({"invalid_signal": "A"}, "inputs.ay.invalid_values", "values of A that mean invalid"),
+        ({"sign_signal": 3}, "inputs.ay.sign_signal", "non-empty string"),
+        ({"invalid_signal": []}, "inputs.ay.invalid_signal", "non-empty list"),
+        ({"unit": "ft/s2"}, "inputs.ay.unit", "expected one of m/s2, g"),
+        ({"sign_sgnal": "S"}, "inputs.ay.sign_sgnal", "did you mean 'sign_signal'"),
+    ],
+)
 def test_bad_mapping_keys_are_config_errors_naming_the_key(
-        entry: dict[str, Any], key: str, needle: str) -> None:
+    entry: dict[str, Any], key: str, needle: str
+) -> None:
     base = {"message": "M", "signal": "A", "unit": "g"}
     with pytest.raises(ConfigError) as err:
         specs_from_yaml({"ay": {**base, **entry}})
@@ -210,12 +246,16 @@ def test_an_unknown_sign_signal_names_the_key_and_the_message_signals(db: Databa
 # --- DBC loading --------------------------------------------------------------------------------
 
 OVERLAPPING = FOREIGN_DBC.replace(
-    'BA_DEF_ BO_', 'BO_ 512 HUD: 8 CAR\n SG_ A : 0|8@1+ (1,0) [0|255] "" Vector__XXX\n'
-    ' SG_ B : 4|8@1+ (1,0) [0|255] "" Vector__XXX\nBA_DEF_ BO_', 1)
+    "BA_DEF_ BO_",
+    'BO_ 512 HUD: 8 CAR\n SG_ A : 0|8@1+ (1,0) [0|255] "" Vector__XXX\n'
+    ' SG_ B : 4|8@1+ (1,0) [0|255] "" Vector__XXX\nBA_DEF_ BO_',
+    1,
+)
 
 
 def test_a_dbc_that_fails_strict_loading_falls_back_with_a_warning_unless_strict(
-        tmp_path: Path, caplog: pytest.LogCaptureFixture) -> None:
+    tmp_path: Path, caplog: pytest.LogCaptureFixture
+) -> None:
     path = tmp_path / "car.dbc"
     path.write_text(OVERLAPPING)
     with caplog.at_level(logging.WARNING, logger="canest.frames.mapping"):
@@ -241,13 +281,15 @@ def test_dbc_strict_is_unset_by_default_and_validated() -> None:
 
 
 def test_inputs_on_messages_at_83_and_41_hz_are_held_and_never_stale(
-        tmp_path: Path, db: Database) -> None:
+    tmp_path: Path, db: Database
+) -> None:
     # GIVEN yaw/a_y and steering at 12 ms (83 Hz), speed at 24 ms (41 Hz), timeouts from the
     # DBC's cycle times (5 × 12 ms, 5 × 24 ms; STEER has none: 0.1 s)
     path = tmp_path / "car.dbc"
     path.write_text(OVERLAPPING)
-    cfg = parse_config({"dbc": {"vehicle": str(path)}, "estimator": {"dt": 0.01},
-                        "inputs": FOREIGN_INPUTS})
+    cfg = parse_config(
+        {"dbc": {"vehicle": str(path)}, "estimator": {"dt": 0.01}, "inputs": FOREIGN_INPUTS}
+    )
     svc = Service.from_config(cfg)
     svc.phase_lock = False
     assert svc.mapper.timeouts == pytest.approx((0.06, 0.06, 0.12, 0.1))

@@ -95,8 +95,11 @@ def test_segment_rows_ident_error_uses_the_scale() -> None:
 
 
 def test_segments_past_the_samples_are_dropped_and_the_last_one_is_cut() -> None:
-    segs = [Segment("a", 0.0, 4.0, 1.0, 1.0), Segment("b", 4.0, 20.0, 1.0, 1.0),
-            Segment("c", 20.0, 30.0, 1.0, 1.0)]
+    segs = [
+        Segment("a", 0.0, 4.0, 1.0, 1.0),
+        Segment("b", 4.0, 20.0, 1.0, 1.0),
+        Segment("c", 20.0, 30.0, 1.0, 1.0),
+    ]
     rows = segment_rows(T, 1.0, 1.0, 1.0, 1.0, segs)
     assert [r["name"] for r in rows] == ["a", "b"]
     assert rows[1]["t1"] == pytest.approx(10.0)  # last sample 9.99 + one interval
@@ -119,12 +122,25 @@ def _trace(params: Params) -> SimTrace:
     ident = params.nominal.m0 / params.vehicle.m
     zeros = np.zeros(n)
     return SimTrace(
-        scenario=scen, dt=DT, t=T, vx=np.full(n, 10.0), delta=zeros, steer_meas=zeros,
-        r_meas=zeros, ay_meas=zeros, vy_true=zeros, r_true=zeros,
-        cf_true=np.full(n, 977.4), cr_true=np.full(n, 1222.0),
-        vy_est=np.full(n, 0.02), r_est=np.full(n, -0.001),
-        cf_est=np.full(n, ident * 977.4), cr_est=np.full(n, ident * 1222.0),
-        status=np.zeros(n, dtype=np.int64), step_us=3.5)
+        scenario=scen,
+        dt=DT,
+        t=T,
+        vx=np.full(n, 10.0),
+        delta=zeros,
+        steer_meas=zeros,
+        r_meas=zeros,
+        ay_meas=zeros,
+        vy_true=zeros,
+        r_true=zeros,
+        cf_true=np.full(n, 977.4),
+        cr_true=np.full(n, 1222.0),
+        vy_est=np.full(n, 0.02),
+        r_est=np.full(n, -0.001),
+        cf_est=np.full(n, ident * 977.4),
+        cr_est=np.full(n, ident * 1222.0),
+        status=np.zeros(n, dtype=np.int64),
+        step_us=3.5,
+    )
 
 
 def test_report_has_the_keys_and_the_ident_error_uses_m0_over_m() -> None:
@@ -150,9 +166,23 @@ def test_report_from_arrays_reports_non_finite_as_none() -> None:
     seg = Segment("dry", 0.0, 10.0, 1400.0, 1745.0)
     nan = np.full(T.shape, math.nan)
     rep = report_from_arrays(
-        scenario="s", estimator="e", noise="none", nominal="paper", segments=[seg], t=T,
-        vy_true=0.0, vy_est=nan, r_true=0.0, r_est=0.0, cf_true=1400.0, cf_est=nan,
-        cr_true=1745.0, cr_est=1745.0, ident_scale=1.0, step_us=None)
+        scenario="s",
+        estimator="e",
+        noise="none",
+        nominal="paper",
+        segments=[seg],
+        t=T,
+        vy_true=0.0,
+        vy_est=nan,
+        r_true=0.0,
+        r_est=0.0,
+        cf_true=1400.0,
+        cf_est=nan,
+        cr_true=1745.0,
+        cr_est=1745.0,
+        ident_scale=1.0,
+        step_us=None,
+    )
     assert rep["vy_rms"] is None and rep["vy_max"] is None
     assert rep["r_rms"] == 0.0
     s = rep["segments"][0]
@@ -162,12 +192,29 @@ def test_report_from_arrays_reports_non_finite_as_none() -> None:
 
 
 def test_summary_keeps_the_sign_of_the_worst_segment() -> None:
-    rep: dict[str, Any] = {"segments": [
-        {"cf_err_pct": 3.0, "cr_err_pct": -20.0, "cf_err_ident_pct": 1.0, "cr_err_ident_pct": 5.0,
-         "cf_t10_s": 2.0, "cr_t10_s": 4.0},
-        {"cf_err_pct": -7.0, "cr_err_pct": 10.0, "cf_err_ident_pct": -2.0,
-         "cr_err_ident_pct": -6.0, "cf_t10_s": 1.0, "cr_t10_s": 3.0},
-    ], "vy_rms": 0.01, "r_rms": 0.002, "step_us": 4.0}
+    rep: dict[str, Any] = {
+        "segments": [
+            {
+                "cf_err_pct": 3.0,
+                "cr_err_pct": -20.0,
+                "cf_err_ident_pct": 1.0,
+                "cr_err_ident_pct": 5.0,
+                "cf_t10_s": 2.0,
+                "cr_t10_s": 4.0,
+            },
+            {
+                "cf_err_pct": -7.0,
+                "cr_err_pct": 10.0,
+                "cf_err_ident_pct": -2.0,
+                "cr_err_ident_pct": -6.0,
+                "cf_t10_s": 1.0,
+                "cr_t10_s": 3.0,
+            },
+        ],
+        "vy_rms": 0.01,
+        "r_rms": 0.002,
+        "step_us": 4.0,
+    }
     s = summary(rep)
     assert s["cf_err_pct"] == -7.0
     assert s["cr_err_pct"] == -20.0

@@ -56,8 +56,9 @@ def test_state_matrices_eqs_5_6_7() -> None:
     # M22 = −2(1·1000 + 4·2000)/(2000·10) = −0.9
     # N1 = 2·1000/1000 = 2,  N2 = 2·1·1000/2000 = 1
     m11, m12, m21, m22, n1, n2 = state_matrices(VX, CF, CR, M, IZ, LF, LR)
-    assert (m11, m12, m21, m22, n1, n2) == pytest.approx((-0.6, -9.4, 0.3, -0.9, 2.0, 1.0),
-                                                         rel=1e-12)
+    assert (m11, m12, m21, m22, n1, n2) == pytest.approx(
+        (-0.6, -9.4, 0.3, -0.9, 2.0, 1.0), rel=1e-12
+    )
     # (5) ẋ = M·x + N·δ = [−0.06 − 1.88 + 0.1, 0.03 − 0.18 + 0.05] = [−1.84, −0.1], as (1), (2)
     assert m11 * VY + m12 * R + n1 * DELTA == pytest.approx(-1.84, rel=1e-12)
     assert m21 * VY + m22 * R + n2 * DELTA == pytest.approx(-0.1, rel=1e-12)
@@ -81,16 +82,16 @@ def test_units_n_per_deg_against_n_per_rad() -> None:
     plant.vy, plant.r = VY, R
     cf_deg, cr_deg = 1400.0, 1745.0
     ay = plant.accel(VX, DELTA, cf_deg, cr_deg)
-    expect = lateral_acceleration(VY, R, VX, DELTA, cf_deg * 180.0 / math.pi,
-                                  cr_deg * 180.0 / math.pi, v.m, v.lf, v.lr)
+    expect = lateral_acceleration(
+        VY, R, VX, DELTA, cf_deg * 180.0 / math.pi, cr_deg * 180.0 / math.pi, v.m, v.lf, v.lr
+    )
     assert ay == pytest.approx(expect, rel=1e-12)
     # Reading N/deg as N/rad would give a 57× smaller force
     wrong = lateral_acceleration(VY, R, VX, DELTA, cf_deg, cr_deg, v.m, v.lf, v.lr)
     assert abs(ay / wrong) == pytest.approx(1.0 / DEG, rel=1e-12)
 
 
-def _steady(delta: float, vx: float, cf_deg: float, cr_deg: float, seconds: float = 10.0
-            ) -> Plant:
+def _steady(delta: float, vx: float, cf_deg: float, cr_deg: float, seconds: float = 10.0) -> Plant:
     plant = Plant(Vehicle())
     dt = 0.001
     for _ in range(int(seconds / dt)):

@@ -23,15 +23,19 @@ def drive(config: Config) -> tuple[Frames, Service]:
 
 
 def fed(config: Config, frames: Frames, names: tuple[str, ...] | None = None) -> Monitor:
-    mon = Monitor(load_dbc(config.dbc.path)) if names is None else Monitor(
-        load_dbc(config.dbc.path), names)
+    mon = (
+        Monitor(load_dbc(config.dbc.path))
+        if names is None
+        else Monitor(load_dbc(config.dbc.path), names)
+    )
     for t, fid, data in frames:
         mon.feed(fid, data, t)
     return mon
 
 
 def test_the_view_shows_values_rates_validity_health_and_the_truth(
-        config: Config, drive: tuple[Frames, Service]) -> None:
+    config: Config, drive: tuple[Frames, Service]
+) -> None:
     frames, svc = drive
     mon = fed(config, frames)
     t_end = frames[-1][0]
@@ -55,7 +59,8 @@ def test_the_view_shows_values_rates_validity_health_and_the_truth(
 
 
 def test_a_message_that_stops_is_stale_and_one_never_seen_says_so(
-        config: Config, drive: tuple[Frames, Service]) -> None:
+    config: Config, drive: tuple[Frames, Service]
+) -> None:
     frames, _ = drive
     mon = fed(config, [f for f in frames if f[1] != 0x301])  # no stiffness frames
     text = "\n".join(mon.render(frames[-1][0] + 1.0))
@@ -65,7 +70,8 @@ def test_a_message_that_stops_is_stale_and_one_never_seen_says_so(
 
 
 def test_without_the_emulator_there_are_no_truth_lines(
-        config: Config, drive: tuple[Frames, Service]) -> None:
+    config: Config, drive: tuple[Frames, Service]
+) -> None:
     frames, _ = drive
     mon = fed(config, [f for f in frames if f[1] < 0x310])
     text = "\n".join(mon.render(frames[-1][0]))
@@ -73,14 +79,19 @@ def test_without_the_emulator_there_are_no_truth_lines(
 
 
 def test_counter_crc_and_length_errors_are_counted(
-        config: Config, drive: tuple[Frames, Service]) -> None:
+    config: Config, drive: tuple[Frames, Service]
+) -> None:
     frames, _ = drive
     states = [f for f in frames if f[1] == 0x300][:20]
     bad = bytearray(states[10][2])
     bad[5] ^= 0x10
-    mixed = [*states[:10], (states[10][0], 0x300, bytes(bad)), states[11],
-             states[11],  # repeated counter
-             (states[12][0], 0x300, states[12][2][:6])]  # short
+    mixed = [
+        *states[:10],
+        (states[10][0], 0x300, bytes(bad)),
+        states[11],
+        states[11],  # repeated counter
+        (states[12][0], 0x300, states[12][2][:6]),
+    ]  # short
     mon = fed(config, mixed)
     w = mon.by_name["CANEST_STATE"]
     assert (w.e2e_errors, w.length_errors, w.count) == (2, 1, 14)
@@ -110,9 +121,12 @@ def test_status_bits_and_input_health_are_named(config: Config) -> None:
 
 
 def test_the_command_once_exits_1_when_no_canest_frame_comes(
-        capsys: pytest.CaptureFixture[str]) -> None:
-    assert main(["monitor", "-i", "virtual", "-c", "canest-monitor-none", "--once",
-                 "--duration", "0.2"]) == 1
+    capsys: pytest.CaptureFixture[str],
+) -> None:
+    assert (
+        main(
+            ["monitor", "-i", "virtual", "-c", "canest-monitor-none", "--once", "--duration", "0.2"]
+        )
+        == 1
+    )
     assert "no frames" in capsys.readouterr().out
-
-

@@ -28,22 +28,49 @@ from canest.core.params import (
 # Round numbers: l_f = 1, l_r = 2, m0 = 1000, I_z0 = 2000, ŵ read as N/rad (fix_units off) so
 # that the model's M, N are those of tests/unit/test_model.py.
 HAND_TUNING = PaperTuning(
-    k0=5.0, rho=10.0, k_max=11.0, eps1=0.01, eps2=0.01, sigma=0.0, q=1e-3, r_s=0.01,
-    p0=1e4, w0=1000.0, w_lower=8.0, w_upper=2600.0, eps3=0.0, fix_units=False,
+    k0=5.0,
+    rho=10.0,
+    k_max=11.0,
+    eps1=0.01,
+    eps2=0.01,
+    sigma=0.0,
+    q=1e-3,
+    r_s=0.01,
+    p0=1e4,
+    w0=1000.0,
+    w_lower=8.0,
+    w_upper=2600.0,
+    eps3=0.0,
+    fix_units=False,
 )
 
 
 def hand_params(**tuning: object) -> Params:
     return Params(
-        dt=0.001, vehicle=Vehicle(lf=1.0, lr=2.0), nominal=Nominal(m0=1000.0, iz0=2000.0),
+        dt=0.001,
+        vehicle=Vehicle(lf=1.0, lr=2.0),
+        nominal=Nominal(m0=1000.0, iz0=2000.0),
         paper=replace(HAND_TUNING, **tuning),  # type: ignore[arg-type]
     )
 
 
-def set_state(est: PaperEstimator, *, vys: float = 0.1, vy: float = 0.09, r: float = 0.19,
-              k1: float = 5.0, k2: float = 5.0, cf: float = 1000.0, cr: float = 2000.0,
-              p11: float = 100.0, p22: float = 200.0, p12: float = 10.0, ay_lp: float = 0.5,
-              f_prev: float = -1.8, r_prev: float = 0.2) -> None:
+def set_state(
+    est: PaperEstimator,
+    *,
+    vys: float = 0.1,
+    vy: float = 0.09,
+    r: float = 0.19,
+    k1: float = 5.0,
+    k2: float = 5.0,
+    cf: float = 1000.0,
+    cr: float = 2000.0,
+    p11: float = 100.0,
+    p22: float = 200.0,
+    p12: float = 10.0,
+    ay_lp: float = 0.5,
+    f_prev: float = -1.8,
+    r_prev: float = 0.2,
+) -> None:
     est.vy_strapdown, est.vy, est.r, est.k1, est.k2 = vys, vy, r, k1, k2
     est.cf, est.cr, est.var_cf, est.var_cr, est.p12 = cf, cr, p11, p22, p12
     est.ay_lp = ay_lp
@@ -104,7 +131,8 @@ def test_one_step_by_hand() -> None:
 
     assert word == est.status
     assert word & (st.VY_VALID | st.R_VALID | st.EXCITED | st.LEARNING) == (
-        st.VY_VALID | st.R_VALID | st.EXCITED | st.LEARNING)
+        st.VY_VALID | st.R_VALID | st.EXCITED | st.LEARNING
+    )
     assert not word & (st.CLAMPED | st.CF_VALID | st.CR_VALID | st.HOLD_MASK | st.FROZEN)
 
 
@@ -123,7 +151,8 @@ def test_kf_update_matches_matrix_form() -> None:
     p_post = (np.eye(2) - np.outer(k, hm)) @ p
     assert [est.cf, est.cr] == pytest.approx(w_post.tolist(), rel=1e-12)
     assert [est.var_cf, est.p12, est.p12, est.var_cr] == pytest.approx(
-        p_post.ravel().tolist(), rel=1e-9)
+        p_post.ravel().tolist(), rel=1e-9
+    )
 
 
 def test_units_fix_scales_h_by_180_over_pi() -> None:
@@ -132,8 +161,14 @@ def test_units_fix_scales_h_by_180_over_pi() -> None:
     deg = PaperEstimator(hand_params(fix_units=True))
     # the same physical stiffness: 1000 N/rad = 1000·DEG N/deg
     set_state(rad)
-    set_state(deg, cf=1000.0 * DEG, cr=2000.0 * DEG, p11=100.0 * DEG**2, p22=200.0 * DEG**2,
-              p12=10.0 * DEG**2)
+    set_state(
+        deg,
+        cf=1000.0 * DEG,
+        cr=2000.0 * DEG,
+        p11=100.0 * DEG**2,
+        p22=200.0 * DEG**2,
+        p12=10.0 * DEG**2,
+    )
     rad.step(1.0, R_M, AY, VX, DELTA)
     deg.step(1.0, R_M, AY, VX, DELTA)
     assert deg.vy == pytest.approx(rad.vy, rel=1e-12)  # same model
@@ -143,8 +178,14 @@ def test_units_fix_scales_h_by_180_over_pi() -> None:
     rad0 = PaperEstimator(hand_params(fix_units=False, q=0.0))
     deg0 = PaperEstimator(hand_params(fix_units=True, q=0.0))
     set_state(rad0)
-    set_state(deg0, cf=1000.0 * DEG, cr=2000.0 * DEG, p11=100.0 * DEG**2, p22=200.0 * DEG**2,
-              p12=10.0 * DEG**2)
+    set_state(
+        deg0,
+        cf=1000.0 * DEG,
+        cr=2000.0 * DEG,
+        p11=100.0 * DEG**2,
+        p22=200.0 * DEG**2,
+        p12=10.0 * DEG**2,
+    )
     rad0.step(1.0, R_M, AY, VX, DELTA)
     deg0.step(1.0, R_M, AY, VX, DELTA)
     assert deg0.cf == pytest.approx(rad0.cf * DEG, rel=1e-9)
@@ -301,8 +342,7 @@ def test_no_excitation_no_learning_and_no_covariance_growth() -> None:
     est = PaperEstimator(hand_params())
     set_state(est, ay_lp=0.0)
     word = est.step(1.0, R_M, 0.05, VX, DELTA)  # ay_lp → 1e-4 < 0.1
-    assert (est.cf, est.cr, est.var_cf, est.var_cr, est.p12) == (1000.0, 2000.0, 100.0, 200.0,
-                                                                  10.0)
+    assert (est.cf, est.cr, est.var_cf, est.var_cr, est.p12) == (1000.0, 2000.0, 100.0, 200.0, 10.0)
     assert not word & (st.LEARNING | st.EXCITED)
     assert word & st.VY_VALID
 
@@ -318,13 +358,16 @@ def test_frozen_stops_learning() -> None:
     assert not word & st.LEARNING
 
 
-@pytest.mark.parametrize("inputs, bits", [
-    ((math.nan, AY, VX, DELTA), st.INPUT_INVALID),
-    ((R_M, math.inf, VX, DELTA), st.INPUT_INVALID),
-    ((R_M, AY, 1.0, DELTA), st.SPEED_LOW),
-    ((R_M, AY, -1.0, DELTA), st.SPEED_LOW | st.REVERSING),
-    ((R_M, AY, -5.0, DELTA), st.REVERSING),
-])
+@pytest.mark.parametrize(
+    "inputs, bits",
+    [
+        ((math.nan, AY, VX, DELTA), st.INPUT_INVALID),
+        ((R_M, math.inf, VX, DELTA), st.INPUT_INVALID),
+        ((R_M, AY, 1.0, DELTA), st.SPEED_LOW),
+        ((R_M, AY, -1.0, DELTA), st.SPEED_LOW | st.REVERSING),
+        ((R_M, AY, -5.0, DELTA), st.REVERSING),
+    ],
+)
 def test_hold_keeps_every_state(inputs: tuple[float, float, float, float], bits: int) -> None:
     est = PaperEstimator(hand_params())
     set_state(est)
@@ -332,8 +375,19 @@ def test_hold_keeps_every_state(inputs: tuple[float, float, float, float], bits:
     word = est.step(1.0, *inputs)
     assert word & st.HOLD_MASK == bits
     assert not word & (st.VY_VALID | st.R_VALID | st.LEARNING)
-    for key in ("vy", "r", "vy_strapdown", "k1", "k2", "cf", "cr", "var_cf", "var_cr", "p12",
-                "ay_lp"):
+    for key in (
+        "vy",
+        "r",
+        "vy_strapdown",
+        "k1",
+        "k2",
+        "cf",
+        "cr",
+        "var_cf",
+        "var_cr",
+        "p12",
+        "ay_lp",
+    ):
         assert getattr(est, key) == before[key], key
     # the first step after a hold integrates nothing over the unknown gap
     est.step(1.1, R_M, AY, VX, DELTA)
@@ -376,10 +430,18 @@ def test_registry_paper_and_literal() -> None:
     assert printed.sigma == 0.0015 and printed.sigma_per == "step" and printed.q == 10e-6
 
 
-@pytest.mark.parametrize("field, value", [
-    ("eps1", 0.0), ("w_lower", 3000.0), ("r_s", 0.0), ("sigma_per", "minute"),
-    ("h_states", "truth"), ("k_euler_safety", 1.5), ("strapdown_rule", "simpson"),
-])
+@pytest.mark.parametrize(
+    "field, value",
+    [
+        ("eps1", 0.0),
+        ("w_lower", 3000.0),
+        ("r_s", 0.0),
+        ("sigma_per", "minute"),
+        ("h_states", "truth"),
+        ("k_euler_safety", 1.5),
+        ("strapdown_rule", "simpson"),
+    ],
+)
 def test_invalid_tuning_is_refused_at_construction(field: str, value: object) -> None:
     with pytest.raises(ValueError, match=field):
         tuning = replace(PaperTuning(), **{field: value})  # type: ignore[arg-type]
@@ -391,7 +453,12 @@ def test_guards_bound_states_under_unstable_literal_scheme() -> None:
     est = make_estimator("paper-literal", Params())
     for k in range(5000):
         t = k * 1e-3
-        est.step(t, 0.3 * math.sin(3.0 * t), 3.0 * math.sin(3.0 * t - 0.2), 10.0,
-                 0.05 * math.sin(3.0 * t))
+        est.step(
+            t,
+            0.3 * math.sin(3.0 * t),
+            3.0 * math.sin(3.0 * t - 0.2),
+            10.0,
+            0.05 * math.sin(3.0 * t),
+        )
         assert abs(est.vy) <= g.vy_max and abs(est.r) <= g.r_max
         assert math.isfinite(est.cf) and math.isfinite(est.cr)

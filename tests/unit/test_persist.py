@@ -70,17 +70,26 @@ def test_a_truncated_file_is_ignored(saved, config, cut):
     assert res.learned is None and "corrupt or truncated" in res.reason
 
 
-@pytest.mark.parametrize("content", [b"\x00\xff\xfe garbage", b"[1, 2, 3]", b'"x"', b"null",
-                                     b'{"format": "canest-state", "version": 1}',
-                                     b"{" * 100000])
+@pytest.mark.parametrize(
+    "content",
+    [
+        b"\x00\xff\xfe garbage",
+        b"[1, 2, 3]",
+        b'"x"',
+        b"null",
+        b'{"format": "canest-state", "version": 1}',
+        b"{" * 100000,
+    ],
+)
 def test_a_corrupt_or_foreign_file_is_ignored(saved, config, content):
     saved.write_bytes(content)
     assert _load(saved, config).learned is None
 
 
 def test_another_vehicle_estimator_or_dbc_is_ignored(saved, config, tmp_path):
-    heavier = replace(config, params=replace(config.params,
-                                             vehicle=replace(Vehicle(), m=Vehicle().m + 100)))
+    heavier = replace(
+        config, params=replace(config.params, vehicle=replace(Vehicle(), m=Vehicle().m + 100))
+    )
     other_est = replace(config, estimator=replace(config.estimator, name="paper"))
     dbc = tmp_path / "copy.dbc"
     dbc.write_bytes(Path(config.dbc.path).read_bytes())
@@ -91,15 +100,18 @@ def test_another_vehicle_estimator_or_dbc_is_ignored(saved, config, tmp_path):
         assert res.learned is None and "fingerprint" in res.reason
 
 
-@pytest.mark.parametrize("learned, why", [
-    ({"cf": 1e9, "cr": 900.0, "var_cf": 1.0, "var_cr": 1.0}, "within"),
-    ({"cf": 1000.0, "cr": -5.0, "var_cf": 1.0, "var_cr": 1.0}, "within"),
-    ({"cf": 1000.0, "cr": 900.0, "var_cf": 0.0, "var_cr": 1.0}, "variances"),
-    ({"cf": 1000.0, "cr": 900.0, "var_cf": 1.0, "var_cr": 1e30}, "variances"),
-    ({"cf": "1000", "cr": 900.0, "var_cf": 1.0, "var_cr": 1.0}, "finite"),
-    ({"cf": True, "cr": 900.0, "var_cf": 1.0, "var_cr": 1.0}, "finite"),
-    ({"cf": 1000.0, "cr": 900.0, "var_cf": 1.0}, "expected learned"),
-])
+@pytest.mark.parametrize(
+    "learned, why",
+    [
+        ({"cf": 1e9, "cr": 900.0, "var_cf": 1.0, "var_cr": 1.0}, "within"),
+        ({"cf": 1000.0, "cr": -5.0, "var_cf": 1.0, "var_cr": 1.0}, "within"),
+        ({"cf": 1000.0, "cr": 900.0, "var_cf": 0.0, "var_cr": 1.0}, "variances"),
+        ({"cf": 1000.0, "cr": 900.0, "var_cf": 1.0, "var_cr": 1e30}, "variances"),
+        ({"cf": "1000", "cr": 900.0, "var_cf": 1.0, "var_cr": 1.0}, "finite"),
+        ({"cf": True, "cr": 900.0, "var_cf": 1.0, "var_cr": 1.0}, "finite"),
+        ({"cf": 1000.0, "cr": 900.0, "var_cf": 1.0}, "expected learned"),
+    ],
+)
 def test_insane_values_are_ignored(saved, config, learned, why):
     doc = json.loads(saved.read_text())
     doc["learned"] = learned
@@ -198,13 +210,19 @@ def test_the_temporary_files_of_killed_saves_are_removed_at_start(tmp_path, conf
     other.write_bytes(b"x")
     store = _store_at(config, path)
     assert store.stale_removed == 1
-    assert sorted(p.name for p in tmp_path.iterdir()) == sorted(
-        [path.name, alive.name, other.name])
+    assert sorted(p.name for p in tmp_path.iterdir()) == sorted([path.name, alive.name, other.name])
     assert store.load() == GOOD
 
 
-@pytest.mark.parametrize("content", [b"root:x:0:0:root:/root:/bin/bash\n", b"\x7fELF\x02\x01",
-                                     b'{"format": "something-else"}', b"[1, 2]"])
+@pytest.mark.parametrize(
+    "content",
+    [
+        b"root:x:0:0:root:/root:/bin/bash\n",
+        b"\x7fELF\x02\x01",
+        b'{"format": "something-else"}',
+        b"[1, 2]",
+    ],
+)
 def test_a_foreign_file_at_the_state_path_is_never_overwritten(tmp_path, config, content):
     """Item 14: GIVEN a file that is not a canest state file at state.path (a mistaken path:
     as root a system file), WHEN the service would start, THEN it is refused, the file is
@@ -217,8 +235,10 @@ def test_a_foreign_file_at_the_state_path_is_never_overwritten(tmp_path, config,
     assert "root:x" not in str(info.value) and "\n" not in str(info.value)
 
 
-@pytest.mark.parametrize("content", [b"", b'{\n "format": "canest-state", "vers',
-                                     b'{"format": "canest-state", "version": 99}'])
+@pytest.mark.parametrize(
+    "content",
+    [b"", b'{\n "format": "canest-state", "vers', b'{"format": "canest-state", "version": 99}'],
+)
 def test_an_empty_or_own_file_at_the_state_path_may_be_replaced(tmp_path, config, content):
     # (an empty file, one of ours cut short, one of another version: ours to overwrite)
     path = tmp_path / "state.json"

@@ -223,8 +223,10 @@ def test_a_non_finite_estimate_resets_to_the_last_good_stiffness_and_says_so(con
 
 def test_a_failing_receive_and_send_are_counted_logged_once_and_never_raise(config, caplog):
     svc = Service.from_config(config)
-    bus = FlakyBus(recv_errors=[down("ENETDOWN")] * 20,
-                    send_error=can.CanOperationError("No buffer space available", 105))
+    bus = FlakyBus(
+        recv_errors=[down("ENETDOWN")] * 20,
+        send_error=can.CanOperationError("No buffer space available", 105),
+    )
     with caplog.at_level("INFO", logger="canest.live"):
         run_live(svc, bus, threading.Event(), duration=0.4)
     c = svc.counters
@@ -279,8 +281,9 @@ def test_run_restores_and_saves_the_learned_state(tmp_path, config):
     learned = Learned(600.0, 700.0, 300.0, 400.0)
     save_state(tmp_path / "s.json", learned, fingerprint(conf))
     before = (tmp_path / "s.json").stat().st_mtime_ns
-    rc = main(["run", "-i", "virtual", "-c", "test-run-state", "--config", str(cfg),
-               "--duration", "0.5"])
+    rc = main(
+        ["run", "-i", "virtual", "-c", "test-run-state", "--config", str(cfg), "--duration", "0.5"]
+    )
     assert rc == 0
     res = load_state(tmp_path / "s.json", fingerprint(conf), stiffness_bounds(conf))
     assert res.learned == learned  # nothing learned without inputs: the restored values
@@ -304,9 +307,14 @@ class _StalledBus(FlakyBus):
             time.sleep(0.3)
             for k, frames in enumerate(self.ticks):
                 for i, d in frames:
-                    self.frames.append(can.Message(arbitration_id=i, data=d,
-                                                   timestamp=base + k * 0.01,
-                                                   is_extended_id=False))
+                    self.frames.append(
+                        can.Message(
+                            arbitration_id=i,
+                            data=d,
+                            timestamp=base + k * 0.01,
+                            is_extended_id=False,
+                        )
+                    )
         return super().recv(timeout)
 
 
@@ -479,7 +487,7 @@ def test_the_fast_path_runs_a_due_step_before_the_first_frame_after_its_time(con
         if kind != "step":
             continue
         before = [s for kind_, s in events[:k] if kind_ == "rx"]
-        after = [s for kind_, s in events[k + 1:] if kind_ == "rx"]
+        after = [s for kind_, s in events[k + 1 :] if kind_ == "rx"]
         assert all(s < t + 1e-6 for s in before), (t, max(before))
         assert all(s >= t - 1e-6 for s in after), (t, min(after))
     assert svc.counters.rejected_by["time_backwards"] == 0
@@ -499,8 +507,9 @@ def test_the_fast_path_counts_a_bus_off_and_ends_it_with_the_next_frame(config, 
     reopened = []
     with caplog.at_level("INFO", logger="canest.live"):
         try:
-            _run_raw(svc, _RawBus(sock), stop, vt,
-                     reopen=lambda: reopened.append(1) or _RawBus(sock))
+            _run_raw(
+                svc, _RawBus(sock), stop, vt, reopen=lambda: reopened.append(1) or _RawBus(sock)
+            )
         finally:
             sock.close()
             b.close()
@@ -514,18 +523,26 @@ def test_the_fast_path_counts_a_bus_off_and_ends_it_with_the_next_frame(config, 
 # --- the outputs section against the DBC (issue 12, item 7) --------------------------------------
 
 
-@pytest.mark.parametrize(("outputs", "key", "expected"), [
-    ({"state": "IMU_YAW_RATE"}, "outputs.state", "expected a message canest sends"),
-    ({"state": "SIM_TRUTH_STATE"}, "outputs.state", "expected a message canest sends"),
-    ({"stiffness": "CANEST_STATE"}, "outputs.stiffness",
-     "expected a stiffness message with the signals CF, CR, CF_STD, CR_STD, got CANEST_STATE"),
-    ({"status": "STEERING_ANGLE"}, "outputs.status", "expected a message canest sends"),
-    ({"status": "CANEST_STIFFNESS"}, "outputs.status", "expected a status message"),
-    ({"state": "CANEST_STATUS"}, "outputs.state", "expected a state message"),
-    ({"state": "CANEST_STAT"}, "outputs.state", "did you mean"),
-])
+@pytest.mark.parametrize(
+    ("outputs", "key", "expected"),
+    [
+        ({"state": "IMU_YAW_RATE"}, "outputs.state", "expected a message canest sends"),
+        ({"state": "SIM_TRUTH_STATE"}, "outputs.state", "expected a message canest sends"),
+        (
+            {"stiffness": "CANEST_STATE"},
+            "outputs.stiffness",
+            "expected a stiffness message with the signals CF, CR, CF_STD, CR_STD, "
+            "got CANEST_STATE",
+        ),
+        ({"status": "STEERING_ANGLE"}, "outputs.status", "expected a message canest sends"),
+        ({"status": "CANEST_STIFFNESS"}, "outputs.status", "expected a status message"),
+        ({"state": "CANEST_STATUS"}, "outputs.state", "expected a state message"),
+        ({"state": "CANEST_STAT"}, "outputs.state", "did you mean"),
+    ],
+)
 def test_an_output_that_is_not_a_canest_message_of_its_kind_is_refused(
-        config, outputs, key, expected):
+    config, outputs, key, expected
+):
     """Item 7: GIVEN `outputs` naming an input's message, the truth's, a message of another
     kind or none, THEN the service refuses to start with a ConfigError naming the key (not
     estimates on the IMU's ID, nor an IndexError/KeyError at the first frame)."""

@@ -55,19 +55,20 @@ def test_a_smaller_jump_limit_from_the_yaml_flags_a_spike_the_default_does_not(t
     def spike(car: _Car):
         def mutate(t, frames):
             if abs(t - 2.0) < 1e-9:
-                return [car.replace(f, car.value(f) + 5.0) if f[0] == 0xA1 else f
-                        for f in frames]
+                return [car.replace(f, car.value(f) + 5.0) if f[0] == 0xA1 else f for f in frames]
             return frames
+
         return mutate
 
     seen = {}
-    for name, conf in (("default", config), ("yaml", _yaml(tmp_path, "checks:\n  jump:\n"
-                                                                    "    ay: 2.0\n"))):
+    for name, conf in (
+        ("default", config),
+        ("yaml", _yaml(tmp_path, "checks:\n  jump:\n    ay: 2.0\n")),
+    ):
         svc, car = _fresh(conf)
         _drive(svc, car, 0.0, 2.0)
         trace = _drive(svc, car, 2.0, 2.3, mutate=spike(car))
-        seen[name] = (svc.counters.spikes[AY],
-                      any(h & InputHealth.AY_FAULT for _, _, h in trace))
+        seen[name] = (svc.counters.spikes[AY], any(h & InputHealth.AY_FAULT for _, _, h in trace))
     assert seen == {"default": (0, False), "yaml": (1, True)}
 
 

@@ -91,8 +91,10 @@ def _require_vcan(channels: tuple[str, ...]) -> None:
         return
     msg = "no real SocketCAN vcan here: " + "; ".join(problems)
     if _in_ci():
-        pytest.fail(f"{msg}. In CI the vcan tests must run, not be skipped; run them with: {_HINT}",
-                    pytrace=False)
+        pytest.fail(
+            f"{msg}. In CI the vcan tests must run, not be skipped; run them with: {_HINT}",
+            pytrace=False,
+        )
     pytest.skip(f"{msg}. Run them with: {_HINT}")
 
 
@@ -124,9 +126,7 @@ def link_stats(_vcan_ready: None) -> Callable[[str], dict[str, dict[str, int]]]:
 
 
 @pytest.fixture
-def candump(
-    _vcan_ready: None, tmp_path: Path
-) -> Iterator[Callable[..., CandumpRecording]]:
+def candump(_vcan_ready: None, tmp_path: Path) -> Iterator[Callable[..., CandumpRecording]]:
     """``rec = candump("vcan0")`` starts recording (``candump -L``) and returns once
     candump's socket is registered; ``rec.stop()`` -> path of the log.  Extra
     candump options go in ``args=("-x",)``, ``rcvbuf=``/``line_buffered=`` to

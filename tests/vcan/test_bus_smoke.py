@@ -52,7 +52,11 @@ def test_python_can_send_receive(vcan_channel: str) -> None:
         for s, g in zip(sent, got, strict=True):
             assert g is not None
             assert (g.arbitration_id, g.is_extended_id, bytes(g.data), g.dlc) == (
-                s.arbitration_id, s.is_extended_id, bytes(s.data), len(s.data))
+                s.arbitration_id,
+                s.is_extended_id,
+                bytes(s.data),
+                len(s.data),
+            )
             assert g.channel == vcan_channel
             assert not g.is_error_frame and not g.is_remote_frame
         # the sender does not get its own frames back (receive_own_messages=False)
@@ -79,7 +83,11 @@ def test_cansend_seen_by_python_can_and_candump(
     assert lines[0].endswith(f" {vcan_channel} 123#DEADBEEF"), lines[0]
     f0, f1 = rec.frames()
     assert (f0.channel, f0.arbitration_id, f0.data, f0.is_extended_id) == (
-        vcan_channel, 0x123, b"\xde\xad\xbe\xef", False)
+        vcan_channel,
+        0x123,
+        b"\xde\xad\xbe\xef",
+        False,
+    )
     assert (f1.arbitration_id, f1.data, f1.is_extended_id) == (0x1ABCDEF0, b"\x01", True)
     # kernel receive timestamps, in order and recent
     assert f0.timestamp <= f1.timestamp
@@ -108,8 +116,16 @@ def test_python_can_filters_are_applied_in_kernel(vcan_channel: str) -> None:
         # python-can silently falls back to filtering in Python if the kernel
         # refuses the filter: make sure it is the kernel's
         assert rx._is_filtered, "python-can fell back to software filtering"
-        ids = [(0x0FF, False), (0x100, False), (0x10F, False), (0x110, False), (0x200, False),
-               (0x100, True), (0x18FF1234, True), (0x18FE1234, True)]
+        ids = [
+            (0x0FF, False),
+            (0x100, False),
+            (0x10F, False),
+            (0x110, False),
+            (0x200, False),
+            (0x100, True),
+            (0x18FF1234, True),
+            (0x18FE1234, True),
+        ]
         for ident, ext in ids:
             tx.send(can.Message(arbitration_id=ident, data=b"\x00", is_extended_id=ext))
         got = [(m.arbitration_id, m.is_extended_id) for m in _drain(rx)]
@@ -125,8 +141,11 @@ def _raw_socket(channel: str) -> socket.socket:
 def test_kernel_raw_filter_drops_unwanted_ids(vcan_channel: str) -> None:
     with _raw_socket(vcan_channel) as rx, _raw_socket(vcan_channel) as tx:
         # struct can_filter {can_id, can_mask}: only standard id 0x123
-        rx.setsockopt(socket.SOL_CAN_RAW, socket.CAN_RAW_FILTER,
-                      struct.pack("=II", 0x123, socket.CAN_SFF_MASK | socket.CAN_EFF_FLAG))
+        rx.setsockopt(
+            socket.SOL_CAN_RAW,
+            socket.CAN_RAW_FILTER,
+            struct.pack("=II", 0x123, socket.CAN_SFF_MASK | socket.CAN_EFF_FLAG),
+        )
         for ident in (0x122, 0x123, 0x124, 0x123 | socket.CAN_EFF_FLAG, 0x123):
             tx.send(_CAN_FRAME.pack(ident, 1, b"\x42"))
         rx.settimeout(0.3)
@@ -149,14 +168,19 @@ def test_receive_buffer_of_8_mib_and_burst_without_drops(
         # the kernel doubles the value for its bookkeeping; it caps it at rmem_max
         rcvbuf = rx.getsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF)
         if rcvbuf < 2 * (8 << 20):
-            pytest.fail(f"SO_RCVBUF capped at {rcvbuf // 2} bytes: raise net.core.rmem_max "
-                        "(tools/vcan-vm does)", pytrace=False)
+            pytest.fail(
+                f"SO_RCVBUF capped at {rcvbuf // 2} bytes: raise net.core.rmem_max "
+                "(tools/vcan-vm does)",
+                pytrace=False,
+            )
         before = link_stats(vcan_channel)
         for i in range(n):
             tx.send(_CAN_FRAME.pack(0x200 + (i & 0xFF), 2, i.to_bytes(2, "little")))
         rx.settimeout(1.0)
-        seq = [int.from_bytes(_CAN_FRAME.unpack(rx.recv(_CAN_FRAME.size))[2][:2], "little")
-               for _ in range(n)]
+        seq = [
+            int.from_bytes(_CAN_FRAME.unpack(rx.recv(_CAN_FRAME.size))[2][:2], "little")
+            for _ in range(n)
+        ]
         after = link_stats(vcan_channel)
     assert seq == list(range(n))
     for d in ("tx", "rx"):

@@ -67,8 +67,13 @@ class Session:
         return m.group(0) if m else ""
 
 
-def _wait_for(path: Path, pattern: str, timeout: float,
-              proc: subprocess.Popen[bytes] | None = None, err: Path | None = None) -> None:
+def _wait_for(
+    path: Path,
+    pattern: str,
+    timeout: float,
+    proc: subprocess.Popen[bytes] | None = None,
+    err: Path | None = None,
+) -> None:
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
         if path.exists() and pattern in path.read_text(errors="replace"):
@@ -77,8 +82,10 @@ def _wait_for(path: Path, pattern: str, timeout: float,
             break
         time.sleep(0.05)
     log = err.read_text() if err is not None else ""
-    raise AssertionError(f"{pattern!r} did not appear in {path} within {timeout} s; "
-                         f"the service: rc {proc.poll() if proc else None}, log:\n{log}")
+    raise AssertionError(
+        f"{pattern!r} did not appear in {path} within {timeout} s; "
+        f"the service: rc {proc.poll() if proc else None}, log:\n{log}"
+    )
 
 
 LEARNED = (540.0, 690.0, 400.0, 600.0)  # C_f, C_r [N/deg] and variances: a previous drive's
@@ -107,9 +114,20 @@ def start_service(tmp: Path, channel: str = "vcan0") -> tuple[subprocess.Popen[b
     assert load_config(cfg).state.path == tmp / "state.json"
     err = tmp / f"service-{channel}.err"
     proc = subprocess.Popen(
-        _canest(os.environ.get("CANEST_VCAN_SVC_V", "-v"), "run", "-i", "socketcan",
-                "-c", channel, "--config", str(cfg)),
-        stderr=err.open("w"), env=ENV, cwd=tmp)
+        _canest(
+            os.environ.get("CANEST_VCAN_SVC_V", "-v"),
+            "run",
+            "-i",
+            "socketcan",
+            "-c",
+            channel,
+            "--config",
+            str(cfg),
+        ),
+        stderr=err.open("w"),
+        env=ENV,
+        cwd=tmp,
+    )
     return proc, err
 
 
@@ -175,8 +193,9 @@ def stall(s: Session) -> float:
     return max(gaps)
 
 
-def run_undisturbed(tmp: Path, fault_args: list[str], during: Any = None,
-                    attempts: int = 3) -> Session:
+def run_undisturbed(
+    tmp: Path, fault_args: list[str], during: Any = None, attempts: int = 3
+) -> Session:
     """`run_session`, again (up to `attempts` times) while the VM stalls the processes."""
     for k in range(attempts):
         sub = tmp / f"attempt{k}"
@@ -190,25 +209,48 @@ def run_undisturbed(tmp: Path, fault_args: list[str], during: Any = None,
     return s
 
 
-def run_session(tmp: Path, fault_args: list[str], during: Any = None,
-                candump_args: tuple[str, ...] = ()) -> Session:
+def run_session(
+    tmp: Path, fault_args: list[str], during: Any = None, candump_args: tuple[str, ...] = ()
+) -> Session:
     rec = CandumpRecording(tmp / "bus.log", ("vcan0",), candump_args)
     svc, err = start_service(tmp)
     # ready when its first status frame (0x302) is on the bus: imports and DBC are done
     _wait_for(rec.path, " 302#", timeout=30, proc=svc, err=err)
     emu = subprocess.Popen(
-        _canest("-v", "emulate", "-i", "socketcan", "-c", "vcan0", "--scenario", "test1",
-                "--duration", str(DURATION), "--seed", str(SEED), *fault_args),
-        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=ENV, cwd=tmp)
+        _canest(
+            "-v",
+            "emulate",
+            "-i",
+            "socketcan",
+            "-c",
+            "vcan0",
+            "--scenario",
+            "test1",
+            "--duration",
+            str(DURATION),
+            "--seed",
+            str(SEED),
+            *fault_args,
+        ),
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        env=ENV,
+        cwd=tmp,
+    )
     extra = during(emu) if during is not None else None
     out, emu_err = emu.communicate(timeout=DURATION + 90)
     time.sleep(0.3)
     rc = stop_service(svc)
     path = rec.stop()
     frames = [parse_candump_line(ln) for ln in path.read_text().splitlines() if ln]
-    s = Session(frames, rc, err.read_text(),
-                subprocess.CompletedProcess(emu.args, emu.returncode, out, emu_err),
-                tmp / "state.json")
+    s = Session(
+        frames,
+        rc,
+        err.read_text(),
+        subprocess.CompletedProcess(emu.args, emu.returncode, out, emu_err),
+        tmp / "state.json",
+    )
     s.series = _decode(s)
     s.extra = extra  # type: ignore[attr-defined]
     return s
@@ -235,7 +277,7 @@ def _decode(s: Session) -> dict[str, dict[str, np.ndarray]]:
     out: dict[str, dict[str, np.ndarray]] = {}
     for name, r in rows.items():
         cols: dict[str, np.ndarray] = {"t": np.array([t for t, _ in r])}
-        for key in (r[0][1] if r else {}):
+        for key in r[0][1] if r else {}:
             cols[key] = np.array([float(v[key]) for _, v in r])
         out[name] = cols
     return out
@@ -279,8 +321,16 @@ def assert_sane(s: Session) -> None:
     assert ((k["CR"] >= 50.0) & (k["CR"] <= 4000.0)).all()
 
 
-HEALTH = ("YAW_STALE", "AY_STALE", "VX_STALE", "STEER_STALE", "YAW_FAULT", "AY_FAULT",
-          "VX_FAULT", "STEER_FAULT")
+HEALTH = (
+    "YAW_STALE",
+    "AY_STALE",
+    "VX_STALE",
+    "STEER_STALE",
+    "YAW_FAULT",
+    "AY_FAULT",
+    "VX_FAULT",
+    "STEER_FAULT",
+)
 
 
 def assert_stiffness_on_the_truth(k: dict[str, np.ndarray], rows: np.ndarray) -> None:
@@ -425,8 +475,10 @@ def test_fault_is_shown_estimates_stay_sane_and_recover(sessions, name):
         # random IDs: ~7/2048 hit canest's, mostly failing the length or CRC check
         assert rejected[-1] >= 1
         assert "spoofed" in s.counters_line() or rejected[-1] >= 1
-    print(f"\n{name}: injected {({k: v for k, v in inj.items() if v})}; "
-          f"FRAMES_REJECTED {int(rejected[-1])}; {_first_bits(s)}; {s.counters_line()}")
+    print(
+        f"\n{name}: injected { ({k: v for k, v in inj.items() if v}) }; "
+        f"FRAMES_REJECTED {int(rejected[-1])}; {_first_bits(s)}; {s.counters_line()}"
+    )
     # outside the window no rejection is counted (the burst's stragglers aside)
     before = status["FRAMES_REJECTED"][status["t"] < WINDOW[0]]
     assert before.size and before.max() == 0
@@ -436,8 +488,9 @@ def test_fault_is_shown_estimates_stay_sane_and_recover(sessions, name):
 
 
 def _cangen(*args: str) -> subprocess.Popen[bytes]:
-    return subprocess.Popen(["cangen", "vcan0", *args], stdout=subprocess.DEVNULL,
-                            stderr=subprocess.PIPE)
+    return subprocess.Popen(
+        ["cangen", "vcan0", *args], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE
+    )
 
 
 @pytest.fixture(scope="module")
@@ -455,8 +508,11 @@ def fuzz(_vcan_ready, tmp_path_factory):
             _cangen("-g", "2", "-I", "302", "-L", "8", "-D", "r", "-n", "500"),
         ]
         rcs = [g.wait(timeout=120) for g in gens]
-        return {"rcs": rcs, "wall_s": time.monotonic() - t,
-                "errs": [g.stderr.read().decode() if g.stderr else "" for g in gens]}
+        return {
+            "rcs": rcs,
+            "wall_s": time.monotonic() - t,
+            "errs": [g.stderr.read().decode() if g.stderr else "" for g in gens],
+        }
 
     before = read_link_stats("vcan0")["tx"]["packets"]
     # candump with a 16 MiB socket buffer (the VM's rmem_max), to drop less of the flood
@@ -485,8 +541,10 @@ def test_fuzz_the_service_keeps_stepping_and_stays_sane(fuzz):
     status = s.series["CANEST_STATUS"]
     assert status["FRAMES_REJECTED"][-1] >= 500  # the aimed frames, mostly bad CRC/spoofed
     assert "spoofed" in s.counters_line()
-    print(f"\nfuzz: {s.tx_packets} frames on vcan0, 102,000 of them cangen's, sent in "  # type: ignore[attr-defined]
-          f"{extra['wall_s']:.1f} s; the service: {m.group(0)}; {s.counters_line()}")
+    print(
+        f"\nfuzz: {s.tx_packets} frames on vcan0, 102,000 of them cangen's, sent in "  # type: ignore[attr-defined]
+        f"{extra['wall_s']:.1f} s; the service: {m.group(0)}; {s.counters_line()}"
+    )
 
 
 # --- bus faults: interface down, interface deleted -----------------------------------------
@@ -548,8 +606,7 @@ def _faults(text: str) -> str:
     return m.group(0) if m else ""
 
 
-def test_a_remote_frame_with_a_valid_payload_is_rejected_not_taken_as_data(
-        _vcan_ready, tmp_path):
+def test_a_remote_frame_with_a_valid_payload_is_rejected_not_taken_as_data(_vcan_ready, tmp_path):
     """Item 11: GIVEN the service on vcan0, WHEN a raw socket sends 100 remote (RTR) frames of
     the yaw-rate ID whose bytes are a valid yaw-rate payload (right CRC, counters in order),
     THEN none is taken as data: each is rejected and counted as a remote frame."""
@@ -590,9 +647,24 @@ def test_bouncing_the_link_counts_no_spoofed_frame(_vcan_ready, tmp_path):
     try:
         _wait_running(err, svc)
         emu = subprocess.Popen(
-            _canest("emulate", "-i", "socketcan", "-c", "vcan0", "--scenario", "test1",
-                    "--duration", "30", "--seed", str(SEED)),
-            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, env=ENV, cwd=tmp_path)
+            _canest(
+                "emulate",
+                "-i",
+                "socketcan",
+                "-c",
+                "vcan0",
+                "--scenario",
+                "test1",
+                "--duration",
+                "30",
+                "--seed",
+                str(SEED),
+            ),
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.PIPE,
+            env=ENV,
+            cwd=tmp_path,
+        )
         time.sleep(1.0)
         for down in (0.0, 0.05, 0.3, 1.3, 0.0, 1.6, 1.2, 1.4):
             _ip("set", "vcan0", "down")

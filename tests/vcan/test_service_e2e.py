@@ -59,19 +59,44 @@ def _run_session(tmp: Path) -> dict:
     rec = CandumpRecording(tmp / "bus.log", ("vcan0",))
     svc_log = (tmp / "service.err").open("w")
     (tmp / "canest.yaml").write_text(CONFIG)
-    svc = subprocess.Popen(_canest("-v", "run", "-i", "socketcan", "-c", "vcan0", "--config",
-                                   str(tmp / "canest.yaml")),
-                           stderr=svc_log, env=env, cwd=tmp)
+    svc = subprocess.Popen(
+        _canest(
+            "-v", "run", "-i", "socketcan", "-c", "vcan0", "--config", str(tmp / "canest.yaml")
+        ),
+        stderr=svc_log,
+        env=env,
+        cwd=tmp,
+    )
     time.sleep(1.5)  # start-up: imports, DBC compile; the service then sends stale status
     decode = subprocess.run(
         # -n: candump exits by itself after 200 frames (~1.7 s of the service's output), so
         # its stdio buffer is flushed; a `timeout` kill would drop the unflushed tail.
         f"timeout 20 candump -n 200 vcan0 | {sys.executable} -m cantools decode {DBC}",
-        shell=True, capture_output=True, text=True, cwd=tmp)
+        shell=True,
+        capture_output=True,
+        text=True,
+        cwd=tmp,
+    )
     emu = subprocess.run(
-        _canest("emulate", "-i", "socketcan", "-c", "vcan0", "--scenario", "test1",
-                "--duration", str(DURATION), "--seed", str(SEED)),
-        capture_output=True, text=True, env=env, cwd=tmp, timeout=DURATION + 60)
+        _canest(
+            "emulate",
+            "-i",
+            "socketcan",
+            "-c",
+            "vcan0",
+            "--scenario",
+            "test1",
+            "--duration",
+            str(DURATION),
+            "--seed",
+            str(SEED),
+        ),
+        capture_output=True,
+        text=True,
+        env=env,
+        cwd=tmp,
+        timeout=DURATION + 60,
+    )
     time.sleep(0.3)
     svc.send_signal(signal.SIGTERM)
     try:
@@ -81,15 +106,23 @@ def _run_session(tmp: Path) -> dict:
         svc_rc = None
     svc_log.close()
     path = rec.stop()
-    return {"log": path, "emu": emu, "svc_rc": svc_rc, "decode": decode,
-            "svc_err": (tmp / "service.err").read_text()}
+    return {
+        "log": path,
+        "emu": emu,
+        "svc_rc": svc_rc,
+        "decode": decode,
+        "svc_err": (tmp / "service.err").read_text(),
+    }
 
 
 def _longest_input_gap(path: Path) -> float:
     from helpers.candump import parse_candump_line
 
-    t = [f.timestamp for f in map(parse_candump_line, path.read_text().splitlines())
-         if f.arbitration_id == 0x0A0]
+    t = [
+        f.timestamp
+        for f in map(parse_candump_line, path.read_text().splitlines())
+        if f.arbitration_id == 0x0A0
+    ]
     return float(np.max(np.diff(t))) if len(t) > 1 else float("inf")
 
 
@@ -159,24 +192,34 @@ def test_estimates_match_truth_like_the_simulator(frames, db, tmp_path):
     params = sim_params(config, "realistic", False)
     scenario = replace(get_scenario("test1", params.vehicle), duration=DURATION)
     codec = Codec(db)
-    rec = BusRecording(frames=[(f.timestamp, f.arbitration_id, f.data) for f in frames
-                               if f.arbitration_id in codec.by_frame_id])
+    rec = BusRecording(
+        frames=[
+            (f.timestamp, f.arbitration_id, f.data)
+            for f in frames
+            if f.arbitration_id in codec.by_frame_id
+        ]
+    )
     # From the first truth frame on (the service ran before the emulator started).
-    t_truth = next(f.timestamp for f in frames
-                   if f.arbitration_id == db.get_message_by_name("SIM_TRUTH_STATE").frame_id)
+    t_truth = next(
+        f.timestamp
+        for f in frames
+        if f.arbitration_id == db.get_message_by_name("SIM_TRUTH_STATE").frame_id
+    )
     rec.frames = [r for r in rec.frames if r[0] >= t_truth]
     rec.decode(db, codec)
     assert rec.e2e_errors == {}
     name = config.estimator.name
-    bus = report_from_recording(rec, scenario, name, "realistic", "paper", config.params,
-                                None, 0, {})
+    bus = report_from_recording(
+        rec, scenario, name, "realistic", "paper", config.params, None, 0, {}
+    )
     est_params = replace(config.params, dt=config.estimator.dt)
     # The simulator's accuracy for the same settings: the envelope over a few noise seeds
     # (the bus run is one more realization, with real-time sampling jitter on top).
     sims = []
     for seed in (SEED, 0, 1, 2, 3):
-        trace = simulate(scenario, make_estimator(name, est_params),
-                         replace(params, dt=est_params.dt), seed=seed)
+        trace = simulate(
+            scenario, make_estimator(name, est_params), replace(params, dt=est_params.dt), seed=seed
+        )
         sims.append(metrics.report(trace, name, "realistic", "paper", est_params))
     seg_bus = bus["segments"][0]
     for k in ("cf", "cr"):
@@ -188,8 +231,16 @@ def test_estimates_match_truth_like_the_simulator(frames, db, tmp_path):
 
 def test_candump_piped_into_cantools_decode_prints_named_signals(session):
     out = session["decode"].stdout
-    for text in ("CANEST_STATUS(", "VY_VALID:", "YAW_STALE:", "CANEST_STATE(", "VY:",
-                 "YAW_RATE:", "CANEST_STIFFNESS(", "CF:"):
+    for text in (
+        "CANEST_STATUS(",
+        "VY_VALID:",
+        "YAW_STALE:",
+        "CANEST_STATE(",
+        "VY:",
+        "YAW_RATE:",
+        "CANEST_STIFFNESS(",
+        "CF:",
+    ):
         assert text in out, f"{text!r} missing from cantools decode output:\n{out[:2000]}"
 
 

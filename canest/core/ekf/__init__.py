@@ -144,8 +144,12 @@ class EkfEstimator(Estimator):
         valid only once the data confirm it, dropped if the data contradict it."""
         cf, cr, vf, vr = learned
         tu = self.tu
-        if not (tu.c_lower <= cf <= tu.c_upper and tu.c_lower <= cr <= tu.c_upper
-                and 0.0 < vf < 1e12 and 0.0 < vr < 1e12):
+        if not (
+            tu.c_lower <= cf <= tu.c_upper
+            and tu.c_lower <= cr <= tu.c_upper
+            and 0.0 < vf < 1e12
+            and 0.0 < vr < 1e12
+        ):
             return
         lo = tu.restore_std_min * tu.restore_std_min
         hi = tu.c_std_max * tu.c_std_max
@@ -200,8 +204,11 @@ class EkfEstimator(Estimator):
         u = self.kus_a * self.kus_lr / cf
         w = self.kus_a * self.kus_lf / cr
         k = u - w
-        var_k = (u * u * self.var_cf / (cf * cf) + w * w * self.var_cr / (cr * cr)
-                 - 2.0 * u * w * self.cov_c / (cf * cr))
+        var_k = (
+            u * u * self.var_cf / (cf * cf)
+            + w * w * self.var_cr / (cr * cr)
+            - 2.0 * u * w * self.cov_c / (cf * cr)
+        )
         if var_k < 0.0:
             var_k = 0.0
         self.k_us = k
@@ -287,9 +294,18 @@ class EkfEstimator(Estimator):
         mu_low = obs.mu - 2.0 * math.sqrt(obs.p_mm)
         if mu_low < self.tu.mu_min:
             mu_low = self.tu.mu_min
-        word = lrn.step(self.blk_r / m, self.blk_a / m, delta, v, self.b_dp, self.b_vp,
-                        self.kinematics, obs.mu, mu_low,
-                        self.frozen or not self.direction_known)
+        word = lrn.step(
+            self.blk_r / m,
+            self.blk_a / m,
+            delta,
+            v,
+            self.b_dp,
+            self.b_vp,
+            self.kinematics,
+            obs.mu,
+            mu_low,
+            self.frozen or not self.direction_known,
+        )
         self.b_dp = delta
         self.b_vp = v
         self.b_n = 0
@@ -300,7 +316,7 @@ class EkfEstimator(Estimator):
         # on both axles): an uncertain filter follows a change by itself, and a start-up
         # transient must not be taken for one (the trust region is lifted after a detection)
         cd2 = self.cd_active2
-        confident = (lrn.var_cf < cd2 * lrn.cf * lrn.cf and lrn.var_cr < cd2 * lrn.cr * lrn.cr)
+        confident = lrn.var_cf < cd2 * lrn.cf * lrn.cf and lrn.var_cr < cd2 * lrn.cr * lrn.cr
         # ... and at a steady speed: braking and traction move load between the axles and use
         # up the driven axle's grip, which the bicycle reads as a stiffness change
         ax = self.speed.ax
@@ -368,8 +384,9 @@ class EkfEstimator(Estimator):
             lrn.reset()
             self.observer.reset_friction()
             if self.have_good:
-                lrn.set_prior(self.good_cf, self.good_cr, 4.0 * self.good_vf,
-                              4.0 * self.good_vr, 0.0)
+                lrn.set_prior(
+                    self.good_cf, self.good_cr, 4.0 * self.good_vf, 4.0 * self.good_vr, 0.0
+                )
             self.restarting = True
             self._publish_learner()
             return st.RESET

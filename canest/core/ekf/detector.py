@@ -39,8 +39,9 @@ class ChangeDetector:
         self.j = 0.0
         self.j2 = 0.0
 
-    def update(self, nu_r: float, s_r: float, g_r: float, nu_a: float, s_a: float,
-               g_a: float) -> float:
+    def update(
+        self, nu_r: float, s_r: float, g_r: float, nu_a: float, s_a: float, g_a: float
+    ) -> float:
         """(D1)–(D3) with one step's innovations; ε̂ on a detection, else 0."""
         c2 = self.clip2
         nis = nu_r * nu_r / s_r

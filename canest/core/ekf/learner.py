@@ -223,8 +223,19 @@ class Learner:
         self.free_steps = free_steps
 
     # ---- one learner step -------------------------------------------------------------
-    def step(self, r_m: float, a_m: float, delta: float, vx: float, dp: float, vprev: float,
-             kin: KinematicRelation, mu: float, mu_low: float, frozen: bool) -> int:
+    def step(
+        self,
+        r_m: float,
+        a_m: float,
+        delta: float,
+        vx: float,
+        dp: float,
+        vprev: float,
+        kin: KinematicRelation,
+        mu: float,
+        mu_low: float,
+        frozen: bool,
+    ) -> int:
         """One step of h with the measurements (means over the step), the steering angle and
         speed at its end (`delta`, `vx`) and start (`dp`, `vprev`), the kinematic relation,
         the road friction μ and the lowest μ the data allow. Returns status bits."""
@@ -246,8 +257,20 @@ class Learner:
         lr_ = cr * (ar if ar >= 0.0 else -ar)
         self.linear = linear = lf_ <= xu * model.fz_f and lr_ <= xu * model.fz_r
         if self.have_prev:
-            vy, r = model.step(self.vys, self.rs, self.w, cf, cr, dp, delta, vprev, vx, self.h,
-                               self.in_d, self.in_w)
+            vy, r = model.step(
+                self.vys,
+                self.rs,
+                self.w,
+                cf,
+                cr,
+                dp,
+                delta,
+                vprev,
+                vx,
+                self.h,
+                self.in_d,
+                self.in_w,
+            )
         else:
             vy = self.vys
             r = self.rs
@@ -309,8 +332,26 @@ class Learner:
         k0 = th[0]
         k1 = th[1]
         s2 = th[2]
-        s = fuse(p, th, -cf * cf * q0, -cr * cr * q1, q2, 1.0, 0.0, 0.0,
-                 nu, r_eff, self.gate2, ec, ec, ei, eb, eb, 0.0, step01)
+        s = fuse(
+            p,
+            th,
+            -cf * cf * q0,
+            -cr * cr * q1,
+            q2,
+            1.0,
+            0.0,
+            0.0,
+            nu,
+            r_eff,
+            self.gate2,
+            ec,
+            ec,
+            ei,
+            eb,
+            eb,
+            0.0,
+            step01,
+        )
         self.nu_r = nu
         self.s_r = s
         self.nis_r = nis = nu * nu / s
@@ -333,8 +374,26 @@ class Learner:
             self.n_kin = self.kin_every
             g = kin.g_lp
             nu = kin.a_lp - th[5] * g - th[4]
-            fuse(p, th, 0.0, 0.0, 0.0, 0.0, 1.0, g, nu, kin.noise(self.h * self.kin_every),
-                 self.gate2, 0.0, 0.0, 0.0, 0.0, 1.0, 1.0, step01)
+            fuse(
+                p,
+                th,
+                0.0,
+                0.0,
+                0.0,
+                0.0,
+                1.0,
+                g,
+                nu,
+                kin.noise(self.h * self.kin_every),
+                self.gate2,
+                0.0,
+                0.0,
+                0.0,
+                0.0,
+                1.0,
+                1.0,
+                step01,
+            )
         self._inflation()
         word |= self._bound()
         return word
@@ -359,8 +418,18 @@ class Learner:
             p[P_BAY] += self.q_bay
             p[P_KAY] += self.q_k
 
-    def _fuse_ay(self, vy: float, r: float, a_m: float, delta: float, iv: float, ec: float,
-                 ei: float, eb: float, step01: float) -> int:
+    def _fuse_ay(
+        self,
+        vy: float,
+        r: float,
+        a_m: float,
+        delta: float,
+        iv: float,
+        ec: float,
+        ei: float,
+        eb: float,
+        step01: float,
+    ) -> int:
         """(L2) at the simulated state [vy, r]; stores the state after (L4)."""
         tu = self.tu
         model = self.model
@@ -402,14 +471,33 @@ class Learner:
         kay = th[5]
         nu = a_m - kay * ya - th[4]
         me = tu.model_error
-        r_eff = (self.r_var_a + (me * me * abody * abody + tu.model_floor * tu.model_floor)
-                 * self.m_corr) * self.inf_a_ay
+        r_eff = (
+            self.r_var_a + (me * me * abody * abody + tu.model_floor * tu.model_floor) * self.m_corr
+        ) * self.inf_a_ay
         self.g_a = kay * (c0 * cf + c1 * cr)
         k0 = th[0]
         k1 = th[1]
         s2 = th[2]
-        s = fuse(self.p, th, -kay * c0 * cf * cf, -kay * c1 * cr * cr, kay * c2, 0.0, 1.0, ya,
-                 nu, r_eff, self.gate2, ec, ec, ei, eb, eb, 0.0, step01)
+        s = fuse(
+            self.p,
+            th,
+            -kay * c0 * cf * cf,
+            -kay * c1 * cr * cr,
+            kay * c2,
+            0.0,
+            1.0,
+            ya,
+            nu,
+            r_eff,
+            self.gate2,
+            ec,
+            ec,
+            ei,
+            eb,
+            eb,
+            0.0,
+            step01,
+        )
         self.nu_a = nu
         self.s_a = s
         self.nis_a = nis = nu * nu / s
@@ -497,9 +585,16 @@ class Learner:
         th = self.theta
         p = self.p
         w = self.w
-        ok = (p[P_KF] > 0.0 and p[P_KR] > 0.0 and p[P_KF] * p[P_KR] >= p[P_KFKR] * p[P_KFKR]
-              and p[P_BR] < 1e6 and p[P_BAY] < 1e6 and p[P_KAY] < 1e6
-              and self.vys - self.vys == 0.0 and self.rs - self.rs == 0.0)
+        ok = (
+            p[P_KF] > 0.0
+            and p[P_KR] > 0.0
+            and p[P_KF] * p[P_KR] >= p[P_KFKR] * p[P_KFKR]
+            and p[P_BR] < 1e6
+            and p[P_BAY] < 1e6
+            and p[P_KAY] < 1e6
+            and self.vys - self.vys == 0.0
+            and self.rs - self.rs == 0.0
+        )
         for i in range(6):
             if not (th[i] - th[i] == 0.0 and w[i] - w[i] == 0.0):
                 ok = False

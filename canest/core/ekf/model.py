@@ -48,8 +48,9 @@ _DET_MAX = 0.0625
 _MAX_HALVINGS = 12
 
 
-def phi_series(tau: float, dlt: float, hs: float, k: int
-               ) -> tuple[float, float, float, float, float, float]:
+def phi_series(
+    tau: float, dlt: float, hs: float, k: int
+) -> tuple[float, float, float, float, float, float]:
     """Ψ, Γ, Φ of (M3) in the {I, M} algebra: (s0, s1) of Ψ, (t0, t1) of Γ, (e0, e1) of Φ.
 
     M^n = α_n·I + β_n·M, α_{n+1} = −Δ·β_n, β_{n+1} = α_n + τ·β_n; φ_j(M) = Σ M^n/(n+j)! to
@@ -68,8 +69,13 @@ def phi_series(tau: float, dlt: float, hs: float, k: int
     s0 = 1.0 + a2 * (1.0 / 6.0) + a3 * (1.0 / 24.0) + a4 * (1.0 / 120.0) + a5 * (1.0 / 720.0)
     s1 = 0.5 + b2 * (1.0 / 6.0) + b3 * (1.0 / 24.0) + b4 * (1.0 / 120.0) + b5 * (1.0 / 720.0)
     t0 = 0.5 + a2 * (1.0 / 24.0) + a3 * (1.0 / 120.0) + a4 * (1.0 / 720.0) + a5 * (1.0 / 5040.0)
-    t1 = (1.0 / 6.0 + b2 * (1.0 / 24.0) + b3 * (1.0 / 120.0) + b4 * (1.0 / 720.0)
-          + b5 * (1.0 / 5040.0))
+    t1 = (
+        1.0 / 6.0
+        + b2 * (1.0 / 24.0)
+        + b3 * (1.0 / 120.0)
+        + b4 * (1.0 / 720.0)
+        + b5 * (1.0 / 5040.0)
+    )
     e0 = 1.0 - s1 * dlt
     e1 = s0 + s1 * tau
     s0 *= hs
@@ -146,9 +152,21 @@ class BicycleModel:
         self.s_inertia = s
         self.gi = self.gi0 / s
 
-    def step(self, vy: float, r: float, w: list[float], cf: float, cr: float, dp: float,
-             delta: float, vprev: float, vx: float, h: float, in_d: float, in_w: float
-             ) -> tuple[float, float]:
+    def step(
+        self,
+        vy: float,
+        r: float,
+        w: list[float],
+        cf: float,
+        cr: float,
+        dp: float,
+        delta: float,
+        vprev: float,
+        vx: float,
+        h: float,
+        in_d: float,
+        in_w: float,
+    ) -> tuple[float, float]:
         """One step h of the state [v_y, r] (returned) and of its sensitivity W (in place:
         `w` = [∂v_y/∂C_f, ∂v_y/∂C_r, ∂v_y/∂s_I, ∂r/∂C_f, ∂r/∂C_r, ∂r/∂s_I]), (M1)–(M4)."""
         lf = self.lf
@@ -174,8 +192,9 @@ class BicycleModel:
         tau = (a00 + a11) * hs
         dlt = (a00 * a11 - a01 * a10) * hs * hs
         k = 0
-        while (tau > _TR_MAX or tau < -_TR_MAX or dlt > _DET_MAX or dlt < -_DET_MAX) \
-                and k < _MAX_HALVINGS:
+        while (
+            tau > _TR_MAX or tau < -_TR_MAX or dlt > _DET_MAX or dlt < -_DET_MAX
+        ) and k < _MAX_HALVINGS:
             hs *= 0.5
             tau *= 0.5
             dlt *= 0.25

@@ -133,8 +133,18 @@ class Observer:
         pc[3] = var_cr
         pc[5] = var_k
 
-    def step(self, r_m: float, a_m: float, vx: float, delta: float, cf: float, cr: float,
-             br: float, kay: float, bay: float) -> int:
+    def step(
+        self,
+        r_m: float,
+        a_m: float,
+        vx: float,
+        delta: float,
+        cf: float,
+        cr: float,
+        br: float,
+        kay: float,
+        bay: float,
+    ) -> int:
         """One step h with the measurements and the parameters. Returns 1 if a measurement
         was beyond its gate."""
         iv = 1.0 / vx
@@ -188,12 +198,12 @@ class Observer:
         self.t_r = r
         self.t_mu = self.mu
         self.alpha_r = ar = (m.lr * r - vy) * iv
-        self.t_phf, self.t_kf, self.t_sf, self.t_mf = m.tire(delta - (vy + m.lf * r) * iv, cf,
-                                                              m.pmax_f)
+        self.t_phf, self.t_kf, self.t_sf, self.t_mf = m.tire(
+            delta - (vy + m.lf * r) * iv, cf, m.pmax_f
+        )
         self.t_phr, self.t_kr, self.t_sr, self.t_mr = m.tire(ar, cr, m.pmax_r)
 
-    def _predict(self, a_m: float, vx: float, cf: float, cr: float, kay: float,
-                 bay: float) -> None:
+    def _predict(self, a_m: float, vx: float, cf: float, cr: float, kay: float, bay: float) -> None:
         """(O1)–(O3), (O5), (O6), from the state and its tires at the step's start."""
         model = self.model
         lf = model.lf
@@ -262,8 +272,9 @@ class Observer:
         w[2] = m00 * x0 + m01 * x1 + m02 * w[8]
         w[5] = m10 * x0 + m11 * x1 + m12 * w[8]
 
-    def _update(self, nu: float, h0: float, h1: float, h2: float, rm: float, e0: float,
-                e1: float, e2: float) -> int:
+    def _update(
+        self, nu: float, h0: float, h1: float, h2: float, rm: float, e0: float, e1: float, e2: float
+    ) -> int:
         """(O6) for one scalar measurement: innovation ν, H = [h0, h1, h2], noise variance rm,
         E = [e0, e1, e2]. An innovation beyond the gate is clipped to it (a Huber update: a
         spike moves the state by a bounded step, a lasting mismatch is still followed) and
@@ -376,8 +387,13 @@ class Observer:
         dv = (-gm * (kf + kr) + xi * gi * (lr * kr - lf * kf)) * iv
         dr = (gm * (lr * kr - lf * kf) - xi * gi * (lf * lf * kf + lr * lr * kr)) * iv
         dm = gm * (mf + mr) + xi * gi * (lf * mf - lr * mr)
-        ahat = (gm * (phf + phr) + xi * gi * (lf * phf - lr * phr) + dv * (self.vy - self.t_vy)
-                + dr * (self.r - self.t_r) + dm * (self.mu - self.t_mu))
+        ahat = (
+            gm * (phf + phr)
+            + xi * gi * (lf * phf - lr * phr)
+            + dv * (self.vy - self.t_vy)
+            + dr * (self.r - self.t_r)
+            + dm * (self.mu - self.t_mu)
+        )
         hv = kay * dv
         hr = kay * dr
         hm = kay * dm
@@ -389,8 +405,10 @@ class Observer:
         # The tire model's error: relative to the body's acceleration, with a floor
         a_body = kay * ahat
         me = tu.obs_model_error
-        rt = self.r_var_a + (me * me * a_body * a_body
-                             + tu.obs_model_floor * tu.obs_model_floor) * self.m_corr
+        rt = (
+            self.r_var_a
+            + (me * me * a_body * a_body + tu.obs_model_floor * tu.obs_model_floor) * self.m_corr
+        )
         word = self._update(a_m - bay - kay * ahat, hv, hr, hm, rt, e0, e1, e2)
         self.nis_a = self.nis
         return word
@@ -411,21 +429,41 @@ class Observer:
         c = w[2]
         ar = self.alpha_r
         v = self.v
-        self.var_vy = (self.p_vv + v * v * (self.offset2 + self.bias2 * ar * ar)
-                       + a * a * c00 + b * b * c11 + c * c * c22
-                       + 2.0 * (a * b * c01 + a * c * c02 + b * c * c12))
+        self.var_vy = (
+            self.p_vv
+            + v * v * (self.offset2 + self.bias2 * ar * ar)
+            + a * a * c00
+            + b * b * c11
+            + c * c * c22
+            + 2.0 * (a * b * c01 + a * c * c02 + b * c * c12)
+        )
         a = w[3]
         b = w[4]
         c = w[5]
-        self.var_r = (self.p_rr + a * a * c00 + b * b * c11 + c * c * c22
-                      + 2.0 * (a * b * c01 + a * c * c02 + b * c * c12))
+        self.var_r = (
+            self.p_rr
+            + a * a * c00
+            + b * b * c11
+            + c * c * c22
+            + 2.0 * (a * b * c01 + a * c * c02 + b * c * c12)
+        )
         a = w[6]
         b = w[7]
         c = w[8]
-        self.var_mu = (self.p_mm + a * a * c00 + b * b * c11 + c * c * c22
-                       + 2.0 * (a * b * c01 + a * c * c02 + b * c * c12))
+        self.var_mu = (
+            self.p_mm
+            + a * a * c00
+            + b * b * c11
+            + c * c * c22
+            + 2.0 * (a * b * c01 + a * c * c02 + b * c * c12)
+        )
 
     def finite(self) -> bool:
-        return (self.vy - self.vy == 0.0 and self.r - self.r == 0.0 and self.mu - self.mu == 0.0
-                and self.p_vv - self.p_vv == 0.0 and self.p_rr - self.p_rr == 0.0
-                and self.p_mm - self.p_mm == 0.0)
+        return (
+            self.vy - self.vy == 0.0
+            and self.r - self.r == 0.0
+            and self.mu - self.mu == 0.0
+            and self.p_vv - self.p_vv == 0.0
+            and self.p_rr - self.p_rr == 0.0
+            and self.p_mm - self.p_mm == 0.0
+        )
