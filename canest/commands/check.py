@@ -7,7 +7,7 @@ import json
 from pathlib import Path
 from typing import Any
 
-from canest.commands._bus import add_bus_arguments
+from canest.commands._bus import add_bus_arguments, add_vehicle_arguments, load
 
 HELP = "check a configuration's signal mapping against a recorded log: units, signs, ratio"
 """The one-line help of `canest check` (`canest --help` lists it)."""
@@ -37,19 +37,7 @@ def register(subparsers: Any) -> None:
     )
     p.add_argument("log", type=Path, metavar="LOG", help="the recorded log")
     add_bus_arguments(p)  # --config
-    p.add_argument(
-        "--vehicle",
-        default=None,
-        metavar="NAME",
-        help="a packaged vehicle profile instead of --config",
-    )
-    p.add_argument(
-        "--vehicle-dbc",
-        type=Path,
-        default=None,
-        metavar="PATH",
-        help="the vehicle's DBC (replaces the configuration's dbc.vehicle)",
-    )
+    add_vehicle_arguments(p)
     p.add_argument(
         "--json",
         type=Path,
@@ -62,9 +50,8 @@ def register(subparsers: Any) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from canest.mapcheck import check_log
-    from canest.vehicles import load_vehicle_config
 
-    config = load_vehicle_config(args.config, args.vehicle, args.vehicle_dbc)
+    config = load(args)
     report = check_log(config, args.log)
     for note in report.notes:
         print(f"note       {note}")

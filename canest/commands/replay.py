@@ -5,11 +5,17 @@ from __future__ import annotations
 import argparse
 import json
 import logging
-from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
-from canest.commands._bus import add_bus_arguments, bus_kwargs, default_speed, open_bus
+from canest.commands._bus import (
+    add_bus_arguments,
+    add_vehicle_arguments,
+    bus_kwargs,
+    default_speed,
+    load,
+    open_bus,
+)
 
 log = logging.getLogger("canest.replay")
 
@@ -53,19 +59,7 @@ def register(subparsers: Any) -> None:
     )
     p.add_argument("log", type=Path, metavar="LOG", help="the recorded log")
     add_bus_arguments(p)  # --config, and -i/-c/-b for --realtime
-    p.add_argument(
-        "--vehicle",
-        default=None,
-        metavar="NAME",
-        help="a packaged vehicle profile instead of --config",
-    )
-    p.add_argument(
-        "--vehicle-dbc",
-        type=Path,
-        default=None,
-        metavar="PATH",
-        help="the vehicle's DBC (replaces the configuration's dbc.vehicle)",
-    )
+    add_vehicle_arguments(p)
     p.add_argument(
         "--estimator",
         default=None,
@@ -119,22 +113,13 @@ def register(subparsers: Any) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from canest.core.estimator import estimator_names
     from canest.io.logs import FrameLog
     from canest.progress import ProgressBar
     from canest.replay import format_summary, replay
     from canest.replay.table import CsvTrace
     from canest.replay.trace import RowSink
-    from canest.vehicles import load_vehicle_config
 
-    config = load_vehicle_config(args.config, args.vehicle, args.vehicle_dbc)
-    if args.estimator is not None:
-        if args.estimator not in estimator_names():
-            raise ValueError(
-                f"unknown estimator {args.estimator!r}: expected one of "
-                f"{', '.join(estimator_names())}"
-            )
-        config = replace(config, estimator=replace(config.estimator, name=args.estimator))
+    config = load(args)
     out: Path | None = args.out
     frame_log = None
     rows: list[RowSink] = []
