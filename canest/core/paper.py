@@ -379,7 +379,7 @@ class PaperEstimator(Estimator):
         ay_lp = self.ay_lp + self._exc_alpha * (abs(ay) - self.ay_lp)
         self.ay_lp = ay_lp
         excited = ay_lp > self._exc_ay
-        s = _STATES_VALID
+        s = _STATES_VALID if self.direction_known else 0  # (canest's guard: `direction`)
         if excited:
             s |= EXCITED
         frozen = self.frozen

@@ -74,4 +74,6 @@ def test_a_reverse_manoeuvre_leaves_the_learned_stiffness_and_publishes_nothing_
     assert worst["dc"] < 0.03, worst
     # the manoeuvre's own |v_y| = l_r·|r| reaches 1.27 m/s
     assert worst["max_vy"] < 1.5, worst
-    assert worst["valid"] < 0.02, worst
+    # v_y is not called valid in reverse: held once read, and not valid before (the direction
+    # unknown; stepped as forward there, it was off by up to 7.5σ)
+    assert worst["valid"] == 0.0, worst

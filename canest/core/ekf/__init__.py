@@ -433,12 +433,14 @@ class EkfEstimator(Estimator):
         self.bias_ay = th[4]
         self.k_ay = th[5]
         # Validity from σ alone (it carries the stiffness's uncertainty, O7), except while a
-        # restored prior is still being checked against the data; the stiffness needs to have
-        # been learned at least once
+        # restored prior is still being checked against the data; v_y and r not while the
+        # driving direction is unknown (the first fraction of a second of reversing is stepped
+        # as forward); the stiffness needs to have been learned at least once
         ok = self.checking == 0 and not word & _VALID_BLOCKERS
-        if ok and var_vy < self.vy_valid2:
+        states_ok = ok and self.direction_known
+        if states_ok and var_vy < self.vy_valid2:
             word |= st.VY_VALID
-        if ok and var_r < self.r_valid2:
+        if states_ok and var_r < self.r_valid2:
             word |= st.R_VALID
         ok = ok and lrn.learned_once
         cf = self.cf
