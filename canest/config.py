@@ -74,6 +74,7 @@ from canest.frames.mapping import (
     AY,
     COMBINE,
     INPUTS,
+    UNIT_ALIASES,
     UNITS,
     YAW_RATE,
     InputSpec,
@@ -426,7 +427,12 @@ def _input_spec(name: str, data: Any, key: str, default_ratio: float) -> InputSp
     d = _input_fields(name, data, key)
     message = _string(d["message"], f"{key}.message")
     signals = _names(d["signal"], f"{key}.signal")
-    unit = _choice(d["unit"], f"{key}.unit", tuple(UNITS[name]))
+    unit = d["unit"]
+    unit = _choice(
+        UNIT_ALIASES.get(unit, unit) if isinstance(unit, str) else unit,
+        f"{key}.unit",
+        tuple(UNITS[name]),
+    )
     sign = _number(d.get("sign", 1), f"{key}.sign")
     if sign not in (1.0, -1.0):
         raise ConfigError(f"{key}.sign", f"expected 1 or -1, got {_got(d['sign'])}")

@@ -60,6 +60,8 @@ UNITS: dict[str, dict[str, float]] = {
     "vx": {"m/s": 1.0, "km/h": 1.0 / 3.6, "mph": 0.44704},
     "steer": {"deg": DEG, "rad": 1.0},
 }
+UNIT_ALIASES: dict[str, str] = {"kph": "km/h", "m/s^2": "m/s2"}
+"""Other spellings of a unit, as DBCs write them (opendbc's "kph", "m/s^2"): read as the unit."""
 COMBINE = ("sum", "mean")
 
 TIMEOUT_CYCLES = 5
@@ -179,6 +181,21 @@ WRONG_LENGTH = -1
 """`InputMapper.decode`: the payload is not the DBC's length (nothing decoded)."""
 
 
+def _no_message(name: str, spec: InputSpec, by_name: dict[str, Any]) -> ConfigError:
+    """The error of an input whose message is not in the DBC: one left out of the YAML (its
+    default, canest's own message) says so."""
+    if spec.message == getattr(InputSpecs(), name).message:
+        return ConfigError(
+            f"inputs.{name}",
+            f"expected a mapping of {name} to a message of the vehicle DBC, got none (its "
+            f"default, canest's own {spec.message}, is not in this DBC)",
+        )
+    return ConfigError(
+        f"inputs.{name}.message",
+        f"expected a message of the DBC, got {spec.message!r}{did_you_mean(spec.message, by_name)}",
+    )
+
+
 class InputMapper:
     """The vehicle's frames decoded into the four inputs, in SI units (see the module docstring).
 
@@ -197,11 +214,7 @@ class InputMapper:
         groups: dict[str, list[int]] = {}
         for i, (name, spec) in enumerate(zip(INPUTS, specs.as_tuple(), strict=True)):
             if spec.message not in by_name:
-                raise ConfigError(
-                    f"inputs.{name}.message",
-                    f"expected a message of the DBC, got {spec.message!r}"
-                    f"{did_you_mean(spec.message, by_name)}",
-                )
+                raise _no_message(name, spec, by_name)
             msg_signals = [s.name for s in by_name[spec.message].signals]
             for key, sig in (
                 [("signal", s) for s in spec.signals]
