@@ -59,6 +59,8 @@ K_TYPICAL = 2.0 * math.pi / 180.0 / 9.80665
 """rad/(m/s²): a passenger car's understeer gradient, 2 deg/g, where the log cannot tell."""
 RATE_TOL = 1.5
 """A message's median period off its DBC cycle time by more than this factor is a finding."""
+FAILED_SHARE = 0.5
+"""More than this share of a message's frames failing its integrity check is a finding."""
 
 DEG = math.pi / 180.0
 UNIT_FACTORS = (("yaw_rate", 180.0 / math.pi), ("ay", 9.80665), ("vx", 3.6))
@@ -158,15 +160,67 @@ def check_inputs(config: Config, t: list[np.ndarray], v: list[np.ndarray]) -> Ch
             f"little to test a_y ≈ V_x·r and the steering"
         )
         return rep
+    if _one_sided(config, rep, {"yaw_rate": r, "ay": ay, "steer": delta}, moving, v):
+        return rep
     k, rho = _fit(vr[turn], ay[turn])
     rep.stats["ay_per_vx_r"] = k
     rep.stats["ay_vx_r_corr"] = rho
     _, rho_r = _fit(delta[turn], r[turn])
     rep.stats["r_steer_corr"] = rho_r
+    if abs(rho) < MIN_CORR and abs(rho_r) < MIN_CORR:
+        rep.notes.append(
+            f"a_y and V_x·r correlate at {rho:.2f}, the yaw rate and the steering at "
+            f"{rho_r:.2f} in {rep.stats['turning_s']:.1f} s of turns (below {MIN_CORR:g}): "
+            f"signs, units and the steering ratio not judged"
+        )
+        return rep
+    rep.stats["relations_tested"] = True
     signs_right = _signs_and_units(config, rep, k, rho, rho_r)
     if signs_right and rho >= MIN_CORR and rho_r >= MIN_CORR and 1.0 / SLOPE_OK <= k <= SLOPE_OK:
         _ratio(config, rep, r, ay, vx, delta, turn & (np.abs(ay) < 4.0))
     return rep
+
+
+def _one_sided(
+    config: Config,
+    rep: CheckReport,
+    lateral: dict[str, np.ndarray],
+    moving: np.ndarray,
+    v: list[np.ndarray],
+) -> bool:
+    """A finding (and True) for a lateral input that never takes one sign while the other two
+    turn both ways: a magnitude mapped without its sign (a sign-magnitude signal whose sign bit
+    is not `sign_signal`)."""
+    both = {}
+    for name, x in lateral.items():
+        x = x[moving]
+        big = float(np.percentile(np.abs(x), 95)) if len(x) else 0.0
+        if big <= 0.0:
+            both[name] = False
+            continue
+        pos = float((x > 0.2 * big).sum() * GRID_S)
+        neg = float((x < -0.2 * big).sum() * GRID_S)
+        both[name] = min(pos, neg) >= MIN_TURN_S / 2
+    for name in lateral:
+        others = [n for n in lateral if n != name]
+        raw = v[INPUTS.index(name)]
+        if both[name] or not all(both[n] for n in others) or len(raw) < 20:
+            continue
+        lo, hi = float(np.nanmin(raw)), float(np.nanmax(raw))
+        if lo < 0.0 < hi:
+            continue
+        spec = getattr(config.inputs, name)
+        rep.findings.append(
+            Finding(
+                f"{name} is never {'negative' if lo >= 0.0 else 'positive'} while "
+                f"{' and '.join(others)} turn both ways: "
+                f"{spec.message}.{'+'.join(spec.signals)} is a magnitude without its sign",
+                f"inputs.{name}.sign_signal",
+                f"the sign bit of {spec.message} (a 1-bit signal, e.g. *_VZ_*, *_SIGN)",
+            )
+        )
+        return True
+    return False
 
 
 def _constant_inputs(config: Config, v: list[np.ndarray], rep: CheckReport) -> None:
@@ -323,6 +377,21 @@ def _ratio(
         f"steering ratio ≈ {est:.1f} from the kinematics (configured {ratio:g}; "
         f"understeer {k_us / DEG * 9.80665:.1f} deg/g)"
     )
+    unit = config.inputs.steer.unit
+    for factor in (180.0 / math.pi, math.pi / 180.0):
+        other = _other_unit("steer", unit, 1.0 / factor)
+        # within 2× of 57.3^±1: no steering ratio is off by that much (a ratio of 16 reads as
+        # 917, or 0.28)
+        if abs(math.log(c / factor)) < math.log(2.0) and other is not None:
+            rep.findings.append(
+                Finding(
+                    f"the steering reads {c:.3g}× its kinematic angle (a steering ratio of "
+                    f"{est:.1f}, configured {ratio:g}): a signal in {other} given as {unit}",
+                    "inputs.steer.unit",
+                    other,
+                )
+            )
+            return
     if not 1.0 / RATIO_OK <= c <= RATIO_OK:
         rep.findings.append(
             Finding(
@@ -335,37 +404,98 @@ def _ratio(
 
 
 def check_log(config: Config, path: str | Path) -> CheckReport:
-    """Read a log's mapped frames (decoded as the service does) and check them: the input
-    relations (`check_inputs`), the frame rates against the DBC's cycle times and the
-    inputs' timeouts."""
+    """Read a log's mapped frames (decoded and integrity-checked as the service does: a frame
+    failing its CRC or counter check is left out) and check them: the input relations
+    (`check_inputs`), each message's integrity rejections, its frame rates against the DBC's
+    cycle times and the inputs' timeouts. CanestError for a log that cannot be read or holds
+    no frame."""
+    import zlib
+
+    from canest.checks import build_integrity
+    from canest.errors import CanestError
+    from canest.frames.e2e import ACCEPT_MAX, E2EStatus
     from canest.io.logs import read_log
+    from canest.service import mapped_integrity
 
     db = load_vehicle_dbc(config.dbc.vehicle, config.dbc.strict)
     mapper = InputMapper(db, config.inputs, config.timeouts.as_tuple())
+    checks, protection = build_integrity(mapper, mapped_integrity(config, db, mapper))
     ts: list[list[float]] = [[] for _ in range(N_INPUTS)]
     vs: list[list[float]] = [[] for _ in range(N_INPUTS)]
     times: dict[int, list[float]] = {fid: [] for fid in mapper.codecs}
+    failed: dict[int, dict[str, int]] = {fid: {"crc": 0, "counter": 0} for fid in checks}
     sample = mapper.sample
-    reader: Any = read_log(path)
+    read = 0
     try:
-        for t, fid, data, _ in reader:
-            if fid not in times:
-                continue
-            times[fid].append(t)
-            carried = mapper.decode(fid, data)
-            if carried <= 0:
-                continue
-            for i in range(N_INPUTS):
-                if carried >> i & 1:
-                    ts[i].append(t)
-                    vs[i].append(sample[i])
-    finally:
-        reader.stop()
+        reader: Any = read_log(path)
+        try:
+            for t, fid, data, _ in reader:
+                read += 1
+                if fid not in times:
+                    continue
+                times[fid].append(t)
+                check = checks.get(fid)
+                if check is not None:
+                    status = check.check(data)
+                    if status > ACCEPT_MAX:
+                        failed[fid]["crc" if status == E2EStatus.CRC_ERROR else "counter"] += 1
+                        continue
+                carried = mapper.decode(fid, data)
+                if carried <= 0:
+                    continue
+                for i in range(N_INPUTS):
+                    if carried >> i & 1:
+                        ts[i].append(t)
+                        vs[i].append(sample[i])
+        finally:
+            reader.stop()
+    except (ValueError, OSError, EOFError, zlib.error) as err:
+        detail = err.strerror if isinstance(err, OSError) and err.strerror else err
+        if not read:
+            raise CanestError(f"log {str(path)!r}: cannot be read: {detail}") from err
+        raise CanestError(f"log {str(path)!r}: unreadable after {read} frames: {detail}") from err
+    if not read:
+        raise CanestError(f"log {str(path)!r}: expected CAN frames, got none")
     t_arr = [np.asarray(x) for x in ts]
     v_arr = [np.asarray(x) for x in vs]
     rep = check_inputs(config, t_arr, v_arr)
+    _integrity(config, mapper, protection, times, failed, rep)
     _rates(config, mapper, times, rep)
     return rep
+
+
+def _integrity(
+    config: Config,
+    mapper: InputMapper,
+    protection: dict[int, str],
+    times: dict[int, list[float]],
+    failed: dict[int, dict[str, int]],
+    rep: CheckReport,
+) -> None:
+    """A finding per checked message of which most frames fail the check (a wrong `kind`,
+    `data_id`, checksum or counter signal: the service would reject them all)."""
+    specs = config.inputs.as_tuple()
+    for fid, counts in failed.items():
+        codec = mapper.codecs[fid]
+        n = len(times[fid])
+        rep.stats[f"integrity_failed.{codec.name}"] = dict(counts)
+        bad = counts["crc"] + counts["counter"]
+        if n < 10 or bad <= FAILED_SHARE * n:
+            continue
+        inputs = [INPUTS[i] for i in range(N_INPUTS) if specs[i].message == codec.name]
+        what = "checksum/CRC" if counts["crc"] >= counts["counter"] else "alive counter"
+        key = "kind" if what == "checksum/CRC" else "counter_signal"
+        rep.findings.append(
+            Finding(
+                f"{codec.name} ({fid:#x}): {bad} of {n} frames fail its {what} check "
+                f"({protection[fid]}): the service rejects them and "
+                f"{', '.join(inputs)} go{'es' if len(inputs) == 1 else ''} stale",
+                f"integrity.{codec.name}.{key}",
+                "the scheme (and data_id) this message really carries"
+                if key == "kind"
+                else "the message's counter signal (or false: no counter check)",
+            )
+        )
 
 
 def _rates(

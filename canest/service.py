@@ -273,7 +273,7 @@ def check_outputs(config: Config, own_db: Any, input_ids: dict[int, str]) -> Non
             )
 
 
-def _mapped_integrity(config: Config, db: Any, mapper: InputMapper) -> dict[str, IntegritySpec]:
+def mapped_integrity(config: Config, db: Any, mapper: InputMapper) -> dict[str, IntegritySpec]:
     """`config.integrity` for the messages the inputs map: a message of the DBC the inputs do
     not map (a profile's check of a message an input was moved off) is left out; a name that is
     no message of the DBC is a ConfigError (a typo would leave a message unchecked)."""
@@ -343,7 +343,7 @@ class Service:
                 self.mapper,
                 ch,
                 params.guards,
-                integrity=_mapped_integrity(config, vehicle_db, self.mapper),
+                integrity=mapped_integrity(config, vehicle_db, self.mapper),
                 require_protection=config.dbc.require_protection,
             )
         # spikes and stuck: the checker's own counts (it alone writes them), shown here too

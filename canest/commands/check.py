@@ -57,8 +57,10 @@ def run(args: argparse.Namespace) -> int:
         print(f"note       {note}")
     for f in report.findings:
         print(f"finding    {f.text()}")
-    if not report.findings:
+    if not report.findings and report.stats.get("relations_tested"):
         print("ok         no finding: the mapping gives what a correct one gives")
+    elif not report.findings:
+        print("ok         no finding, but the signs and units were not tested (see the notes)")
     if args.json is not None:
         args.json.parent.mkdir(parents=True, exist_ok=True)
         args.json.write_text(json.dumps(report.summary(), indent=2) + "\n")
