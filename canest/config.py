@@ -39,7 +39,7 @@ Sections (all optional; a missing key takes its default):
                service, which loads the DBC: `canest.service.check_outputs`)
     timeouts   yaw_rate, ay, vx, steer: s without an accepted sample before the input is stale
                (default: 5 × the message's GenMsgCycleTime, 0.1 s if it has none)
-    state      path: file persisting the learned stiffness (default none: no persistence),
+    state      path: file persisting the learned stiffness and I_z/m (default none: none),
                interval: s between saves (default 60)
     checks     the service's input plausibility checks, `InputChecks` field by field: jump,
                stuck_s, stuck_ref, stuck_move per input (a mapping yaw_rate, ay, vx, steer ->
@@ -166,7 +166,7 @@ class InputChecks:
 
 @dataclass(frozen=True)
 class StateConfig:
-    path: Path | None = None  # persistence file of the learned stiffness; None = none
+    path: Path | None = None  # persistence file of the learned stiffness, I_z/m; None = none
     interval: float = DEFAULT_STATE_INTERVAL  # s between saves
 
 

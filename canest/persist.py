@@ -1,12 +1,19 @@
-"""Learned stiffness that survives a restart: an atomic JSON file with a fingerprint.
+"""Learned state that survives a restart: an atomic JSON file with a fingerprint.
 
 The file (``state.path`` of the configuration) holds the last good learned C_f, C_r and their
-variances, and the fingerprint of what they were learned with::
+variances, the learned yaw inertia over the mass I_z/m [m²] and its variance [m⁴] (null when
+it was not learned: `learn_inertia` off, or not yet), and the fingerprint of what they were
+learned with::
 
-    {"format": "canest-state", "version": 1,
+    {"format": "canest-state", "version": 2,
      "fingerprint": "sha256 of the vehicle parameters, the estimator name and the DBC paths",
      "saved_unix": 1765532345.2,
-     "learned": {"cf": 1012.5, "cr": 987.1, "var_cf": 52.3, "var_cr": 48.9}}
+     "learned": {"cf": 1012.5, "cr": 987.1, "var_cf": 52.3, "var_cr": 48.9,
+                 "iz_m": 1.31, "var_iz_m": 0.026}}
+
+A version 1 file (written before I_z/m was kept) has the stiffness alone: it is restored, with
+a note that I_z/m learns again from I_z0/m0. I_z/m is kept in m², not as the estimator's scale
+of I_z0/m0, so that it stays right if the configured nominal mass or inertia changes.
 
 Writing is atomic (POSIX): the JSON goes to a temporary file in the same folder, is flushed to
 disk (fsync), renamed over the old file (an atomic replace within one file system), then the
@@ -15,8 +22,8 @@ moment leaves either the previous file or the new one, never a mixture.
 
 Reading never raises for a bad file: a missing, unreadable, truncated, corrupt or foreign file,
 a fingerprint of another vehicle/estimator/DBC, or values that are not finite or not within
-the stiffness bounds are all ignored (`load_state` says why); the estimator then starts from
-its defaults.
+the stiffness bounds (I_z/m: positive, its variance too) are all ignored (`load_state` says
+why); the estimator then starts from its defaults.
 """
 
 from __future__ import annotations
@@ -42,7 +49,10 @@ from canest.errors import ConfigError
 log = logging.getLogger(__name__)
 
 FORMAT = "canest-state"
-VERSION = 1
+VERSION = 2
+VERSIONS = {1: Learned._fields[:4], 2: Learned._fields}
+"""The learned values of each version this reads (1: the stiffness alone)."""
+NOTE_OLD = "restored (a version 1 file: no I_z/m in it, which learns again from I_z0/m0)"
 MAX_BYTES = 64 * 1024
 """A state file is ~300 bytes; anything much larger is not ours (and is not read whole)."""
 HEADER = b'{\n "format": "canest-state"'
@@ -225,32 +235,52 @@ def _no_constant(name: str) -> Any:
 def check_state(doc: Any, fp: str, bounds: tuple[float, float]) -> Loaded:
     if not isinstance(doc, dict) or doc.get("format") != FORMAT:
         return Loaded(None, f"expected a {FORMAT} document, got something else")
-    if doc.get("version") != VERSION:
-        return Loaded(None, f"expected version {VERSION}, got {doc.get('version')!r}")
+    version = doc.get("version")
+    fields = VERSIONS.get(version) if isinstance(version, int) else None
+    if fields is None:
+        return Loaded(None, f"expected version {' or '.join(map(str, VERSIONS))}, got {version!r}")
     if doc.get("fingerprint") != fp:
         return Loaded(None, "learned with another vehicle, estimator or DBC (fingerprint differs)")
     values = doc.get("learned")
-    if not isinstance(values, dict) or set(values) != set(Learned._fields):
-        return Loaded(None, f"expected learned values {', '.join(Learned._fields)}")
-    nums = [values[k] for k in Learned._fields]
-    if not all(
-        isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v) for v in nums
-    ):
-        return Loaded(None, f"expected finite numbers, got {nums}")
+    if not isinstance(values, dict) or set(values) != set(fields):
+        return Loaded(None, f"expected learned values {', '.join(fields)}")
+    learned = _stiffness(values, bounds)
+    if isinstance(learned, str):
+        return Loaded(None, learned)
+    iz: Any = values.get("iz_m")
+    var: Any = values.get("var_iz_m")
+    if iz is None and var is None:
+        return Loaded(learned, NOTE_OLD if version == 1 else "restored")
+    if not (_finite(iz) and _finite(var) and iz > 0.0 and 0.0 < var < MAX_VARIANCE):
+        return Loaded(
+            None,
+            f"expected I_z/m and its variance positive finite numbers (or both null), "
+            f"got {iz!r}, {var!r}",
+        )
+    return Loaded(learned._replace(iz_m=float(iz), var_iz_m=float(var)), "restored")
+
+
+def _stiffness(values: dict[str, Any], bounds: tuple[float, float]) -> Learned | str:
+    """The stiffness of the learned values, or why not."""
+    nums = [values[k] for k in Learned._fields[:4]]
+    if not all(_finite(v) for v in nums):
+        return f"expected finite numbers, got {nums}"
     learned = Learned(*(float(v) for v in nums))
     lo, hi = bounds
     if not (lo <= learned.cf <= hi and lo <= learned.cr <= hi):
-        return Loaded(
-            None,
-            f"expected C_f, C_r within [{lo:g}, {hi:g}] N/deg, got {learned.cf:g}, {learned.cr:g}",
+        return (
+            f"expected C_f, C_r within [{lo:g}, {hi:g}] N/deg, got {learned.cf:g}, {learned.cr:g}"
         )
     if not (0.0 < learned.var_cf < MAX_VARIANCE and 0.0 < learned.var_cr < MAX_VARIANCE):
-        return Loaded(
-            None,
+        return (
             f"expected variances in (0, {MAX_VARIANCE:g}), "
-            f"got {learned.var_cf:g}, {learned.var_cr:g}",
+            f"got {learned.var_cf:g}, {learned.var_cr:g}"
         )
-    return Loaded(learned, "restored")
+    return learned
+
+
+def _finite(v: Any) -> bool:
+    return isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v)
 
 
 class StateStore:
@@ -304,12 +334,16 @@ class StateStore:
     def load(self) -> Learned | None:
         res = load_state(self.path, self.fp, self.bounds)
         if res.learned is not None:
+            iz = res.learned.iz_m
             log.info(
-                "restored learned stiffness from %s: C_f %.1f, C_r %.1f N/deg",
+                "restored learned stiffness from %s: C_f %.1f, C_r %.1f N/deg; %s",
                 self.path,
                 res.learned.cf,
                 res.learned.cr,
+                "I_z/m not learned" if iz is None else f"I_z/m {iz:.3f} m²",
             )
+            if res.reason != "restored":
+                log.info("the state file %s: %s", self.path, res.reason)
         elif res.reason == "no state file yet":
             log.info("no learned state in %s yet: starting from the defaults", self.path)
         else:

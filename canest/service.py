@@ -120,6 +120,7 @@ the new time (`Counters.gaps`), with the estimator's states and learned stiffnes
 _SAMPLE_REASONS = frozenset({Reject.OUT_OF_RANGE, Reject.NON_FINITE})
 """`Reject` reasons of one sample of a frame: the frame's other samples are taken."""
 _CF_CR_VALID = st.CF_VALID | st.CR_VALID
+_IZ_M_VALID = st.IZ_M_VALID
 _VY_R_VALID = st.VY_VALID | st.R_VALID
 _RESET = st.RESET
 _perf_counter = time.perf_counter  # Counters.step_s
@@ -378,9 +379,11 @@ class Service:
         self._last_reason = 0  # REJECT_REASON code since the last status frame
         self._good_since = math.inf  # since when every input is healthy (inf: not now)
         self._reset_until = -math.inf  # RESET shown in the status frame up to this time
-        # Last good learned stiffness (both valid, finite): what a reset returns to.
+        # Last good learned stiffness (both valid, finite): what a reset returns to; and the
+        # last I_z/m that was valid (NaN: none), kept apart (it is learned on its own).
         self.last_good: Learned | None = None
         self._gcf = self._gcr = self._gvf = self._gvr = math.nan
+        self._giz = self._gviz = math.nan
 
     def _make_outputs(self) -> list[_Output]:
         """The output messages, each with its filler; where each value goes in its message
@@ -768,6 +771,9 @@ class Service:
                 self._gcr = cr
                 self._gvf = var_cf
                 self._gvr = var_cr
+            if word & _IZ_M_VALID and not word & _RESET:
+                self._giz = est.iz_m
+                self._gviz = est.var_iz_m
         health &= HEALTH_BITS
         if word & _RESET:
             self._reset_until = t + self.checks.reset_hold_s
@@ -793,15 +799,24 @@ class Service:
         self.status = word
 
     def good_learned(self) -> Learned | None:
-        """The last learned stiffness that was valid and finite (what a reset returns to)."""
+        """The last learned stiffness that was valid and finite (what a reset returns to), with
+        the last valid I_z/m (or the restored one: kept also while `learn_inertia` is off, so
+        that turning it off for a while loses nothing)."""
         if self._gcf - self._gcf != 0.0:  # NaN: none yet
-            return self.last_good
-        return Learned(self._gcf, self._gcr, self._gvf, self._gvr)
+            good = self.last_good
+        else:
+            good = Learned(self._gcf, self._gcr, self._gvf, self._gvr)
+        if good is None or self._giz - self._giz != 0.0 or self._gviz - self._gviz != 0.0:
+            return good
+        return good._replace(iz_m=self._giz, var_iz_m=self._gviz)
 
     def restore(self, learned: Learned) -> None:
-        """Start from persisted learned stiffness (already checked by `canest.persist`)."""
+        """Start from persisted learned state (already checked by `canest.persist`)."""
         self.estimator.restore(learned)
         self.last_good = learned
+        if learned.iz_m is not None and learned.var_iz_m is not None:
+            self._giz = learned.iz_m
+            self._gviz = learned.var_iz_m
 
     def _reset_estimator(self, why: str) -> int:
         """Back to the initial state, then the last good learned stiffness (RESET)."""

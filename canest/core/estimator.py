@@ -18,12 +18,16 @@ from canest.core.params import Params
 
 
 class Learned(NamedTuple):
-    """What persists across restarts: stiffness per tire [N/deg] and its variance [(N/deg)²]."""
+    """What persists across restarts: stiffness per tire [N/deg] and its variance [(N/deg)²],
+    and the yaw inertia over the mass I_z/m [m²] with its variance [m⁴] as published (the
+    model's share in it), None where it was not learned (`learn_inertia` off, or not yet)."""
 
     cf: float
     cr: float
     var_cf: float
     var_cr: float
+    iz_m: float | None = None
+    var_iz_m: float | None = None
 
 
 class Estimator(ABC):
@@ -140,7 +144,8 @@ class Estimator(ABC):
 
     @abstractmethod
     def restore(self, learned: Learned) -> None:
-        """Start from previously learned stiffness (persisted state), keeping the rest."""
+        """Start from previously learned stiffness (persisted state), keeping the rest; an
+        estimator that learns the yaw inertia takes its I_z/m too."""
 
     def learned(self) -> Learned:
         return Learned(self.cf, self.cr, self.var_cf, self.var_cr)

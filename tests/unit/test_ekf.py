@@ -365,6 +365,34 @@ def test_a_restored_prior_is_not_valid_before_the_data_confirm_it() -> None:
     assert est.cf == pytest.approx(1200.0)
 
 
+def test_a_restored_inertia_starts_where_it_was_learned_and_only_with_learn_inertia() -> None:
+    """GIVEN a persisted I_z/m with its published σ, WHEN restored with `learn_inertia` on,
+    THEN I_z/m and σ are what they were (the model's share comes off and on again), not valid
+    before it learns again; a σ below restore_std_min is taken as that, an I_z/m outside
+    the bounds of s_I is ignored. With `learn_inertia` off it is not used, and `learned`
+    gives none."""
+    on = Params(dt=0.01, ekf=replace(EkfTuning(), learn_inertia=True))
+    izm0 = on.nominal.iz0 / on.nominal.m0
+    est = EkfEstimator(on)
+    assert est.learned().iz_m is None  # nothing learned yet
+    est.restore(Learned(1000.0, 1100.0, 900.0, 1000.0, 0.9 * izm0, (0.13 * 0.9 * izm0) ** 2))
+    assert est.iz_m == pytest.approx(0.9 * izm0, rel=1e-12)
+    assert math.sqrt(est.var_iz_m) / est.iz_m == pytest.approx(0.13, rel=1e-9)
+    word = est.step(0.0, 0.0, 0.0, 10.0, 0.0)
+    assert not word & st.IZ_M_VALID
+    assert est.learned().iz_m is None  # restored, not learned since: the service keeps it
+    est.restore(Learned(1000.0, 1100.0, 900.0, 1000.0, 1.1 * izm0, 1e-12))
+    assert est.iz_m == pytest.approx(1.1 * izm0, rel=1e-12)
+    assert math.sqrt(est.var_iz_m) / est.iz_m >= EkfTuning().restore_std_min
+    est.restore(Learned(1000.0, 1100.0, 900.0, 1000.0, 5.0 * izm0, 0.01))  # s_I beyond 2
+    assert est.iz_m == pytest.approx(1.1 * izm0, rel=1e-12)
+    off = EkfEstimator(Params(dt=0.01))
+    off.restore(Learned(1000.0, 1100.0, 900.0, 1000.0, 0.9 * izm0, 0.01))
+    assert off.cf == pytest.approx(1000.0)  # the stiffness is restored
+    assert off.iz_m == pytest.approx(izm0, rel=1e-12) and math.isnan(off.var_iz_m)
+    assert off.learned().iz_m is None and off.learned().var_iz_m is None
+
+
 def test_tuning_the_tire_to_linear_turns_friction_off() -> None:
     params = Params(dt=0.01, ekf=replace(EkfTuning(), tire="linear"))
     est = EkfEstimator(params)

@@ -52,9 +52,39 @@ def test_a_saved_state_round_trips(saved, config):
     res = _load(saved, config)
     assert res.learned == GOOD and res.reason == "restored"
     doc = json.loads(saved.read_text())
-    assert doc["format"] == "canest-state" and doc["version"] == 1
+    assert doc["format"] == "canest-state" and doc["version"] == 2
+    assert doc["learned"]["iz_m"] is None  # not learned: null, not left out
     assert oct(saved.stat().st_mode & 0o777) == "0o600"
     assert [p.name for p in saved.parent.iterdir()] == ["state.json"]  # no temp file left
+
+
+def test_a_learned_inertia_round_trips(tmp_path, config):
+    path = tmp_path / "state.json"
+    learned = GOOD._replace(iz_m=1.2104248243984117, var_iz_m=0.022467639422384156)
+    save_state(path, learned, fingerprint(config))
+    res = _load(path, config)
+    assert res.learned == learned and res.reason == "restored"  # to the last bit
+
+
+def test_a_version_1_file_without_the_inertia_is_restored_with_a_note(saved, config, caplog):
+    """GIVEN a file written before I_z/m was kept (version 1: the stiffness alone), WHEN it
+    is loaded, THEN the stiffness is restored, I_z/m is None (it learns again from I_z0/m0)
+    and the log says so."""
+    doc = json.loads(saved.read_text())
+    doc["version"] = 1
+    del doc["learned"]["iz_m"], doc["learned"]["var_iz_m"]
+    saved.write_text(json.dumps(doc))
+    res = _load(saved, config)
+    assert res.learned == GOOD and res.learned.iz_m is None
+    assert "version 1" in res.reason and "I_z0/m0" in res.reason
+    store = _store_at(config, saved)
+    with caplog.at_level("INFO", logger="canest.persist"):
+        assert store.load() == GOOD
+    assert "I_z/m not learned" in caplog.text and "version 1" in caplog.text
+    doc["learned"]["iz_m"] = 1.2  # a version 1 file has no I_z/m: one with it is not ours
+    doc["learned"]["var_iz_m"] = 0.02
+    saved.write_text(json.dumps(doc))
+    assert _load(saved, config).learned is None
 
 
 def test_a_missing_file_is_no_error(tmp_path, config):
@@ -110,11 +140,20 @@ def test_another_vehicle_estimator_or_dbc_is_ignored(saved, config, tmp_path):
         ({"cf": "1000", "cr": 900.0, "var_cf": 1.0, "var_cr": 1.0}, "finite"),
         ({"cf": True, "cr": 900.0, "var_cf": 1.0, "var_cr": 1.0}, "finite"),
         ({"cf": 1000.0, "cr": 900.0, "var_cf": 1.0}, "expected learned"),
+        ({"iz_m": [1.2], "var_iz_m": 0.02}, "I_z/m"),
+        ({"iz_m": 1.2, "var_iz_m": 1e30}, "I_z/m"),
+        ({"iz_m": -1.2, "var_iz_m": 0.02}, "I_z/m"),
+        ({"iz_m": 1.2, "var_iz_m": 0.0}, "I_z/m"),
+        ({"iz_m": 1.2, "var_iz_m": None}, "I_z/m"),
+        ({"iz_m": "1.2", "var_iz_m": 0.02}, "I_z/m"),
     ],
 )
 def test_insane_values_are_ignored(saved, config, learned, why):
     doc = json.loads(saved.read_text())
-    doc["learned"] = learned
+    base: dict[str, object] = {"iz_m": None, "var_iz_m": None}  # not learned
+    if "cf" not in learned:  # a case of I_z/m: a good stiffness beside it
+        base.update(cf=1000.0, cr=900.0, var_cf=1.0, var_cr=1.0)
+    doc["learned"] = {**base, **learned}
     saved.write_text(json.dumps(doc))
     res = _load(saved, config)
     assert res.learned is None and why in res.reason

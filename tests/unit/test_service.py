@@ -291,6 +291,68 @@ def test_run_restores_and_saves_the_learned_state(tmp_path, config):
     assert sorted(p.name for p in tmp_path.iterdir()) == ["c.yaml", "s.json"]
 
 
+def _inertia(config, learn: bool):
+    ekf = replace(config.params.ekf, learn_inertia=learn)
+    return replace(config, params=replace(config.params, ekf=ekf))
+
+
+def test_the_learned_inertia_survives_a_restart(tmp_path, config):
+    """GIVEN `learn_inertia` on and 60 s of Test#1 learned (I_z0/m0 11 % above the car's),
+    WHEN the state is saved and a new service restores it, THEN it starts from the learned
+    I_z/m with the same σ (not from I_z0/m0), valid again only once it learns; and the next
+    save writes it back even before it does."""
+    from canest.persist import StateStore
+
+    cfg = _inertia(config, True)
+    cfg = replace(cfg, state=replace(cfg.state, path=tmp_path / "s.json", interval=1.0))
+    svc = Service.from_config(cfg)
+    svc.phase_lock = False
+    _drive(svc, _Car(cfg), 0.0, 60.0)
+    learned = svc.good_learned()
+    v, nom = cfg.params.vehicle, cfg.params.nominal
+    assert learned is not None and learned.iz_m is not None and learned.var_iz_m is not None
+    assert abs(learned.iz_m / (v.iz / v.m) - 1.0) < 0.05  # learned: it started 11 % off
+    assert abs(nom.iz0 / nom.m0 / (v.iz / v.m) - 1.0) > 0.1
+    assert StateStore(cfg).save(learned)
+    again = Service.from_config(cfg)
+    restored = StateStore(cfg).load()
+    assert restored == learned
+    again.restore(restored)
+    est = again.estimator
+    assert est.iz_m == pytest.approx(learned.iz_m, rel=1e-12)
+    assert est.var_iz_m == pytest.approx(learned.var_iz_m, rel=1e-9)
+    assert not est.status & st.IZ_M_VALID
+    assert again.good_learned() == learned
+
+
+def test_with_learn_inertia_off_a_saved_inertia_is_neither_used_nor_lost(tmp_path, config):
+    """GIVEN a state file with a learned I_z/m, WHEN a service with `learn_inertia` off (the
+    default) restores it and runs, THEN its I_z/m is I_z0/m0 with no σ (never IZ_M_VALID),
+    what it saves carries the file's I_z/m on; a service that never learned it saves none."""
+    from canest.persist import StateStore
+
+    cfg = replace(config, state=replace(config.state, path=tmp_path / "s.json", interval=1.0))
+    nom = cfg.params.nominal
+    assert not cfg.params.ekf.learn_inertia
+    from canest.core.estimator import Learned
+
+    saved = Learned(1000.0, 1100.0, 900.0, 1000.0, 1.2, 0.03)
+    assert StateStore(cfg).save(saved)
+    svc = Service.from_config(cfg)
+    svc.phase_lock = False
+    svc.restore(StateStore(cfg).load())
+    trace = _drive(svc, _Car(cfg), 0.0, 20.0)
+    assert svc.estimator.iz_m == nom.iz0 / nom.m0 and math.isnan(svc.estimator.var_iz_m)
+    assert not any(word & st.IZ_M_VALID for _, word, _ in trace)
+    good = svc.good_learned()
+    assert good is not None and (good.iz_m, good.var_iz_m) == (1.2, 0.03)
+    fresh = Service.from_config(cfg)
+    fresh.phase_lock = False
+    _drive(fresh, _Car(cfg), 0.0, 20.0)
+    good = fresh.good_learned()
+    assert good is not None and good.iz_m is None and good.var_iz_m is None
+
+
 class _StalledBus(FlakyBus):
     """The first receive stalls 0.3 s (a loaded machine), then returns the frames that arrived
     meanwhile, each with its kernel time stamp (10 ms apart)."""

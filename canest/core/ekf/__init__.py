@@ -142,7 +142,7 @@ class EkfEstimator(Estimator):
     def restore(self, learned: Learned) -> None:
         """Start from a persisted stiffness, as a prior: at least `restore_std_min` uncertain,
         valid only once the data confirm it, dropped if the data contradict it."""
-        cf, cr, vf, vr = learned
+        cf, cr, vf, vr = learned[:4]
         tu = self.tu
         if not (
             tu.c_lower <= cf <= tu.c_upper
@@ -164,9 +164,34 @@ class EkfEstimator(Estimator):
         self.prior_vr = vr
         self.check_sum = 0.0
         self.check_n = 0
+        if self.learn_izm and learned.iz_m is not None and learned.var_iz_m is not None:
+            self._restore_inertia(learned.iz_m, learned.var_iz_m)
         self._publish_learner()
 
+    def _restore_inertia(self, iz_m: float, var_iz_m: float) -> None:
+        """Start s_I from a persisted I_z/m and its published variance: the model's share
+        (`iz_model_std`, added again when it is published) comes off, so that I_z/m and its σ
+        are what they were; σ at least `restore_std_min` of I_z/m, at most `iz0_std`. Valid
+        (IZ_M_VALID) again once it has learned (as the stiffness); dropped with the restored
+        stiffness if the data contradict that (`_check_prior`)."""
+        tu = self.tu
+        s_i = iz_m / self.izm0
+        if not (tu.iz_min <= s_i <= tu.iz_max and 0.0 < var_iz_m < 1e12):
+            return
+        s2 = s_i * s_i
+        v = var_iz_m / (self.izm0 * self.izm0)
+        lo = tu.restore_std_min * tu.restore_std_min * s2
+        if v < lo:
+            v = lo
+        v -= self.iz_model2 * s2
+        lo = 1e-6 * s2
+        hi = tu.iz0_std * tu.iz0_std
+        v = min(max(v, lo), hi)
+        self.learner.set_inertia_prior(s_i, v)
+
     def learned(self) -> Learned:
+        if self.learn_izm and self.learner.inertia_steps > 0:
+            return Learned(self.cf, self.cr, self.var_cf, self.var_cr, self.iz_m, self.var_iz_m)
         return Learned(self.cf, self.cr, self.var_cf, self.var_cr)
 
     def _publish_learner(self) -> None:

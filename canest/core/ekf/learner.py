@@ -174,6 +174,16 @@ class Learner:
         p[P_KR] = var_cr / (cr * cr * cr * cr)
         self._publish()
 
+    def set_inertia_prior(self, s_i: float, var: float) -> None:
+        """The yaw-inertia scale s_I with variance `var`; its correlation with the other
+        parameters is dropped, and it counts as learned (IZ_M_VALID) once it learns again."""
+        self.theta[2] = s_i
+        p = self.p
+        for i in (2, 7, 12, 13, 14):
+            p[i] = 0.0
+        p[P_SI] = var
+        self.inertia_steps = 0
+
     def _publish(self) -> None:
         """The stiffness and its (co)variance in N/deg from the compliance."""
         th = self.theta
