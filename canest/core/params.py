@@ -49,6 +49,7 @@ class Sensors:
     steer_noise: float = 0.0  # rad RMS (front-wheel equivalent)
     r_bias: float = 0.0  # rad/s, constant yaw-rate bias
     ay_bias: float = 0.0  # m/s², constant lateral-acceleration bias
+    steer_bias: float = 0.0  # rad, constant steering-wheel angle offset (sensor zero)
     r_lsb: float = 0.0  # rad/s, quantization step (0 = none)
     ay_lsb: float = 0.0  # m/s²
     vx_lsb: float = 0.0  # m/s
@@ -144,6 +145,24 @@ class EkfTuning:
     q_br: float = 1e-10  # (rad/s)²/s, yaw-rate bias random walk
     q_bay: float = 1e-8  # (m/s²)²/s, a_y bias random walk
     q_k_ay: float = 1e-8  # 1/s, a_y gain random walk
+    # Steering-angle offset (canest.core.ekf.steer), front-wheel angle
+    learn_steer_offset: bool = True  # -, learn it (off: the steering is taken as zeroed)
+    steer_offset0_std: float = 0.004  # rad, δ_0 std at start (3.7° of steering wheel at 16:1)
+    steer_offset_max: float = 0.015  # rad, |δ̂_0| bound
+    steer_known_std: float = 6e-4  # rad, δ̂_0 corrects the steering once its σ is below this
+    steer_shrink: float = 1.0  # -, before: δ̂_0 shrunk towards 0 by this many σ
+    steer_straight_ay: float = 0.3  # m/s², and steady straights (|V·r| below this) ...
+    steer_straight_time: float = 2.0  # s, ... have lasted this long
+    steer_k0_std: float = 0.005  # rad/(m/s²), std of the steady-state understeer K at start
+    steer_q: float = 1e-10  # rad²/s, δ_0 random walk (crown, a re-zeroed sensor)
+    steer_q_k: float = 1e-8  # (rad/(m/s²))²/s, K random walk (load, the tires' state)
+    steer_sigma: float = 3e-4  # rad, error of the steady-state relation (crown, bank, roll)
+    steer_tau: float = 2.0  # s, its correlation time
+    steer_v_min: float = 8.0  # m/s, the relation is used above this speed
+    steer_ay_max: float = 3.0  # m/s², and while |V·r| is below this (the tires linear)
+    steer_ax_max: float = 6.0  # m/s², and |a_x| below this (a braked straight tells δ_0 too)
+    steer_steady_r: float = 0.01  # rad/s, steady: r within this of its 1 s low-pass
+    steer_steady_d: float = 0.002  # rad, and δ within this of its own
     c_rate_max: float = 0.3  # 1/s, largest relative stiffness change per s (trust region)
     c_rate_free: float = 3.0  # s after a detected road change without that limit
     settle_time: float = 0.5  # s, nothing learns this long after the simulation (re)starts

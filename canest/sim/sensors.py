@@ -61,7 +61,7 @@ class SensorModel:
             _quantize(r + s.r_bias + self._r[k], s.r_lsb),
             _quantize(ay + s.ay_bias + self._ay[k], s.ay_lsb),
             _quantize(vx + self._vx[k], s.vx_lsb),
-            _quantize(steer + self._steer[k], s.steer_lsb),
+            _quantize(steer + s.steer_bias + self._steer[k], s.steer_lsb),
         )
 
 

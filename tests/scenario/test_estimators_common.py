@@ -12,7 +12,7 @@ import math
 import random
 import sys
 import tracemalloc
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import replace
 from functools import cache
 
@@ -49,24 +49,27 @@ def realistic_samples(n: int, dt: float = 0.001) -> tuple[Sample, ...]:
 
 
 def traced_growth(
-    est: Estimator, warmup: Sequence[Sample], samples: Sequence[Sample]
+    make: Callable[[], Estimator], warmup: Sequence[Sample], samples: Sequence[Sample]
 ) -> tuple[int, int]:
-    """(net growth, peak above start) in bytes of traced memory over `samples` steps.
+    """(net growth, peak above start) in bytes of traced memory over `samples` steps of the
+    estimator `make()` builds.
 
-    The `warmup` steps run under tracing too, so that the floats the estimator keeps in its
-    attributes were already allocated while traced: otherwise replacing a float made before
-    tracing started by one made after it (when CPython's float free list runs dry) would read
-    as growth, bounded by the number of float attributes, without anything leaking.
+    The estimator is built and the `warmup` steps run under tracing too, so that every float
+    the estimator keeps in its attributes was allocated while traced: otherwise replacing a
+    float made before tracing started by one made after it (when CPython's float free list
+    runs dry) would read as growth, bounded by the number of float attributes, without
+    anything leaking (an attribute a rare event replaces, such as a learned parameter, keeps
+    its untraced float for thousands of steps).
 
     A line tracer (coverage's, under `tools/run-tests`) is paused meanwhile: it allocates on
     its own line events (e.g. an int per line number above 256: a 1-3 kB transient peak over
     these steps), which is the tracer's memory, not the step's. It is put back as it was.
     """
-    step = est.step
     tracer = sys.gettrace()
     sys.settrace(None)
     tracemalloc.start()
     try:
+        step = make().step
         for t, r, ay, vx, delta in warmup:
             step(t, r, ay, vx, delta)
         start = tracemalloc.get_traced_memory()[0]
@@ -101,25 +104,21 @@ class _Transient(PaperEstimator):
 
 
 # bytes: a few float objects (24 B each), not growth. Measured (Python 3.11, with and without
-# coverage: its tracer is paused) over this test's 10,000 steps: net 0 B for every estimator,
-# peak 144 B for the ekf and 48 B for the paper's.
-# Over other windows (up to 78,000 steps) the ekf's net reaches ~300 B, peak ~440 B: CPython
-# replacing float objects made before tracing started (at construction, in the untraced
-# warm-up) by traced ones; the count of allocated blocks (sys.getallocatedblocks) stays flat
-# over 85,000 steps. A leak of even one 8-byte object per step would show as 80 kB here
-# (`_Leaky`), a per-step scratch list of 1,024 items as 8 kB (`_Transient`).
+# coverage: its tracer is paused) over this test's 10,000 steps, the estimator built under
+# tracing: net 104 B and peak 248 B for the ekf, 32 B and 80 B for the paper's; the count of
+# allocated blocks (sys.getallocatedblocks) stays flat. A leak of even one 8-byte object per
+# step would show as 80 kB here (`_Leaky`), a per-step scratch list of 1,024 items as 8 kB
+# (`_Transient`).
 ALLOWED = 1024
 
 
 @pytest.mark.parametrize("name", NAMES)
 def test_a_step_allocates_nothing(name: str) -> None:
     samples = realistic_samples(18000)
-    est = make_estimator(name, Params())
-    # warm-up: caches, first learning, lazily built state (the ekf's first window re-fit job
-    # starts after 2 s of learning, so the traced part of the warm-up runs one)
-    for s in samples[:5000]:
-        est.step(*s)
-    net, peak = traced_growth(est, samples[5000:8000], samples[8000:])
+    # warm-up: caches, first learning, lazily built state
+    net, peak = traced_growth(
+        lambda: make_estimator(name, Params()), samples[:8000], samples[8000:]
+    )
     assert net < ALLOWED, f"{name}: {net} B retained over 10,000 steps"
     assert peak < ALLOWED, f"{name}: {peak} B transient peak over 10,000 steps"
 
@@ -127,10 +126,7 @@ def test_a_step_allocates_nothing(name: str) -> None:
 @pytest.mark.parametrize("cls, what", [(_Leaky, "net"), (_Transient, "peak")])
 def test_a_allocation_test_can_fail(cls: type[PaperEstimator], what: str) -> None:
     samples = realistic_samples(12000)
-    est = cls(Params())
-    for s in samples[:1500]:
-        est.step(*s)
-    net, peak = traced_growth(est, samples[1500:2000], samples[2000:4000])  # 2,000 are plenty
+    net, peak = traced_growth(lambda: cls(Params()), samples[:2000], samples[2000:4000])
     assert (net if what == "net" else peak) >= ALLOWED
 
 

@@ -36,6 +36,7 @@ from canest.core.ekf.learner import P_KAY, P_SI, Learner
 from canest.core.ekf.model import BicycleModel, G
 from canest.core.ekf.observer import Observer
 from canest.core.ekf.speed import SpeedTracker
+from canest.core.ekf.steer import SteerOffset
 from canest.core.estimator import Estimator, Learned, register
 from canest.core.params import Params
 
@@ -65,6 +66,7 @@ class EkfEstimator(Estimator):
         self.learner = Learner(tu, self.model, h * self.m_block, nom.imu_x)
         self.learner.set_block(self.m_block)
         self.detector = ChangeDetector(tu, h * self.m_block)
+        self.steer = SteerOffset(tu, h * self.m_block, v.lf + v.lr)
         self.observer = Observer(tu, self.model, h * self.m_obs, nom.imu_x)
         self.n_reject = max(1, round(tu.reject_time / (h * self.m_block)))
         self.n_check = max(1, round(tu.restore_check_time / (h * self.m_block)))
@@ -105,6 +107,7 @@ class EkfEstimator(Estimator):
         self.detector.reset()
         self.detector.changes = 0
         self.speed.restart()
+        self.steer.reset()
         self._restart_block()
         self.restarting = True
         self.checking = 0  # learner steps left to confirm a restored prior (0: none)
@@ -261,7 +264,10 @@ class EkfEstimator(Estimator):
         self.o_r = 0.0
         self.o_a = 0.0
         obs.set_parameters(self.var_cf, self.cov_c, self.var_cr, lrn.p[P_KAY])
+        steer = self.steer
+        obs.var_steer = steer.var_correction
         self.model.set_inertia(th[2])
+        delta -= steer.correction
         if obs.step(r_b, a_b, v, delta, lrn.cf, lrn.cr, th[3], th[5], th[4]):
             word |= st.INNOVATION_HIGH
         return self._health(word, r_b)
@@ -270,6 +276,7 @@ class EkfEstimator(Estimator):
         """Inputs unusable: hold every estimate; v_y, r are not valid; restart afterwards."""
         self.restarting = True
         self.speed.restart()
+        self.steer.restart()
         word = hold | (self.status & _LEARNED_VALID)
         if self.frozen:
             word |= st.FROZEN
@@ -286,6 +293,9 @@ class EkfEstimator(Estimator):
         if self.b_n < m:
             return self.status & (st.LEARNING | st.EXCITED)
         lrn = self.learner
+        steer = self.steer
+        steer.update(delta, self.blk_r / m - lrn.theta[3], v, self.speed.ax)
+        delta -= steer.correction
         if not self.b_have:
             self.b_have = True
             self.b_dp = delta

@@ -82,6 +82,7 @@ class Observer:
         self.offset2 = (tu.obs_slip_offset * _DEG) ** 2
         self.bias2 = tu.obs_tire_bias * tu.obs_tire_bias
         self.gate2 = tu.gate * tu.gate
+        self.var_steer = 0.0  # rad², the steering offset's variance (`canest.core.ekf.steer`)
         self.w = [0.0] * 9  # W row-major: rows v_y, r, μ; columns C_f, C_r, k_ay
         self.pc = [0.0] * 6  # P_cc, upper triangle of 3×3 over [C_f, C_r, k_ay]
         self.mu = tu.mu0
@@ -429,9 +430,12 @@ class Observer:
         c = w[2]
         ar = self.alpha_r
         v = self.v
+        kf = self.t_kf
+        ks = kf + self.t_kr
+        front = kf / ks if ks > 0.0 else 0.5
         self.var_vy = (
             self.p_vv
-            + v * v * (self.offset2 + self.bias2 * ar * ar)
+            + v * v * (self.offset2 + self.bias2 * ar * ar + front * front * self.var_steer)
             + a * a * c00
             + b * b * c11
             + c * c * c22
