@@ -56,7 +56,8 @@ from __future__ import annotations
 import math
 import re
 import types
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Iterator, Mapping
+from contextlib import contextmanager
 from dataclasses import dataclass, field, fields, is_dataclass, replace
 from importlib import resources
 from pathlib import Path
@@ -183,6 +184,18 @@ class Config:
     checks: InputChecks = field(default_factory=InputChecks)
     integrity: dict[str, IntegritySpec] = field(default_factory=dict)  # by message name
     source: Path | None = None  # the YAML file read, None if built in code
+
+
+@contextmanager
+def naming_the_file(config: Config) -> Iterator[None]:
+    """A ConfigError raised inside (e.g. building the input mapping from the DBC) names the
+    configuration's file, if it came from one and the error does not name it yet."""
+    try:
+        yield
+    except ConfigError as err:
+        if err.source is not None or config.source is None:
+            raise
+        raise ConfigError(err.key, err.detail, str(config.source)) from None
 
 
 def default_config_path() -> Path:

@@ -34,7 +34,7 @@ from typing import Any
 
 import numpy as np
 
-from canest.config import Config
+from canest.config import Config, naming_the_file
 from canest.frames.mapping import INPUTS, N_INPUTS, UNITS, InputMapper, load_vehicle_dbc
 
 GRID_S = 0.05
@@ -418,8 +418,9 @@ def check_log(config: Config, path: str | Path) -> CheckReport:
     from canest.service import mapped_integrity
 
     db = load_vehicle_dbc(config.dbc.vehicle, config.dbc.strict)
-    mapper = InputMapper(db, config.inputs, config.timeouts.as_tuple())
-    checks, protection = build_integrity(mapper, mapped_integrity(config, db, mapper))
+    with naming_the_file(config):
+        mapper = InputMapper(db, config.inputs, config.timeouts.as_tuple())
+        checks, protection = build_integrity(mapper, mapped_integrity(config, db, mapper))
     ts: list[list[float]] = [[] for _ in range(N_INPUTS)]
     vs: list[list[float]] = [[] for _ in range(N_INPUTS)]
     times: dict[int, list[float]] = {fid: [] for fid in mapper.codecs}

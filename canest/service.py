@@ -25,8 +25,7 @@ from __future__ import annotations
 import logging
 import math
 import time
-from collections.abc import Callable, Iterator, Sequence
-from contextlib import contextmanager
+from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
@@ -42,7 +41,7 @@ from canest.checks import (
     InputChecker,
     Reject,
 )
-from canest.config import Config, InputChecks  # (the `checks` section)
+from canest.config import Config, InputChecks, naming_the_file  # (InputChecks: `checks`)
 from canest.core import status as st
 from canest.core.estimator import Estimator, Learned, make_estimator
 from canest.core.status import InputHealth, Status
@@ -298,16 +297,6 @@ def _input_ids(config: Config, vehicle_db: Any) -> dict[int, str]:
     return by_input
 
 
-@contextmanager
-def _naming_the_file(config: Config) -> Iterator[None]:
-    """A ConfigError raised inside names the configuration's file (if it came from one)."""
-    try:
-        yield
-    except ConfigError as err:
-        src = str(config.source) if config.source is not None else None
-        raise ConfigError(err.key, err.detail, src) from None
-
-
 class Service:
     """The estimator service, independent of where frames come from and go to (no I/O:
     `dbcs` are the compiled DBCs; `from_config` reads them)."""
@@ -331,14 +320,14 @@ class Service:
         params = replace(config.params, dt=config.estimator.dt)
         self.dt = params.dt
         self.estimator = estimator or make_estimator(config.estimator.name, params)
-        self.mapper = InputMapper(vehicle_db, config.inputs, config.timeouts.as_tuple())
-        with _naming_the_file(config):
+        with naming_the_file(config):
+            self.mapper = InputMapper(vehicle_db, config.inputs, config.timeouts.as_tuple())
             check_outputs(config, own_db, _input_ids(config, vehicle_db))
         out = config.outputs
         self.codec = Codec(own_db, [out.state, out.stiffness, out.grip, out.handling, out.status])
         self.estimator_id = _enum_value(self.codec[out.status], "ESTIMATOR", self.estimator.name)
         ch = self.checks = checks if checks is not None else config.checks
-        with _naming_the_file(config):
+        with naming_the_file(config):
             self.inputs = InputChecker(
                 self.mapper,
                 ch,

@@ -186,8 +186,17 @@ class SignalLayout:
         where = f"signal {message_name}.{sig.name}"
         if sig.is_float:
             raise DbcError(f"{where}: expected an integer signal, got an IEEE float one")
-        if sig.multiplexer_ids or sig.is_multiplexer:
-            raise DbcError(f"{where}: multiplexed signals are not supported")
+        if sig.is_multiplexer:
+            raise DbcError(
+                f"{where}: expected a plain signal (not multiplexed), got the message's "
+                f"multiplexer switch"
+            )
+        if sig.multiplexer_ids:
+            ids = ", ".join(str(k) for k in sig.multiplexer_ids)
+            raise DbcError(
+                f"{where}: expected a plain signal (not multiplexed), got one sent only in "
+                f"the frames whose multiplexer value is {ids}"
+            )
         length = int(sig.length)
         if sig.byte_order == "little_endian":
             big, shift = False, int(sig.start)

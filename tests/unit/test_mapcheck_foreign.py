@@ -23,6 +23,7 @@ from canest.config import load_config
 from canest.errors import CanestError, ConfigError
 from canest.frames.integrity import IntegritySpec, build
 from canest.mapcheck import check_inputs, check_log
+from canest.replay import replay
 
 L = load_config().params.vehicle.lf + load_config().params.vehicle.lr
 K_US = math.radians(2.0) / 9.80665  # rad/(m/s²)
@@ -203,3 +204,68 @@ def test_an_input_left_out_of_a_foreign_yaml_is_named(vw: Path) -> None:
     (vw / "vw.yaml").write_text("".join(x for x in text if not x.startswith("  ay:")))
     with pytest.raises(ConfigError, match=r"'inputs\.ay': expected a mapping of ay .* got none"):
         check_log(load_config(vw / "vw.yaml"), vw / "vw.log")
+
+
+MUX_DBC = """VERSION ""
+NS_ :
+BS_:
+BU_: XXX
+BO_ 300 MUXED: 8 XXX
+ SG_ PAGE M : 0|8@1+ (1,0) [0|255] "" XXX
+ SG_ YAW m1 : 8|16@1- (0.01,0) [-300|300] "deg/s" XXX
+ SG_ AY : 24|8@1- (0.1,0) [-12|12] "m/s2" XXX
+ SG_ VX : 32|16@1+ (0.01,0) [0|300] "km/h" XXX
+ SG_ STEER : 48|16@1- (0.1,0) [-800|800] "deg" XXX
+"""
+MUX_YAML = """dbc: {vehicle: mux.dbc}
+inputs:
+  yaw_rate: {message: MUXED, signal: SIGNAL, unit: deg/s}
+  ay: {message: MUXED, signal: AY, unit: m/s2}
+  vx: {message: MUXED, signal: VX, unit: km/h}
+  steer: {message: MUXED, signal: STEER, unit: deg}
+"""
+
+
+@pytest.mark.parametrize(
+    ("cut", "key", "said"),
+    [
+        ("  ay:", "inputs.ay", "expected a mapping of ay"),  # an input left out
+        ("ESP_Gierrate,", "inputs.yaw_rate.signal", "expected a signal of message ESP_02"),
+        ("ESP_21,", "inputs.vx.message", "expected a message of the DBC, got 'ESP_2'"),
+    ],
+)
+def test_a_mapping_error_names_the_yaml_file_and_the_key(
+    vw: Path, cut: str, key: str, said: str, capsys: pytest.CaptureFixture[str]
+) -> None:
+    # GIVEN a foreign car's YAML with one input left out, or a signal or message misspelt
+    text = YAML.replace("DATA_ID", "0x86")
+    if cut.startswith("  "):
+        text = "".join(x for x in text.splitlines(keepends=True) if not x.startswith(cut))
+    else:
+        text = text.replace(cut, cut[:-2] + ",")
+    (vw / "vw.yaml").write_text(text)
+    config = load_config(vw / "vw.yaml")
+    # THEN `check` and the service (replay) name the file and the key, what was expected
+    for run in (["check"], ["replay"]):
+        with pytest.raises(ConfigError) as err:
+            check_log(config, vw / "vw.log") if run == ["check"] else replay(config, vw / "vw.log")
+        assert err.value.source == str(vw / "vw.yaml") and err.value.key == key
+        assert str(err.value).startswith(f"{vw / 'vw.yaml'}: config key '{key}': {said}")
+        assert main([*run, str(vw / "vw.log"), "--config", str(vw / "vw.yaml")]) == 2
+        assert f"{vw / 'vw.yaml'}: config key '{key}'" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize(("signal", "got"), [("YAW", "multiplexer value is 1"), ("PAGE", "switch")])
+def test_a_multiplexed_signal_is_expected_plain_and_named_with_the_file(
+    tmp_path: Path, signal: str, got: str
+) -> None:
+    (tmp_path / "mux.dbc").write_text(MUX_DBC)
+    (tmp_path / "mux.yaml").write_text(MUX_YAML.replace("SIGNAL", signal))
+    config = load_config(tmp_path / "mux.yaml")
+    (tmp_path / "x.log").write_text("(1.0) can0 12C#0100000000000000\n")
+    with pytest.raises(ConfigError) as err:
+        check_log(config, tmp_path / "x.log")
+    text = str(err.value)
+    assert text.startswith(f"{tmp_path / 'mux.yaml'}: config key 'inputs.yaw_rate.message'")
+    assert f"signal MUXED.{signal}: expected a plain signal (not multiplexed), got" in text
+    assert got in text
