@@ -460,6 +460,10 @@ def check_log(config: Config, path: str | Path) -> CheckReport:
     t_arr = [np.asarray(x) for x in ts]
     v_arr = [np.asarray(x) for x in vs]
     rep = check_inputs(config, t_arr, v_arr)
+    damage = reader.damage
+    rep.stats["log_left_out"] = damage.left_out
+    if damage.left_out:
+        rep.notes.append(f"log: {damage.counted()} ({damage.first}): the frames read checked")
     _integrity(config, mapper, protection, times, failed, rep)
     _rates(config, mapper, times, rep)
     return rep

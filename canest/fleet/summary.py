@@ -69,6 +69,8 @@ COLUMNS: dict[str, str] = {
     "k_us_source": "str",  # K_US_ESTIMATOR or K_US_COMPUTED
     "iz_m_median_m2": "float",  # median I_z/m over the steps with IZ_M_VALID (null if none)
     "frames_read": "int",
+    "log_left_out": "int",  # lines/records unreadable after the first frame, left out (a cut log)
+    "log_damage": "str",  # the first of them: where and why ("" if none)
     "frames_mapped": "int",  # frames of the four inputs' messages
     "frames_rejected": "int",  # of those, rejected for any reason (the columns below)
     **{f"rejected_{reason}": "int" for reason in REJECT_REASONS},
@@ -137,6 +139,8 @@ def _row(config: Config, result: ReplayResult, name: str, car: str) -> dict[str,
         speed_max_mps=float(finite_vx.max()) if finite_vx.size else None,
         excitation_share=tr.fraction(EXCITED),
         frames_read=result.frames_read,
+        log_left_out=result.log_left_out,
+        log_damage=result.log_damage,
         frames_mapped=result.frames_mapped,
         frames_rejected=result.frames_rejected,
         **{f"rejected_{k}": int(result.rejected_by.get(k, 0)) for k in REJECT_REASONS},

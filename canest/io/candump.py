@@ -18,6 +18,8 @@ gives the same frames one by one. `CandumpWriter` writes frames as candump lines
 from __future__ import annotations
 
 import gzip
+import logging
+import zlib
 from collections.abc import Iterable, Iterator
 from pathlib import Path
 from typing import IO, Any
@@ -26,7 +28,16 @@ import numpy as np
 
 from canest.errors import CanestError
 from canest.frames.codec import CAN_EFF_FLAG, CAN_EFF_MASK, bus_id
-from canest.io.frames import CAN_ERR_BUSERROR, CAN_ERR_FLAG, Frame, FrameArrays, frames_to_arrays
+from canest.io.frames import (
+    CAN_ERR_BUSERROR,
+    CAN_ERR_FLAG,
+    Frame,
+    FrameArrays,
+    LogDamage,
+    frames_to_arrays,
+)
+
+log = logging.getLogger(__name__)
 
 MAX_LINE_CHARS = 512
 """Longest candump line (a CAN FD frame of 64 bytes is under 200 characters); a longer one is
@@ -277,56 +288,81 @@ class CandumpLines:
     ValueError naming its line number (`line`) and what was expected, never quoting it.
     """
 
-    def __init__(self) -> None:
+    def __init__(self, lenient: bool = False) -> None:
         self.skipped = 0
         self.line = 0  # lines read
+        self.good = 0  # lines read as frames (data frames and the skipped ones)
+        self.lenient = lenient
+        self.damage = LogDamage()
 
     def frames(self, lines: Iterable[str]) -> Iterator[Frame]:
-        fromhex = bytes.fromhex
+        """The data frames of these lines. A line no candump line is a ValueError; if
+        `lenient`, only before the first frame: after it, it is left out and counted in
+        `damage` (a log cut mid-line, a damaged stretch), the rest read on."""
         for line in lines:
             self.line += 1
-            if len(line.rstrip("\r\n")) > MAX_LINE_CHARS:
-                raise ValueError(
-                    f"line {self.line}: expected a candump line of at most "
-                    f"{MAX_LINE_CHARS} characters, got a longer one"
-                )
-            parts = line.split()
-            n = len(parts)
-            if n != 3:
-                if n == 0:
-                    continue
-                if n != 4 or parts[3].lower() not in ("r", "t"):
-                    raise ValueError(
-                        f"line {self.line}: expected a candump line "
-                        f"'(TIME) IFACE ID#DATA', got {n} fields"
-                    )
-            ident, sep, data = parts[2].partition("#")
-            if not sep:
-                raise ValueError(f"line {self.line}: expected a frame ID#DATA, got no '#'")
-            can_id = _number(ident, 16) if 1 <= len(ident) <= 8 else None
-            if can_id is None:
-                raise ValueError(f"line {self.line}: expected a frame ID of 1 to 8 hex digits")
-            stamp = parts[0]
-            t = _number(stamp[1:-1]) if stamp[:1] == "(" and stamp[-1:] == ")" else None
-            if t is None:
-                raise ValueError(f"line {self.line}: expected a time stamp '(SECONDS)'")
-            if data[:1] == "#":  # CAN FD: ##<flags><data>
-                data = data[2:]
-            if data[:1] in ("R", "r") or (can_id & CAN_ERR_FLAG and can_id & CAN_ERR_BUSERROR):
-                self.skipped += 1
-                continue
-            if len(data) > 2 * MAX_PAYLOAD:
-                raise ValueError(
-                    f"line {self.line}: expected at most {MAX_PAYLOAD} data "
-                    f"bytes, got {len(data) // 2}"
-                )
             try:
-                payload = fromhex(data)
-            except ValueError:
+                frame = self._frame(line)
+            except ValueError as err:
+                if not (self.lenient and self.good):
+                    raise
+                self.damage.add(str(err))
+                continue
+            if frame is not None:
+                yield frame
+
+    def bad_line(self, why: str) -> None:
+        """A line read elsewhere that is no candump line (`why`: "line N: expected ..."):
+        a ValueError before the first frame, else counted in `damage` (as `frames`)."""
+        if not (self.lenient and self.good):
+            raise ValueError(why)
+        self.damage.add(why)
+
+    def _frame(self, line: str) -> Frame | None:
+        """The frame of one line (None: a blank line, or an error or remote frame skipped)."""
+        if len(line.rstrip("\r\n")) > MAX_LINE_CHARS:
+            raise ValueError(
+                f"line {self.line}: expected a candump line of at most "
+                f"{MAX_LINE_CHARS} characters, got a longer one"
+            )
+        parts = line.split()
+        n = len(parts)
+        if n != 3:
+            if n == 0:
+                return None
+            if n != 4 or parts[3].lower() not in ("r", "t"):
                 raise ValueError(
-                    f"line {self.line}: expected the data as pairs of hex digits"
-                ) from None
-            yield t, bus_id(can_id, len(ident) > 3), payload, None
+                    f"line {self.line}: expected a candump line "
+                    f"'(TIME) IFACE ID#DATA', got {n} fields"
+                )
+        ident, sep, data = parts[2].partition("#")
+        if not sep:
+            raise ValueError(f"line {self.line}: expected a frame ID#DATA, got no '#'")
+        can_id = _number(ident, 16) if 1 <= len(ident) <= 8 else None
+        if can_id is None:
+            raise ValueError(f"line {self.line}: expected a frame ID of 1 to 8 hex digits")
+        stamp = parts[0]
+        t = _number(stamp[1:-1]) if stamp[:1] == "(" and stamp[-1:] == ")" else None
+        if t is None:
+            raise ValueError(f"line {self.line}: expected a time stamp '(SECONDS)'")
+        if data[:1] == "#":  # CAN FD: ##<flags><data>
+            data = data[2:]
+        if data[:1] in ("R", "r") or (can_id & CAN_ERR_FLAG and can_id & CAN_ERR_BUSERROR):
+            self.skipped += 1
+            self.good += 1
+            return None
+        if len(data) > 2 * MAX_PAYLOAD:
+            raise ValueError(
+                f"line {self.line}: expected at most {MAX_PAYLOAD} data bytes, got {len(data) // 2}"
+            )
+        try:
+            payload = bytes.fromhex(data)
+        except ValueError:
+            raise ValueError(
+                f"line {self.line}: expected the data as pairs of hex digits"
+            ) from None
+        self.good += 1
+        return t, bus_id(can_id, len(ident) > 3), payload, None
 
 
 def _number(text: str, base: int = 0) -> Any:
@@ -345,21 +381,24 @@ class CandumpBlocks:
     (each ends at a line's end), in order: the frames `CandumpLines` reads, with its line
     numbers in any error. Iterate it once; `skipped` counts the error and remote frames left
     out, `lines` the lines read, `tell()` the position in the file (compressed, for a .gz);
-    `close()` closes the file (done at the end of the iteration). OSError and gzip errors
-    (EOFError, zlib.error) propagate, a line no candump line is a ValueError."""
+    `close()` closes the file (done at the end of the iteration).
+
+    A line no candump line, or a compressed stream that ends early or is corrupt (a recorder
+    killed mid-write), before the first frame: a ValueError (the line's), the gzip error
+    (EOFError, zlib.error, gzip.BadGzipFile) or OSError propagates. After it: the frames read
+    are given, the rest read on (past a bad line) or given up (the stream), and the damage
+    counted in `damage`, with a warning naming the file and the line at the end."""
 
     def __init__(self, path: Path, chunk_bytes: int = CHUNK_BYTES) -> None:
         self.path = Path(path)
         self.chunk_bytes = max(int(chunk_bytes), 2 * (MAX_LINE_CHARS + 2))
-        self.rules = CandumpLines()
+        self.rules = CandumpLines(lenient=True)
         self.parsed_blocks = 0  # blocks read by the array parser
         self.line_blocks = 0  # blocks read line by line (`CandumpLines`)
         self._raw: IO[bytes] = open(self.path, "rb")  # noqa: SIM115 (closed by close())
-        self._file: Any = (
-            gzip.GzipFile(fileobj=self._raw, mode="rb")
-            if "".join(self.path.suffixes[-2:]).lower() == ".log.gz"
-            else self._raw
-        )
+        self._gz = "".join(self.path.suffixes[-2:]).lower() == ".log.gz"
+        self._file: Any = gzip.GzipFile(fileobj=self._raw, mode="rb") if self._gz else self._raw
+        self._broken: Exception | None = None  # the compressed stream's error, once met
 
     @property
     def skipped(self) -> int:
@@ -369,6 +408,11 @@ class CandumpBlocks:
     def lines(self) -> int:
         return self.rules.line
 
+    @property
+    def damage(self) -> LogDamage:
+        """The lines left out (after the first frame: `CandumpLines`), and a broken stream."""
+        return self.rules.damage
+
     def tell(self) -> int:
         return self._raw.tell()
 
@@ -376,21 +420,69 @@ class CandumpBlocks:
         self._file.close()
         self._raw.close()
 
+    def _read(self) -> bytes:
+        """Up to chunk_bytes of text; of a .gz, what decompresses before an error (kept in
+        `_broken`) too."""
+        if not self._gz:
+            return bytes(self._file.read(self.chunk_bytes))
+        parts: list[bytes] = []
+        n = 0
+        while n < self.chunk_bytes and self._broken is None:
+            try:
+                got = self._file.read1(self.chunk_bytes - n)
+            except (EOFError, zlib.error, gzip.BadGzipFile) as err:
+                self._broken = err
+                break
+            if not got:
+                break
+            parts.append(got)
+            n += len(got)
+        return b"".join(parts)
+
     def __iter__(self) -> Iterator[FrameArrays]:
         try:
             pending = b""
-            while data := self._file.read(self.chunk_bytes):
+            skip_line = False  # in an over-long line left out: up to its newline
+            while data := self._read():
+                if skip_line:
+                    nl = data.find(b"\n")
+                    if nl < 0:
+                        continue
+                    data, skip_line = data[nl + 1 :], False
                 buf = pending + data if pending else data
                 cut = buf.rfind(b"\n") + 1
                 if not cut:
-                    if len(buf) > MAX_LINE_CHARS + 1:
-                        self._by_line(buf)  # raises: a line longer than any candump line
+                    if len(buf) > MAX_LINE_CHARS + 1:  # longer than any candump line
+                        self.rules.line += 1
+                        self.rules.bad_line(
+                            f"line {self.rules.line}: expected a candump line of at most "
+                            f"{MAX_LINE_CHARS} characters, got a longer one"
+                        )
+                        pending, skip_line = b"", True
+                        continue
                     pending = buf
                     continue
                 pending = buf[cut:]
                 yield self._block(buf[:cut])
-            if pending:
+            if self._broken is not None:
+                if not self.rules.good:
+                    raise self._broken
+                what = "ends early" if isinstance(self._broken, EOFError) else "is corrupt"
+                if pending and not skip_line:  # the line the stream's end cut: no frame
+                    self.rules.line += 1
+                    self.rules.damage.add(
+                        f"line {self.rules.line}: expected a whole line, got one cut short "
+                        f"(the compressed log {what})"
+                    )
+                else:
+                    self.rules.damage.add(
+                        f"after line {self.rules.line}: expected the rest of the compressed "
+                        f"log, got none (it {what})"
+                    )
+            elif pending and not skip_line:
                 yield self._block(pending)  # the last line, without its newline
+            if self.rules.damage.left_out:
+                log.warning("%s", self.rules.damage.text(self.path))
         finally:
             self.close()
 
@@ -402,11 +494,29 @@ class CandumpBlocks:
         self.parsed_blocks += 1
         self.rules.line += raw.count(b"\n") + (not raw.endswith(b"\n"))
         self.rules.skipped += got.skipped
+        self.rules.good += len(got) + got.skipped
         return got
 
     def _by_line(self, raw: bytes) -> FrameArrays:
         before = self.rules.skipped
-        frames = list(self.rules.frames(_text_lines(raw.decode("utf-8"))))
+        try:
+            text = raw.decode("utf-8")
+        except UnicodeDecodeError:
+            text = None
+        if text is not None:
+            frames = list(self.rules.frames(_text_lines(text)))
+        else:  # line by line: a line of bytes no UTF-8 is that line's damage
+            frames = []
+            for line in _text_lines(raw.decode("latin-1")):
+                try:
+                    one = line.encode("latin-1").decode("utf-8")
+                except UnicodeDecodeError:
+                    self.rules.line += 1
+                    self.rules.bad_line(
+                        f"line {self.rules.line}: expected text (UTF-8), got other bytes"
+                    )
+                    continue
+                frames.extend(self.rules.frames((one,)))
         return frames_to_arrays(frames, self.rules.skipped - before)
 
 
@@ -437,6 +547,10 @@ class CandumpReader:
     @property
     def line(self) -> int:
         return self.blocks.lines
+
+    @property
+    def damage(self) -> LogDamage:
+        return self.blocks.damage
 
     def tell(self) -> int:
         return self.blocks.tell()

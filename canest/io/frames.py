@@ -65,3 +65,33 @@ CAN_ERR_FLAG = 0x20000000
 """SocketCAN's flag of an error frame (in the ID)."""
 CAN_ERR_BUSERROR = 0x00000080
 """Error class bit: with CAN_ERR_FLAG, a logged frame is an error frame (LogReader's rule)."""
+
+
+@dataclass
+class LogDamage:
+    """What of a log could not be read and was left out: the count of its lines (or records)
+    and the first one's place and reason ("line 5012: expected ..."). Only after the log's
+    first frame: a log unreadable from its start is an error, not damage."""
+
+    left_out: int = 0
+    first: str = ""
+
+    def add(self, what: str, n: int = 1) -> None:
+        if not self.first:
+            self.first = what
+        self.left_out += n
+
+    def counted(self) -> str:
+        """ "3 unreadable lines/records left out" (any count)."""
+        return counted(self.left_out)
+
+    def text(self, path: object) -> str:
+        """One line naming the log: "log 'x.log': line 5012: expected ...; 1 unreadable
+        line/record left out, the frames read used"."""
+        return f"log {str(path)!r}: {self.first}; {self.counted()}, the frames read used"
+
+
+def counted(n: int) -> str:
+    """ "3 unreadable lines/records left out": `LogDamage.left_out` in words."""
+    s = "" if n == 1 else "s"
+    return f"{n} unreadable line{s}/record{s} left out"

@@ -35,6 +35,7 @@ from typing import TYPE_CHECKING, Any
 from canest.config import Config
 from canest.errors import CanestError
 from canest.io.candump import CHUNK_BYTES, CandumpBlocks, is_candump_log
+from canest.io.frames import LogDamage
 from canest.io.logs import read_log
 from canest.replay.feed import FrameFeed
 from canest.replay.result import ReplayResult, format_summary
@@ -132,7 +133,9 @@ def replay(
         if put is not None:
             from canest.replay.realtime import play
 
-            run.skipped, run.own_dropped = play(feed, path, put, speed, keep_own, progress)
+            run.skipped, run.own_dropped, run.damage = play(
+                feed, path, put, speed, keep_own, progress
+            )
         elif is_candump_log(path):
             _candump(feed, path, not run.fallback, progress, chunk_bytes, run)
         else:
@@ -205,6 +208,8 @@ def replay(
         fallback=fallback,
         frames_exact=exact_frames,
         blocks_by_line=run.line_blocks,
+        log_left_out=run.damage.left_out,
+        log_damage=run.damage.first,
         messages=svc.message_report(),
         mapping_findings=_mapping_findings(config, trace),
     )
@@ -230,6 +235,7 @@ class _Run:
         self.own_dropped = 0
         self.fallback = ""  # why no frame is tried vectorised ("" if they are)
         self.line_blocks = 0  # blocks of text the array parser left to the line rules
+        self.damage = LogDamage()  # what of the log could not be read (after its first frame)
 
 
 def _candump(
@@ -276,6 +282,7 @@ def _candump(
         blocks.close()
         run.skipped = blocks.skipped
         run.line_blocks = blocks.line_blocks
+        run.damage = blocks.damage
 
 
 def _other(feed: FrameFeed, path: Path, progress: Progress | None, run: _Run) -> None:
@@ -292,3 +299,4 @@ def _other(feed: FrameFeed, path: Path, progress: Progress | None, run: _Run) ->
     finally:
         reader.stop()
         run.skipped = reader.skipped
+        run.damage = reader.damage

@@ -15,6 +15,7 @@ from typing import Any
 
 import can
 
+from canest.io.frames import LogDamage
 from canest.io.logs import read_log
 from canest.replay.feed import FrameFeed
 from canest.service import GAP_S
@@ -49,10 +50,11 @@ def play(
     speed: float,
     keep_own: bool,
     progress: Callable[[int, int], None] | None,
-) -> tuple[int, int]:
+) -> tuple[int, int, LogDamage]:
     """Replay the log at `path` through `feed` at the recorded pace, the recorded frames to
     `put` (the estimate frames go there through the feed's recorder). Returns (frames
-    skipped as error or remote frames, own frames dropped). OSError and ValueError (an
+    skipped as error or remote frames, own frames dropped, what of the log could not be read
+    after its first frame). OSError and ValueError (an
     unreadable log) propagate."""
     reader: Any = read_log(path, messages=True)
     own_ids = frozenset() if keep_own else feed.svc.output_ids
@@ -79,4 +81,4 @@ def play(
                 progress(pos, size) if pos is not None else progress(feed.read, 0)
     finally:
         reader.stop()
-    return reader.skipped, own_dropped
+    return reader.skipped, own_dropped, reader.damage

@@ -8,6 +8,7 @@ from pathlib import Path
 from typing import Any
 
 from canest.checks import MAX_TIME_S
+from canest.io.frames import counted
 from canest.replay.trace import ReplayTrace, TraceStats
 from canest.service import GAP_S
 
@@ -45,6 +46,9 @@ class ReplayResult:
     frames_exact: int = 0  # frames taken per frame (the rest: vectorised)
     blocks_by_line: int = 0  # blocks of text read by the line rules (lines the array parser
     #                          leaves: CAN FD, \r, tabs, non-ASCII), then checked as arrays
+    log_left_out: int = 0  # lines or records of the log unreadable after its first frame, left
+    #                        out (a log cut mid-line, a cut .gz, .blf or .asc)
+    log_damage: str = ""  # the first of them: where and why ("line 5012: expected ...")
     mapping_findings: list[str] = field(default_factory=list)  # `canest.mapcheck` on the trace
     messages: list[dict[str, Any]] = field(default_factory=list)  # per mapped message: name,
     #   id, protection, frames, accepted, rejected by reason (`canest.replay.message_report`)
@@ -93,6 +97,8 @@ class ReplayResult:
             "fallback": self.fallback,
             "frames_exact": self.frames_exact,
             "blocks_by_line": self.blocks_by_line,
+            "log_left_out": self.log_left_out,
+            "log_damage": self.log_damage,
             "messages": self.messages,
             "mapping_findings": self.mapping_findings,
         }
@@ -113,7 +119,8 @@ def format_summary(result: ReplayResult) -> str:
     v = s["validity"]
     lines = [
         f"log        {result.path}: {s['frames_read']} frames over {s['span_s']:.1f} s"
-        + (f" ({s['frames_skipped']} error/remote frames skipped)" if s["frames_skipped"] else ""),
+        + (f" ({s['frames_skipped']} error/remote frames skipped)" if s["frames_skipped"] else "")
+        + (f"; {counted(s['log_left_out'])} ({s['log_damage']})" if s["log_left_out"] else ""),
         f"mapped     {s['frames_mapped']} frames ({ids or 'none'}); {s['frames_rejected']} "
         f"rejected ({rejected_text(s['rejected_by'])})"
         + (

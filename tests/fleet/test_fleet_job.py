@@ -2,11 +2,13 @@
 
 GIVEN a fleet of 24 one-minute logs made here by the emulator (8 cars of one model, each with
 its own load, driving Test#1's sine over snow, wet and dry roads, lane changes and the Test#2
-circle on a dry road; car-05 with worn front tires, C_f × 0.6; one log with corrupted CRCs) and
-4 corrupt logs (a truncated gzip, a junk line mid-log, an empty file, a .blf of junk),
+circle on a dry road; car-05 with worn front tires, C_f × 0.6; one log with corrupted CRCs),
+3 corrupt logs (a .gz that is none, an empty file, a .blf of junk) and 2 damaged ones (a gzip
+cut short, a junk line mid-log),
 WHEN `canest fleet "ROOT/*/*" --workers 2 --traces DIR` runs and `canest fleet report` on it,
 THEN every summary row matches `canest replay` of the same log (its JSON and its CSV trace),
-the corrupt logs are error rows (and the job still succeeds), and the planted car is the one
+the corrupt logs are error rows (and the job still succeeds), the damaged ones rows of the
+frames read with the damage counted, and the planted car is the one
 outlier of K_us and C_f.
 
 A second job connects to an existing cluster (--scheduler) with a packaged vehicle profile
@@ -39,7 +41,8 @@ from canest.service import REJECT_REASONS
 
 PLANTED = "car-05"
 CARS, LOGS_PER_CAR, DURATION = 8, 3, 60.0
-CORRUPT = ("car-01/truncated.log.gz", "car-02/junk-line.log", "car-03/empty.log", "car-04/junk.blf")
+CORRUPT = ("car-01/none.log.gz", "car-03/empty.log", "car-04/junk.blf")
+DAMAGED = ("car-01/truncated.log.gz", "car-02/junk-line.log")  # read up to (past) the damage
 
 RAV4 = Path(
     os.environ.get("CANEST_RAV4_DIR")
@@ -71,14 +74,15 @@ def write_corrupt(root: Path, good: Path) -> None:
     text = good.read_text()
     (root / "car-01").mkdir(exist_ok=True)
     packed = gzip.compress(text.encode())
-    (root / CORRUPT[0]).write_bytes(packed[: len(packed) // 2])
+    (root / DAMAGED[0]).write_bytes(packed[: len(packed) // 2])
     lines = text.splitlines(keepends=True)
     half = len(lines) // 2
-    (root / CORRUPT[1]).write_text(
+    (root / DAMAGED[1]).write_text(
         "".join(lines[:half]) + "(1.0) can0 not-a-frame\n" + "".join(lines[half:])
     )
-    (root / CORRUPT[2]).write_text("")
-    (root / CORRUPT[3]).write_bytes(bytes(range(256)) * 8)
+    (root / CORRUPT[0]).write_bytes(text.encode()[:4000])  # named .gz, not gzipped
+    (root / CORRUPT[1]).write_text("")
+    (root / CORRUPT[2]).write_bytes(bytes(range(256)) * 8)
 
 
 def _write_and_replay(args: tuple[SynthLog, Path]) -> None:
@@ -140,7 +144,7 @@ def fleet(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
 def test_the_job_succeeds_on_two_workers(fleet: dict[str, Any]) -> None:
     assert fleet["code"] == 0, fleet["out"]
     assert "2 workers" in fleet["out"]
-    assert len(fleet["rows"]) == CARS * LOGS_PER_CAR + len(CORRUPT)
+    assert len(fleet["rows"]) == CARS * LOGS_PER_CAR + len(CORRUPT) + len(DAMAGED)
     workers = {r["worker"] for r in fleet["rows"].values() if not r["error"]}
     assert len(workers) == 2, workers  # both processes took logs
 
@@ -155,9 +159,13 @@ def test_corrupt_logs_are_error_rows(fleet: dict[str, Any], tmp_path: Path) -> N
         assert row["frames_read"] is None and row["cf_final"] is None
         code, _ = run_cli(["replay", str(fleet["root"] / name)])  # replay refuses it too
         assert code == 2
-    assert "truncated.log.gz" in fleet["out"]  # the job says which
+    assert "none.log.gz" in fleet["out"]  # the job says which
     good = [r for n, r in rows.items() if n not in CORRUPT]
     assert all(not r["error"] for r in good), [r["error"] for r in good if r["error"]]
+    # a log cut short, or with a junk line inside: a row of the frames read, the damage in it
+    assert [rows[n]["log_left_out"] for n in DAMAGED] == [1, 1]
+    assert rows[DAMAGED[1]]["log_damage"].startswith("line ")
+    assert all(r["log_left_out"] == 0 for n, r in rows.items() if n not in CORRUPT + DAMAGED)
 
 
 def test_every_row_matches_canest_replay(fleet: dict[str, Any]) -> None:
@@ -274,7 +282,7 @@ def test_the_report_finds_the_planted_outlier(fleet: dict[str, Any], tmp_path: P
         data = (out / name).read_bytes()
         assert data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) > 20_000, name
     page = (out / "index.html").read_text()
-    assert PLANTED in page and "truncated.log.gz" in page  # the outlier and the error rows
+    assert PLANTED in page and "none.log.gz" in page  # the outlier and the error rows
 
 
 @pytest.fixture(scope="module")

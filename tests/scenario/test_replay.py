@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import csv
 import json
+import logging
 from dataclasses import replace
 from pathlib import Path
 from typing import Any
@@ -462,18 +463,35 @@ def test_the_foreign_drive_replays_vectorised_with_the_per_frame_results(
     ],
 )
 def test_a_bad_log_line_is_reported_by_its_number_without_its_content(
-    tmp_path: Path, capsys: pytest.CaptureFixture[str], line: str, expected: str
+    tmp_path: Path,
+    capsys: pytest.CaptureFixture[str],
+    caplog: pytest.LogCaptureFixture,
+    line: str,
+    expected: str,
 ) -> None:
-    """Item 23: GIVEN a candump log with a bad third line, THEN the error names the file and
-    the line number and says what was expected, without quoting the line."""
+    """Item 23: GIVEN a candump log with a bad third line, THEN the warning names the file and
+    the line number and says what was expected, without quoting the line; the line is left
+    out and counted, the frames before and after it replayed. The same line first in the
+    log (garbage from its start) is a one-line error, as specific."""
     log = tmp_path / "bad.log"
     log.write_text(f"(1.0) can0 0A0#00\n\n{line}\n(2.0) can0 0A0#00\n")
+    first = tmp_path / "first.log"
+    first.write_text(f"{line}\n(1.0) can0 0A0#00\n(2.0) can0 0A0#00\n")
     for exact in ([], ["--exact"]):
-        assert main(["replay", str(log), *exact]) == 2
+        caplog.clear()
+        with caplog.at_level(logging.WARNING):
+            assert main(["replay", str(log), *exact]) == 0
+        (said,) = [r.getMessage() for r in caplog.records]
+        out = capsys.readouterr().out
+        assert "2 frames" in out and "1 unreadable line/record left out" in out
+        assert expected in said and str(log) in said, said
+        said = said.replace(str(log), "")  # (the path has root in it: /tmp/pytest-of-root)
+        assert "root" not in said and "extra" not in said
+        assert main(["replay", str(first), *exact]) == 2
         err = capsys.readouterr().err
-        assert expected in err and str(log) in err, err
-        said = err.replace(str(log), "")  # (the path has root in it: /tmp/pytest-of-root)
-        assert "root" not in said and "extra" not in said and "Traceback" not in said
+        assert expected.replace("line 3", "line 1") in err and str(first) in err, err
+        err = err.replace(str(first), "")
+        assert "root" not in err and "extra" not in err and "Traceback" not in err
         assert err.count("\n") == 1
 
 

@@ -533,7 +533,8 @@ def test_one_over_long_line_costs_no_memory_and_is_reported_by_number(
 ) -> None:
     """Item 6: GIVEN a 0.6 MB log with one 32 kB line (and one of 5 MB), THEN the vectorised
     parser does not allocate frames × the widest payload (it leaves the log to the per-frame
-    reader), and the replay is a one-line error naming that line's number."""
+    reader), and the replay leaves that line out and names its number (as the first line of
+    a log, it is a one-line error)."""
     import tracemalloc
 
     from canest.errors import CanestError
@@ -552,11 +553,17 @@ def test_one_over_long_line_costs_no_memory_and_is_reported_by_number(
     assert parsed is None and peak < 40e6, peak
     huge = tmp_path / "huge.log"
     huge.write_text(lines[0] + "(1.0) vcan0 0A0#" + "ab" * 2_500_000 + "\n")
-    for path, number in ((log, 10_001), (huge, 2)):
+    for path, number, n in ((log, 10_001, 19_999), (huge, 2, 1)):
         for exact in (False, True):
-            with pytest.raises(
-                CanestError,
-                match=rf"line {number}: expected a candump line "
-                r"of at most 512 characters",
-            ):
-                replay(config_for(), path, exact=exact)
+            result = replay(config_for(), path, exact=exact)
+            assert (result.frames_read, result.log_left_out) == (n, 1)
+            assert result.log_damage.startswith(
+                f"line {number}: expected a candump line of at most 512 characters"
+            )
+    first = tmp_path / "first.log"  # the same line first: the log is none, an error
+    first.write_text("(1.0) vcan0 0A0#" + "ab" * 300_000 + "\n" + lines[0])
+    for exact in (False, True):
+        with pytest.raises(
+            CanestError, match=r"line 1: expected a candump line of at most 512 characters"
+        ):
+            replay(config_for(), first, exact=exact)

@@ -189,12 +189,15 @@ def test_an_unreadable_or_empty_log_is_one_line_naming_it(
     config = _config(vw)
     raw = (vw / "vw.log").read_bytes()
     (vw / "cut.log.gz").write_bytes(gzip.compress(raw)[:2000])
+    (vw / "none.log.gz").write_bytes(raw[:2000])  # no gzip at all
     (vw / "empty.log").write_text("")
-    with pytest.raises(CanestError, match=r"log '.*cut\.log\.gz': cannot be read"):
-        check_log(config, vw / "cut.log.gz")
+    # a cut .gz: the frames before the cut checked, the cut noted (tests/unit/test_log_damage.py)
+    assert check_log(config, vw / "cut.log.gz").stats["log_left_out"] == 1
+    with pytest.raises(CanestError, match=r"log '.*none\.log\.gz': cannot be read"):
+        check_log(config, vw / "none.log.gz")
     with pytest.raises(CanestError, match=r"log '.*empty\.log': expected CAN frames, got none"):
         check_log(config, vw / "empty.log")
-    assert main(["check", str(vw / "cut.log.gz"), "--config", str(vw / "vw.yaml")]) == 2
+    assert main(["check", str(vw / "none.log.gz"), "--config", str(vw / "vw.yaml")]) == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "Traceback" not in err
 
