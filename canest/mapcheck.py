@@ -61,6 +61,8 @@ RATE_TOL = 1.5
 """A message's median period off its DBC cycle time by more than this factor is a finding."""
 FAILED_SHARE = 0.5
 """More than this share of a message's frames failing its integrity check is a finding."""
+OUT_OF_ORDER_SHARE = 0.01
+"""More than this share of the mapped frames out of time order is a finding (fewer: a note)."""
 
 DEG = math.pi / 180.0
 UNIT_FACTORS = (("yaw_rate", 180.0 / math.pi), ("ay", 9.80665), ("vx", 3.6))
@@ -425,6 +427,7 @@ def check_log(config: Config, path: str | Path) -> CheckReport:
     vs: list[list[float]] = [[] for _ in range(N_INPUTS)]
     times: dict[int, list[float]] = {fid: [] for fid in mapper.codecs}
     failed: dict[int, dict[str, int]] = {fid: {"crc": 0, "counter": 0} for fid in checks}
+    order = _TimeOrder(config, mapper)
     sample = mapper.sample
     read = 0
     try:
@@ -433,6 +436,8 @@ def check_log(config: Config, path: str | Path) -> CheckReport:
             for t, fid, data, _ in reader:
                 read += 1
                 if fid not in times:
+                    continue
+                if not order.take(fid, data, t):
                     continue
                 times[fid].append(t)
                 check = checks.get(fid)
@@ -464,9 +469,70 @@ def check_log(config: Config, path: str | Path) -> CheckReport:
     rep.stats["log_left_out"] = damage.left_out
     if damage.left_out:
         rep.notes.append(f"log: {damage.counted()} ({damage.first}): the frames read checked")
+    _order(rep, order, sum(len(x) for x in times.values()))
     _integrity(config, mapper, protection, times, failed, rep)
     _rates(config, mapper, times, rep)
     return rep
+
+
+class _TimeOrder:
+    """The service's time rule over the mapped frames, by its owner (`InputChecker.feed`): a
+    frame earlier than the last one taken is rejected (time_backwards), a run of them is a
+    clock jump (re-anchored, taken). Counts the rejected ones and their largest step back."""
+
+    def __init__(self, config: Config, mapper: InputMapper) -> None:
+        from canest.checks import InputChecker
+
+        self.checker = InputChecker(mapper, config.checks, config.params.guards, check_e2e=False)
+        self.backwards = self.jumps = 0
+        self.worst = 0.0  # s
+
+    def take(self, fid: int, data: bytes | bytearray, t: float) -> bool:
+        """False if the service would reject this frame as out of order."""
+        from canest.checks import CLOCK_JUMP, REASON_SHIFT, Reject
+
+        last = self.checker.last_time
+        got = self.checker.feed(fid, data, t)
+        if got == CLOCK_JUMP:  # the service re-anchors and takes it
+            self.jumps += 1
+            self.checker.reanchor(0.0)
+            got = self.checker.feed(fid, data, t)
+        if got >> REASON_SHIFT & 0x0F == Reject.TIME_BACKWARDS:
+            self.backwards += 1
+            self.worst = max(self.worst, last - t)
+            return False
+        return True
+
+
+def _order(rep: CheckReport, order: _TimeOrder, taken: int) -> None:
+    """A note of the mapped frames out of time order (the service rejects them as
+    time_backwards), a finding when they are more than OUT_OF_ORDER_SHARE of them."""
+    backwards, worst, jumps = order.backwards, order.worst, order.jumps
+    rep.stats["time_backwards"] = backwards
+    rep.stats["time_backwards_max_s"] = worst
+    rep.stats["clock_jumps"] = jumps
+    if jumps:
+        rep.notes.append(
+            f"the frames' clock jumps back {jumps} time{'s' if jumps > 1 else ''} for good (a "
+            f"restarted or joined log): the service re-anchors on the new time line"
+        )
+    if not backwards:
+        return
+    what = (
+        f"{backwards} mapped frames come earlier than the one before them (by up to "
+        f"{worst * 1e3:.3g} ms): the service rejects them as out of order (time_backwards)"
+    )
+    if backwards > OUT_OF_ORDER_SHARE * (taken + backwards):
+        rep.findings.append(
+            Finding(
+                f"{what}, {100 * backwards / (taken + backwards):.1f} % of them",
+                "(the recording)",
+                "its frames in time order (one clock: one interface's candump -L, or the log "
+                "sorted by time)",
+            )
+        )
+    else:
+        rep.notes.append(what)
 
 
 def _integrity(

@@ -272,3 +272,25 @@ def test_a_multiplexed_signal_is_expected_plain_and_named_with_the_file(
     assert text.startswith(f"{tmp_path / 'mux.yaml'}: config key 'inputs.yaw_rate.message'")
     assert f"signal MUXED.{signal}: expected a plain signal (not multiplexed), got" in text
     assert got in text
+
+
+@pytest.mark.parametrize(("every", "finding"), [(400, False), (20, True)])
+def test_out_of_order_frames_are_counted_as_replay_counts_them(
+    vw: Path, every: int, finding: bool
+) -> None:
+    # GIVEN the log with a frame moved 5 lines later every `every` lines (a merged log)
+    lines = (vw / "vw.log").read_text().splitlines(keepends=True)
+    for k in range(100, len(lines) - 10, every):
+        lines.insert(k + 5, lines.pop(k))
+    (vw / "late.log").write_text("".join(lines))
+    config = _config(vw)
+    report = check_log(config, vw / "late.log")
+    # THEN check counts the frames the service rejects as out of order, and the worst step
+    rejected = replay(config, vw / "late.log").rejected_by["time_backwards"]
+    assert rejected > 0 and report.stats["time_backwards"] == rejected
+    assert 0.009 < report.stats["time_backwards_max_s"] < 0.03  # 5 lines: 10 to 20 ms
+    said = f"{rejected} mapped frames come earlier than the one before them"
+    assert any(said in f.what for f in report.findings) == finding
+    assert any(said in n for n in report.notes) != finding
+    # and none in the log in order
+    assert check_log(config, vw / "vw.log").stats["time_backwards"] == 0
