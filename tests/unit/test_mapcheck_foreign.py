@@ -23,6 +23,7 @@ from canest.config import load_config
 from canest.errors import CanestError, ConfigError
 from canest.frames.integrity import IntegritySpec, build
 from canest.mapcheck import check_inputs, check_log
+from canest.replay import replay
 
 L = load_config().params.vehicle.lf + load_config().params.vehicle.lr
 K_US = math.radians(2.0) / 9.80665  # rad/(m/s²)
@@ -188,12 +189,15 @@ def test_an_unreadable_or_empty_log_is_one_line_naming_it(
     config = _config(vw)
     raw = (vw / "vw.log").read_bytes()
     (vw / "cut.log.gz").write_bytes(gzip.compress(raw)[:2000])
+    (vw / "none.log.gz").write_bytes(raw[:2000])  # no gzip at all
     (vw / "empty.log").write_text("")
-    with pytest.raises(CanestError, match=r"log '.*cut\.log\.gz': cannot be read"):
-        check_log(config, vw / "cut.log.gz")
+    # a cut .gz: the frames before the cut checked, the cut noted (tests/unit/test_log_damage.py)
+    assert check_log(config, vw / "cut.log.gz").stats["log_left_out"] == 1
+    with pytest.raises(CanestError, match=r"log '.*none\.log\.gz': cannot be read"):
+        check_log(config, vw / "none.log.gz")
     with pytest.raises(CanestError, match=r"log '.*empty\.log': expected CAN frames, got none"):
         check_log(config, vw / "empty.log")
-    assert main(["check", str(vw / "cut.log.gz"), "--config", str(vw / "vw.yaml")]) == 2
+    assert main(["check", str(vw / "none.log.gz"), "--config", str(vw / "vw.yaml")]) == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "Traceback" not in err
 
@@ -203,3 +207,90 @@ def test_an_input_left_out_of_a_foreign_yaml_is_named(vw: Path) -> None:
     (vw / "vw.yaml").write_text("".join(x for x in text if not x.startswith("  ay:")))
     with pytest.raises(ConfigError, match=r"'inputs\.ay': expected a mapping of ay .* got none"):
         check_log(load_config(vw / "vw.yaml"), vw / "vw.log")
+
+
+MUX_DBC = """VERSION ""
+NS_ :
+BS_:
+BU_: XXX
+BO_ 300 MUXED: 8 XXX
+ SG_ PAGE M : 0|8@1+ (1,0) [0|255] "" XXX
+ SG_ YAW m1 : 8|16@1- (0.01,0) [-300|300] "deg/s" XXX
+ SG_ AY : 24|8@1- (0.1,0) [-12|12] "m/s2" XXX
+ SG_ VX : 32|16@1+ (0.01,0) [0|300] "km/h" XXX
+ SG_ STEER : 48|16@1- (0.1,0) [-800|800] "deg" XXX
+"""
+MUX_YAML = """dbc: {vehicle: mux.dbc}
+inputs:
+  yaw_rate: {message: MUXED, signal: SIGNAL, unit: deg/s}
+  ay: {message: MUXED, signal: AY, unit: m/s2}
+  vx: {message: MUXED, signal: VX, unit: km/h}
+  steer: {message: MUXED, signal: STEER, unit: deg}
+"""
+
+
+@pytest.mark.parametrize(
+    ("cut", "key", "said"),
+    [
+        ("  ay:", "inputs.ay", "expected a mapping of ay"),  # an input left out
+        ("ESP_Gierrate,", "inputs.yaw_rate.signal", "expected a signal of message ESP_02"),
+        ("ESP_21,", "inputs.vx.message", "expected a message of the DBC, got 'ESP_2'"),
+    ],
+)
+def test_a_mapping_error_names_the_yaml_file_and_the_key(
+    vw: Path, cut: str, key: str, said: str, capsys: pytest.CaptureFixture[str]
+) -> None:
+    # GIVEN a foreign car's YAML with one input left out, or a signal or message misspelt
+    text = YAML.replace("DATA_ID", "0x86")
+    if cut.startswith("  "):
+        text = "".join(x for x in text.splitlines(keepends=True) if not x.startswith(cut))
+    else:
+        text = text.replace(cut, cut[:-2] + ",")
+    (vw / "vw.yaml").write_text(text)
+    config = load_config(vw / "vw.yaml")
+    # THEN `check` and the service (replay) name the file and the key, what was expected
+    for run in (["check"], ["replay"]):
+        with pytest.raises(ConfigError) as err:
+            check_log(config, vw / "vw.log") if run == ["check"] else replay(config, vw / "vw.log")
+        assert err.value.source == str(vw / "vw.yaml") and err.value.key == key
+        assert str(err.value).startswith(f"{vw / 'vw.yaml'}: config key '{key}': {said}")
+        assert main([*run, str(vw / "vw.log"), "--config", str(vw / "vw.yaml")]) == 2
+        assert f"{vw / 'vw.yaml'}: config key '{key}'" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize(("signal", "got"), [("YAW", "multiplexer value is 1"), ("PAGE", "switch")])
+def test_a_multiplexed_signal_is_expected_plain_and_named_with_the_file(
+    tmp_path: Path, signal: str, got: str
+) -> None:
+    (tmp_path / "mux.dbc").write_text(MUX_DBC)
+    (tmp_path / "mux.yaml").write_text(MUX_YAML.replace("SIGNAL", signal))
+    config = load_config(tmp_path / "mux.yaml")
+    (tmp_path / "x.log").write_text("(1.0) can0 12C#0100000000000000\n")
+    with pytest.raises(ConfigError) as err:
+        check_log(config, tmp_path / "x.log")
+    text = str(err.value)
+    assert text.startswith(f"{tmp_path / 'mux.yaml'}: config key 'inputs.yaw_rate.message'")
+    assert f"signal MUXED.{signal}: expected a plain signal (not multiplexed), got" in text
+    assert got in text
+
+
+@pytest.mark.parametrize(("every", "finding"), [(400, False), (20, True)])
+def test_out_of_order_frames_are_counted_as_replay_counts_them(
+    vw: Path, every: int, finding: bool
+) -> None:
+    # GIVEN the log with a frame moved 5 lines later every `every` lines (a merged log)
+    lines = (vw / "vw.log").read_text().splitlines(keepends=True)
+    for k in range(100, len(lines) - 10, every):
+        lines.insert(k + 5, lines.pop(k))
+    (vw / "late.log").write_text("".join(lines))
+    config = _config(vw)
+    report = check_log(config, vw / "late.log")
+    # THEN check counts the frames the service rejects as out of order, and the worst step
+    rejected = replay(config, vw / "late.log").rejected_by["time_backwards"]
+    assert rejected > 0 and report.stats["time_backwards"] == rejected
+    assert 0.009 < report.stats["time_backwards_max_s"] < 0.03  # 5 lines: 10 to 20 ms
+    said = f"{rejected} mapped frames come earlier than the one before them"
+    assert any(said in f.what for f in report.findings) == finding
+    assert any(said in n for n in report.notes) != finding
+    # and none in the log in order
+    assert check_log(config, vw / "vw.log").stats["time_backwards"] == 0
