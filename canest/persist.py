@@ -2,18 +2,21 @@
 
 The file (``state.path`` of the configuration) holds the last good learned C_f, C_r and their
 variances, the learned yaw inertia over the mass I_z/m [m²] and its variance [m⁴] (null when
-it was not learned: `learn_inertia` off, or not yet), and the fingerprint of what they were
-learned with::
+it was not learned: `learn_inertia` off, or not yet), the steering sensor's zero offset [rad,
+front-wheel angle] and its variance [rad²] (null until it is known), and the fingerprint of
+what they were learned with::
 
-    {"format": "canest-state", "version": 2,
+    {"format": "canest-state", "version": 3,
      "fingerprint": "sha256 of the vehicle parameters, the estimator name and the DBC paths",
      "saved_unix": 1765532345.2,
      "learned": {"cf": 1012.5, "cr": 987.1, "var_cf": 52.3, "var_cr": 48.9,
-                 "iz_m": 1.31, "var_iz_m": 0.026}}
+                 "iz_m": 1.31, "var_iz_m": 0.026,
+                 "steer_offset": 0.0021, "var_steer_offset": 4e-08}}
 
-A version 1 file (written before I_z/m was kept) has the stiffness alone: it is restored, with
-a note that I_z/m learns again from I_z0/m0. I_z/m is kept in m², not as the estimator's scale
-of I_z0/m0, so that it stays right if the configured nominal mass or inertia changes.
+A version 1 file (written before I_z/m was kept) has the stiffness alone, a version 2 file no
+steering offset: each is restored, with a note that what it lacks learns again. I_z/m is kept
+in m², not as the estimator's scale of I_z0/m0, so that it stays right if the configured
+nominal mass or inertia changes.
 
 Writing is atomic (POSIX): the JSON goes to a temporary file in the same folder, is flushed to
 disk (fsync), renamed over the old file (an atomic replace within one file system), then the
@@ -22,7 +25,8 @@ moment leaves either the previous file or the new one, never a mixture.
 
 Reading never raises for a bad file: a missing, unreadable, truncated, corrupt or foreign file,
 a fingerprint of another vehicle/estimator/DBC, or values that are not finite or not within
-the stiffness bounds (I_z/m: positive, its variance too) are all ignored (`load_state` says
+the stiffness bounds (I_z/m: positive, its variance too; the steering offset within
+±`MAX_STEER`) are all ignored (`load_state` says
 why); the estimator then starts from its defaults.
 """
 
@@ -49,10 +53,15 @@ from canest.errors import ConfigError
 log = logging.getLogger(__name__)
 
 FORMAT = "canest-state"
-VERSION = 2
-VERSIONS = {1: Learned._fields[:4], 2: Learned._fields}
+VERSION = 3
+VERSIONS = {1: Learned._fields[:4], 2: Learned._fields[:6], 3: Learned._fields}
 """The learned values of each version this reads (1: the stiffness alone)."""
-NOTE_OLD = "restored (a version 1 file: no I_z/m in it, which learns again from I_z0/m0)"
+NOTE_OLD = {
+    1: "restored (a version 1 file: no I_z/m nor steering offset in it, which learn again)",
+    2: "restored (a version 2 file: no steering offset in it, which learns again)",
+}
+MAX_STEER = 0.2
+"""rad, the largest steering offset (front-wheel angle) read back; the estimator bounds its own."""
 MAX_BYTES = 64 * 1024
 """A state file is ~300 bytes; anything much larger is not ours (and is not read whole)."""
 HEADER = b'{\n "format": "canest-state"'
@@ -247,17 +256,28 @@ def check_state(doc: Any, fp: str, bounds: tuple[float, float]) -> Loaded:
     learned = _stiffness(values, bounds)
     if isinstance(learned, str):
         return Loaded(None, learned)
+    why = NOTE_OLD.get(version, "restored") if isinstance(version, int) else "restored"
     iz: Any = values.get("iz_m")
     var: Any = values.get("var_iz_m")
-    if iz is None and var is None:
-        return Loaded(learned, NOTE_OLD if version == 1 else "restored")
-    if not (_finite(iz) and _finite(var) and iz > 0.0 and 0.0 < var < MAX_VARIANCE):
-        return Loaded(
-            None,
-            f"expected I_z/m and its variance positive finite numbers (or both null), "
-            f"got {iz!r}, {var!r}",
-        )
-    return Loaded(learned._replace(iz_m=float(iz), var_iz_m=float(var)), "restored")
+    if not (iz is None and var is None):
+        if not (_finite(iz) and _finite(var) and iz > 0.0 and 0.0 < var < MAX_VARIANCE):
+            return Loaded(
+                None,
+                f"expected I_z/m and its variance positive finite numbers (or both null), "
+                f"got {iz!r}, {var!r}",
+            )
+        learned = learned._replace(iz_m=float(iz), var_iz_m=float(var))
+    d0: Any = values.get("steer_offset")
+    var = values.get("var_steer_offset")
+    if not (d0 is None and var is None):
+        if not (_finite(d0) and _finite(var) and abs(d0) <= MAX_STEER and 0.0 < var < 1.0):
+            return Loaded(
+                None,
+                f"expected the steering offset within ±{MAX_STEER:g} rad and its variance in "
+                f"(0, 1) rad² (or both null), got {d0!r}, {var!r}",
+            )
+        learned = learned._replace(steer_offset=float(d0), var_steer_offset=float(var))
+    return Loaded(learned, why)
 
 
 def _stiffness(values: dict[str, Any], bounds: tuple[float, float]) -> Learned | str:

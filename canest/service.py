@@ -795,7 +795,16 @@ class Service:
             good = self.last_good
         else:
             good = Learned(self._gcf, self._gcr, self._gvf, self._gvr)
-        if good is None or self._giz - self._giz != 0.0 or self._gviz - self._gviz != 0.0:
+        if good is None:
+            return None
+        # the steering offset: the estimator's once known, else the restored one
+        now = self.estimator.learned()
+        src = now if now.steer_offset is not None else self.last_good
+        if src is not None and src.steer_offset is not None:
+            good = good._replace(
+                steer_offset=src.steer_offset, var_steer_offset=src.var_steer_offset
+            )
+        if self._giz - self._giz != 0.0 or self._gviz - self._gviz != 0.0:
             return good
         return good._replace(iz_m=self._giz, var_iz_m=self._gviz)
 
@@ -816,8 +825,8 @@ class Service:
             log.warning(
                 "%s: estimator reset to the last good learned stiffness (%d resets so far)", why, n
             )
+        good = self.good_learned()  # before the reset: the steering offset is the estimator's
         est.reset()
-        good = self.good_learned()
         if good is not None:
             est.restore(good)
         return st.RESET

@@ -19,8 +19,10 @@ from canest.core.params import Params
 
 class Learned(NamedTuple):
     """What persists across restarts: stiffness per tire [N/deg] and its variance [(N/deg)²],
-    and the yaw inertia over the mass I_z/m [m²] with its variance [m⁴] as published (the
-    model's share in it), None where it was not learned (`learn_inertia` off, or not yet)."""
+    the yaw inertia over the mass I_z/m [m²] with its variance [m⁴] as published (the
+    model's share in it), and the steering sensor's zero offset [rad, front-wheel angle] with
+    its variance [rad²]; None where it was not learned (`learn_inertia` off, the offset not
+    yet known, or an estimator that learns neither)."""
 
     cf: float
     cr: float
@@ -28,6 +30,8 @@ class Learned(NamedTuple):
     var_cr: float
     iz_m: float | None = None
     var_iz_m: float | None = None
+    steer_offset: float | None = None
+    var_steer_offset: float | None = None
 
 
 class Estimator(ABC):

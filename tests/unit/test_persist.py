@@ -52,8 +52,9 @@ def test_a_saved_state_round_trips(saved, config):
     res = _load(saved, config)
     assert res.learned == GOOD and res.reason == "restored"
     doc = json.loads(saved.read_text())
-    assert doc["format"] == "canest-state" and doc["version"] == 2
+    assert doc["format"] == "canest-state" and doc["version"] == 3
     assert doc["learned"]["iz_m"] is None  # not learned: null, not left out
+    assert doc["learned"]["steer_offset"] is None
     assert oct(saved.stat().st_mode & 0o777) == "0o600"
     assert [p.name for p in saved.parent.iterdir()] == ["state.json"]  # no temp file left
 
@@ -73,10 +74,11 @@ def test_a_version_1_file_without_the_inertia_is_restored_with_a_note(saved, con
     doc = json.loads(saved.read_text())
     doc["version"] = 1
     del doc["learned"]["iz_m"], doc["learned"]["var_iz_m"]
+    del doc["learned"]["steer_offset"], doc["learned"]["var_steer_offset"]
     saved.write_text(json.dumps(doc))
     res = _load(saved, config)
     assert res.learned == GOOD and res.learned.iz_m is None
-    assert "version 1" in res.reason and "I_z0/m0" in res.reason
+    assert "version 1" in res.reason and "I_z/m" in res.reason
     store = _store_at(config, saved)
     with caplog.at_level("INFO", logger="canest.persist"):
         assert store.load() == GOOD
@@ -146,12 +148,21 @@ def test_another_vehicle_estimator_or_dbc_is_ignored(saved, config, tmp_path):
         ({"iz_m": 1.2, "var_iz_m": 0.0}, "I_z/m"),
         ({"iz_m": 1.2, "var_iz_m": None}, "I_z/m"),
         ({"iz_m": "1.2", "var_iz_m": 0.02}, "I_z/m"),
+        ({"steer_offset": 0.5, "var_steer_offset": 1e-8}, "steering offset"),
+        ({"steer_offset": 0.002, "var_steer_offset": 0.0}, "steering offset"),
+        ({"steer_offset": 0.002, "var_steer_offset": None}, "steering offset"),
+        ({"steer_offset": "0.002", "var_steer_offset": 1e-8}, "steering offset"),
     ],
 )
 def test_insane_values_are_ignored(saved, config, learned, why):
     doc = json.loads(saved.read_text())
-    base: dict[str, object] = {"iz_m": None, "var_iz_m": None}  # not learned
-    if "cf" not in learned:  # a case of I_z/m: a good stiffness beside it
+    base: dict[str, object] = {  # not learned
+        "iz_m": None,
+        "var_iz_m": None,
+        "steer_offset": None,
+        "var_steer_offset": None,
+    }
+    if "cf" not in learned:  # a case of I_z/m or the offset: a good stiffness beside it
         base.update(cf=1000.0, cr=900.0, var_cf=1.0, var_cr=1.0)
     doc["learned"] = {**base, **learned}
     saved.write_text(json.dumps(doc))
@@ -285,3 +296,21 @@ def test_an_empty_or_own_file_at_the_state_path_may_be_replaced(tmp_path, config
     store = _store_at(config, path)
     assert store.load() is None
     assert store.save(GOOD) and _load(path, config).learned == GOOD
+
+
+def test_the_steering_offset_round_trips_and_a_version_2_file_restores_without_it(
+    saved, config, tmp_path
+):
+    """GIVEN a known steering offset saved, WHEN loaded, THEN it comes back as saved; GIVEN a
+    version 2 file (I_z/m but no offset), THEN the rest is restored with a note."""
+    path = tmp_path / "offset.json"
+    learned = GOOD._replace(steer_offset=0.0021, var_steer_offset=4e-8)
+    save_state(path, learned, fingerprint(config))
+    res = _load(path, config)
+    assert res.learned == learned and res.reason == "restored"
+    doc = json.loads(saved.read_text())
+    doc["version"] = 2
+    del doc["learned"]["steer_offset"], doc["learned"]["var_steer_offset"]
+    saved.write_text(json.dumps(doc))
+    res = _load(saved, config)
+    assert res.learned == GOOD and "version 2" in res.reason and "steering offset" in res.reason

@@ -769,3 +769,26 @@ def test_the_measurement_hooks_see_every_step_and_sent_frame_and_change_nothing(
     assert len(sent) == svc.counters.frames_tx > 0
     # AND the message that paces the step phase is the yaw rate's
     assert svc.phase_id == _Car(config).ids["IMU_YAW_RATE"]
+
+
+def test_a_restored_steering_offset_is_used_kept_and_survives_a_reset(tmp_path, config):
+    """GIVEN a state file with a known steering offset, WHEN a service restores it, THEN the
+    estimator corrects the steering by it at once, what the service saves carries it, and a
+    divergence reset keeps it (the offset is the estimator's own learned state)."""
+    from canest.core.estimator import Learned
+    from canest.persist import StateStore
+
+    cfg = replace(config, state=replace(config.state, path=tmp_path / "s.json", interval=1.0))
+    saved = Learned(1000.0, 1100.0, 900.0, 1000.0, None, None, 0.0021, 4e-8)
+    assert StateStore(cfg).save(saved)
+    svc = Service.from_config(cfg)
+    restored = StateStore(cfg).load()
+    assert restored == saved
+    svc.restore(restored)
+    steer = svc.estimator.steer
+    assert steer.known and steer.correction == 0.0021
+    floor = 0.25 * cfg.params.ekf.steer_known_std**2  # a restored σ is at least this
+    assert svc.good_learned() == saved._replace(var_steer_offset=max(4e-8, floor))
+    svc._reset_estimator("a test")
+    assert svc.estimator.steer.correction == 0.0021
+    assert svc.good_learned().steer_offset == 0.0021

@@ -66,3 +66,39 @@ def test_the_offset_is_bounded_and_a_reset_forgets_it() -> None:
     tr.reset()
     assert tr.offset == 0.0
     assert tr.p_dd == tu.steer_offset0_std**2
+
+
+def test_the_estimator_keeps_a_known_offset_across_a_restart() -> None:
+    """GIVEN 2° of steering-wheel offset and the gyro's bias on the bicycle plant, on a straight
+    at a speed between 7 and 23 m/s (what separates the offset from the bias), WHEN the ekf has
+    run, THEN its learned state carries the offset within its σ, and a new estimator restored
+    from it corrects by it from the start (known: no straights needed again)."""
+    from dataclasses import replace
+
+    from canest.core.ekf import EkfEstimator
+    from canest.sim.run import sim_params, simulate
+    from canest.sim.scenarios import DRY_TEST2, Scenario, Segment
+
+    base = sim_params(0.01, "realistic", True, "exact")
+    params = replace(base, sensors=replace(base.sensors, steer_bias=2.0 * DEG))
+    drive = Scenario(
+        "straight-speeds",
+        "a straight at 7-23 m/s",
+        80.0,
+        lambda t: 15.0 + 8.0 * math.sin(2.0 * math.pi * t / 40.0),
+        lambda t: 0.0,
+        16.0,
+        (Segment("dry", 0.0, 80.0, *DRY_TEST2),),
+    )
+    est = EkfEstimator(params)
+    simulate(drive, est, params, seed=1)
+    saved = est.learned()
+    truth = 2.0 * DEG / 16.0
+    assert saved.steer_offset is not None and saved.var_steer_offset is not None
+    assert abs(saved.steer_offset - truth) < 3.0 * math.sqrt(saved.var_steer_offset)
+    assert saved.var_steer_offset < EkfTuning().steer_known_std ** 2  # (measured: 0.0026 rad)
+    fresh = EkfEstimator(params)
+    assert fresh.learned().steer_offset is None
+    fresh.restore(saved)
+    assert fresh.steer.known and fresh.steer.correction == saved.steer_offset
+    assert fresh.learned().steer_offset == saved.steer_offset

@@ -147,6 +147,8 @@ class EkfEstimator(Estimator):
         valid only once the data confirm it, dropped if the data contradict it."""
         cf, cr, vf, vr = learned[:4]
         tu = self.tu
+        if learned.steer_offset is not None and learned.var_steer_offset is not None:
+            self.steer.restore(learned.steer_offset, learned.var_steer_offset)
         if not (
             tu.c_lower <= cf <= tu.c_upper
             and tu.c_lower <= cr <= tu.c_upper
@@ -193,9 +195,13 @@ class EkfEstimator(Estimator):
         self.learner.set_inertia_prior(s_i, v)
 
     def learned(self) -> Learned:
+        out = Learned(self.cf, self.cr, self.var_cf, self.var_cr)
         if self.learn_izm and self.learner.inertia_steps > 0:
-            return Learned(self.cf, self.cr, self.var_cf, self.var_cr, self.iz_m, self.var_iz_m)
-        return Learned(self.cf, self.cr, self.var_cf, self.var_cr)
+            out = out._replace(iz_m=self.iz_m, var_iz_m=self.var_iz_m)
+        steer = self.steer
+        if steer.enabled and steer.known:
+            out = out._replace(steer_offset=steer.offset, var_steer_offset=steer.p_dd)
+        return out
 
     def _publish_learner(self) -> None:
         """The learner's stiffness with its covariance and the model's own share: a bicycle
@@ -319,7 +325,7 @@ class EkfEstimator(Estimator):
             return self.status & (st.LEARNING | st.EXCITED)
         lrn = self.learner
         steer = self.steer
-        steer.update(delta, self.blk_r / m - lrn.theta[3], v, self.speed.ax)
+        steer.update(delta, self.blk_r / m, v, self.speed.ax)
         delta -= steer.correction
         if not self.b_have:
             self.b_have = True
