@@ -325,7 +325,9 @@ class EkfEstimator(Estimator):
             return self.status & (st.LEARNING | st.EXCITED)
         lrn = self.learner
         steer = self.steer
-        steer.update(delta, self.blk_r / m, v, self.speed.ax)
+        hold = self.frozen or not self.direction_known  # (an input stale or stuck, reverse)
+        if not hold:
+            steer.update(delta, self.blk_r / m, v, self.speed.ax)
         delta -= steer.correction
         if not self.b_have:
             self.b_have = True
@@ -345,7 +347,7 @@ class EkfEstimator(Estimator):
             self.kinematics,
             obs.mu,
             mu_low,
-            self.frozen or not self.direction_known,
+            hold,
         )
         self.b_dp = delta
         self.b_vp = v
