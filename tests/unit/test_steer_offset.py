@@ -68,15 +68,12 @@ def test_the_offset_is_bounded_and_a_reset_forgets_it() -> None:
     assert tr.p_dd == tu.steer_offset0_std**2
 
 
-def test_the_estimator_keeps_a_known_offset_across_a_restart() -> None:
-    """GIVEN 2° of steering-wheel offset and the gyro's bias on the bicycle plant, on a straight
-    at a speed between 7 and 23 m/s (what separates the offset from the bias), WHEN the ekf has
-    run, THEN its learned state carries the offset within its σ, and a new estimator restored
-    from it corrects by it from the start (known: no straights needed again)."""
+def _straight_at_changing_speed():
+    """(params, scenario): 2° of steering-wheel offset and the gyro's bias on the bicycle
+    plant, a straight at 7-23 m/s."""
     from dataclasses import replace
 
-    from canest.core.ekf import EkfEstimator
-    from canest.sim.run import sim_params, simulate
+    from canest.sim.run import sim_params
     from canest.sim.scenarios import DRY_TEST2, Scenario, Segment
 
     base = sim_params(0.01, "realistic", True, "exact")
@@ -90,6 +87,30 @@ def test_the_estimator_keeps_a_known_offset_across_a_restart() -> None:
         16.0,
         (Segment("dry", 0.0, 80.0, *DRY_TEST2),),
     )
+    return params, drive
+
+
+def test_nothing_is_learned_while_the_inputs_are_frozen() -> None:
+    """GIVEN the service has frozen learning (an input stale or stuck), THEN the offset stays."""
+    from canest.core.ekf import EkfEstimator
+    from canest.sim.run import simulate
+
+    params, drive = _straight_at_changing_speed()
+    est = EkfEstimator(params)
+    est.frozen = True
+    simulate(drive, est, params, seed=1)
+    assert est.steer.offset == 0.0 and not est.steer.known
+
+
+def test_the_estimator_keeps_a_known_offset_across_a_restart() -> None:
+    """GIVEN 2° of steering-wheel offset and the gyro's bias on the bicycle plant, on a straight
+    at a speed between 7 and 23 m/s (what separates the offset from the bias), WHEN the ekf has
+    run, THEN its learned state carries the offset within its σ, and a new estimator restored
+    from it corrects by it from the start (known: no straights needed again)."""
+    from canest.core.ekf import EkfEstimator
+    from canest.sim.run import simulate
+
+    params, drive = _straight_at_changing_speed()
     est = EkfEstimator(params)
     simulate(drive, est, params, seed=1)
     saved = est.learned()
