@@ -89,7 +89,6 @@ class SteerOffset:
         self.lp_r = 0.0
         self.lp_d = 0.0
         self.n_lp = 0
-        self.steady = False
 
     def restore(self, offset: float, var: float) -> None:
         """Start from a persisted offset and its variance (K's prior as at reset): known
@@ -159,7 +158,6 @@ class SteerOffset:
             and -tu.steer_ay_max <= ay <= tu.steer_ay_max
             and -tu.steer_ax_max <= ax <= tu.steer_ax_max
         )
-        self.steady = steady
         if not steady:
             return
         if -tu.steer_straight_ay <= ay <= tu.steer_straight_ay:
