@@ -6,17 +6,24 @@ it was not learned: `learn_inertia` off, or not yet), the steering sensor's zero
 front-wheel angle] and its variance [rad²] (null until it is known), and the fingerprint of
 what they were learned with::
 
-    {"format": "canest-state", "version": 3,
+    {"format": "canest-state", "version": 4,
      "fingerprint": "sha256 of the vehicle parameters, the estimator name and the DBC paths",
      "saved_unix": 1765532345.2,
+     "m0": 1155.0,
      "learned": {"cf": 1012.5, "cr": 987.1, "var_cf": 52.3, "var_cr": 48.9,
                  "iz_m": 1.31, "var_iz_m": 0.026,
                  "steer_offset": 0.0021, "var_steer_offset": 4e-08}}
 
-A version 1 file (written before I_z/m was kept) has the stiffness alone, a version 2 file no
-steering offset: each is restored, with a note that what it lacks learns again. I_z/m is kept
+The stiffness is the estimator's for the configured nominal mass m0 (with the true mass m it
+learns (m0/m)·C), so the file records the m0 it was learned with [kg] (null: unknown). Restored
+under another m0, it is rescaled to the new one, C·m0_now/m0_then (its variance by the square),
+rather than taken as it is (wrong by that ratio) or dropped (learned state lost). I_z/m is kept
 in m², not as the estimator's scale of I_z0/m0, so that it stays right if the configured
 nominal mass or inertia changes.
+
+A version 1 file (written before I_z/m was kept) has the stiffness alone, a version 2 file no
+steering offset, a version 3 file no m0: each is restored, with a note that what it lacks
+learns again (version 3: that a change of m0 since it was written cannot be accounted for).
 
 Writing is atomic (POSIX): the JSON goes to a temporary file in the same folder, is flushed to
 disk (fsync), renamed over the old file (an atomic replace within one file system), then the
@@ -53,12 +60,13 @@ from canest.errors import ConfigError
 log = logging.getLogger(__name__)
 
 FORMAT = "canest-state"
-VERSION = 3
-VERSIONS = {1: Learned._fields[:4], 2: Learned._fields[:6], 3: Learned._fields}
+VERSION = 4
+VERSIONS = {1: Learned._fields[:4], 2: Learned._fields[:6], 3: Learned._fields, 4: Learned._fields}
 """The learned values of each version this reads (1: the stiffness alone)."""
 NOTE_OLD = {
     1: "restored (a version 1 file: no I_z/m nor steering offset in it, which learn again)",
     2: "restored (a version 2 file: no steering offset in it, which learns again)",
+    3: "restored (a version 3 file: the nominal mass m0 it was learned with is not in it)",
 }
 MAX_STEER = 0.2
 """rad, the largest steering offset (front-wheel angle) read back; the estimator bounds its own."""
@@ -87,12 +95,17 @@ def stiffness_bounds(config: Config) -> tuple[float, float]:
     return config.params.ekf.c_lower, config.params.ekf.c_upper
 
 
-def encode_state(learned: Learned, fp: str, saved_unix: float | None = None) -> bytes:
+def encode_state(
+    learned: Learned, fp: str, saved_unix: float | None = None, m0: float | None = None
+) -> bytes:
+    """The file's bytes; `m0` [kg] the nominal mass the stiffness was learned with (None:
+    unknown)."""
     doc = {
         "format": FORMAT,
         "version": VERSION,
         "fingerprint": fp,
         "saved_unix": time.time() if saved_unix is None else saved_unix,
+        "m0": m0,
         "learned": learned._asdict(),
     }
     return (json.dumps(doc, indent=1, allow_nan=False) + "\n").encode()
@@ -167,9 +180,9 @@ def _running(pid: int) -> bool:
     return True
 
 
-def save_state(path: Path, learned: Learned, fp: str) -> None:
+def save_state(path: Path, learned: Learned, fp: str, m0: float | None = None) -> None:
     """Write the learned values (raises OSError, ValueError for non-finite values)."""
-    write_atomic(path, encode_state(learned, fp))
+    write_atomic(path, encode_state(learned, fp, m0=m0))
 
 
 class Loaded(NamedTuple):
@@ -219,8 +232,10 @@ def is_ours(raw: bytes) -> bool:
     return isinstance(doc, dict) and doc.get("format") == FORMAT
 
 
-def load_state(path: Path, fp: str, bounds: tuple[float, float]) -> Loaded:
-    """Read and check a state file. Never raises; `learned` None if unusable, with the reason."""
+def load_state(path: Path, fp: str, bounds: tuple[float, float], m0: float | None = None) -> Loaded:
+    """Read and check a state file. Never raises; `learned` None if unusable, with the reason.
+    `m0` [kg]: the nominal mass configured now, to which the stiffness is rescaled (None: as
+    it is)."""
     try:
         raw = read_head(path)
     except OSError as err:
@@ -234,58 +249,90 @@ def load_state(path: Path, fp: str, bounds: tuple[float, float]) -> Loaded:
     except (UnicodeDecodeError, ValueError, RecursionError) as err:
         why = "nested too deep" if isinstance(err, RecursionError) else str(err)[:100]
         return Loaded(None, f"expected JSON, got a corrupt or truncated file ({why})")
-    return check_state(doc, fp, bounds)
+    return check_state(doc, fp, bounds, m0)
 
 
 def _no_constant(name: str) -> Any:
     raise ValueError(f"expected finite numbers, got {name}")
 
 
-def check_state(doc: Any, fp: str, bounds: tuple[float, float]) -> Loaded:
+def check_state(doc: Any, fp: str, bounds: tuple[float, float], m0: float | None = None) -> Loaded:
     if not isinstance(doc, dict) or doc.get("format") != FORMAT:
         return Loaded(None, f"expected a {FORMAT} document, got something else")
     version = doc.get("version")
     fields = VERSIONS.get(version) if isinstance(version, int) else None
-    if fields is None:
+    if fields is None or not isinstance(version, int):
         return Loaded(None, f"expected version {' or '.join(map(str, VERSIONS))}, got {version!r}")
     if doc.get("fingerprint") != fp:
         return Loaded(None, "learned with another vehicle, estimator or DBC (fingerprint differs)")
     values = doc.get("learned")
     if not isinstance(values, dict) or set(values) != set(fields):
         return Loaded(None, f"expected learned values {', '.join(fields)}")
-    learned = _stiffness(values, bounds)
+    scale = _mass_scale(doc.get("m0") if version >= 4 else None, m0)
+    if isinstance(scale, str):
+        return Loaded(None, scale)
+    learned = _stiffness(values, bounds, scale)
     if isinstance(learned, str):
         return Loaded(None, learned)
-    why = NOTE_OLD.get(version, "restored") if isinstance(version, int) else "restored"
+    why = NOTE_OLD.get(version, "restored")
+    if scale != 1.0:
+        why = (
+            f"restored, the stiffness rescaled to the configured nominal mass "
+            f"(learned for m0 {doc['m0']:g} kg, now {m0:g} kg: × {scale:.4g})"
+        )
+    learned = _optional(values, learned)
+    if isinstance(learned, str):
+        return Loaded(None, learned)
+    return Loaded(learned, why)
+
+
+def _optional(values: dict[str, Any], learned: Learned) -> Learned | str:
+    """`learned` with the file's I_z/m and steering offset (each null where not learned), or
+    why not."""
     iz: Any = values.get("iz_m")
     var: Any = values.get("var_iz_m")
     if not (iz is None and var is None):
         if not (_finite(iz) and _finite(var) and iz > 0.0 and 0.0 < var < MAX_VARIANCE):
-            return Loaded(
-                None,
+            return (
                 f"expected I_z/m and its variance positive finite numbers (or both null), "
-                f"got {iz!r}, {var!r}",
+                f"got {iz!r}, {var!r}"
             )
         learned = learned._replace(iz_m=float(iz), var_iz_m=float(var))
     d0: Any = values.get("steer_offset")
     var = values.get("var_steer_offset")
     if not (d0 is None and var is None):
         if not (_finite(d0) and _finite(var) and abs(d0) <= MAX_STEER and 0.0 < var < 1.0):
-            return Loaded(
-                None,
+            return (
                 f"expected the steering offset within ±{MAX_STEER:g} rad and its variance in "
-                f"(0, 1) rad² (or both null), got {d0!r}, {var!r}",
+                f"(0, 1) rad² (or both null), got {d0!r}, {var!r}"
             )
         learned = learned._replace(steer_offset=float(d0), var_steer_offset=float(var))
-    return Loaded(learned, why)
+    return learned
 
 
-def _stiffness(values: dict[str, Any], bounds: tuple[float, float]) -> Learned | str:
-    """The stiffness of the learned values, or why not."""
+def _mass_scale(then: Any, now: float | None) -> float | str:
+    """m0_now/m0_then, the factor that takes a stiffness learned for m0_then to m0_now
+    (C_model = (m0/m)·C, `canest.core.ekf.learner` (L9)); 1 where either is unknown; or why
+    the file's m0 is not usable."""
+    if then is None or now is None:
+        return 1.0
+    if not (_finite(then) and then > 0.0):
+        return f"expected m0 a positive number of kg (or null), got {then!r}"
+    return 1.0 if abs(now - then) <= 1e-9 * then else now / float(then)
+
+
+def _stiffness(
+    values: dict[str, Any], bounds: tuple[float, float], scale: float = 1.0
+) -> Learned | str:
+    """The stiffness of the learned values (times `scale`, its variance times scale²), or why
+    not."""
     nums = [values[k] for k in Learned._fields[:4]]
     if not all(_finite(v) for v in nums):
         return f"expected finite numbers, got {nums}"
-    learned = Learned(*(float(v) for v in nums))
+    s2 = scale * scale
+    learned = Learned(
+        float(nums[0]) * scale, float(nums[1]) * scale, float(nums[2]) * s2, float(nums[3]) * s2
+    )
     lo, hi = bounds
     if not (lo <= learned.cf <= hi and lo <= learned.cr <= hi):
         return (
@@ -345,6 +392,7 @@ class StateStore:
         self.interval = config.state.interval
         self.fp = fingerprint(config)
         self.bounds = stiffness_bounds(config)
+        self.m0 = config.params.nominal.m0
         self.next_save = math.inf
         self.saves = 0
         self.errors = 0
@@ -352,7 +400,7 @@ class StateStore:
         self._last: Learned | None = None
 
     def load(self) -> Learned | None:
-        res = load_state(self.path, self.fp, self.bounds)
+        res = load_state(self.path, self.fp, self.bounds, self.m0)
         if res.learned is not None:
             iz = res.learned.iz_m
             log.info(
@@ -385,7 +433,7 @@ class StateStore:
         if learned is None or (learned == self._last and not final):
             return False
         try:
-            save_state(self.path, learned, self.fp)
+            save_state(self.path, learned, self.fp, self.m0)
         except (OSError, ValueError) as err:
             self.errors += 1
             if not self._failing:

@@ -52,7 +52,8 @@ def test_a_saved_state_round_trips(saved, config):
     res = _load(saved, config)
     assert res.learned == GOOD and res.reason == "restored"
     doc = json.loads(saved.read_text())
-    assert doc["format"] == "canest-state" and doc["version"] == 3
+    assert doc["format"] == "canest-state" and doc["version"] == 4
+    assert doc["m0"] is None  # saved without the nominal mass: unknown, null
     assert doc["learned"]["iz_m"] is None  # not learned: null, not left out
     assert doc["learned"]["steer_offset"] is None
     assert oct(saved.stat().st_mode & 0o777) == "0o600"
@@ -314,3 +315,64 @@ def test_the_steering_offset_round_trips_and_a_version_2_file_restores_without_i
     saved.write_text(json.dumps(doc))
     res = _load(saved, config)
     assert res.learned == GOOD and "version 2" in res.reason and "steering offset" in res.reason
+
+
+def test_a_stiffness_learned_for_another_nominal_mass_is_rescaled_to_the_new_one(
+    tmp_path, config, caplog
+):
+    """GIVEN a stiffness learned with nominal mass m0 = 1155 kg (the estimator's C is for m0:
+    (m0/m)·C), WHEN the service restarts configured with m0 = 1270 kg, THEN C comes back as
+    C·1270/1155 (variance × the square), with a note; under the same m0 exactly as saved; a
+    version 3 file (no m0 in it) as it is, with a note; a file whose m0 is not a mass is
+    ignored, saying why."""
+    path = tmp_path / "state.json"
+    fp = fingerprint(config)
+    bounds = stiffness_bounds(config)
+    learned = GOOD._replace(iz_m=1.21, var_iz_m=0.02)
+    save_state(path, learned, fp, m0=1155.0)
+    assert json.loads(path.read_text())["m0"] == 1155.0
+    assert load_state(path, fp, bounds, 1155.0) == (learned, "restored")
+    res = load_state(path, fp, bounds, 1270.0)
+    k = 1270.0 / 1155.0
+    assert res.learned is not None
+    assert res.learned.cf == pytest.approx(GOOD.cf * k, rel=1e-12)
+    assert res.learned.cr == pytest.approx(GOOD.cr * k, rel=1e-12)
+    assert res.learned.var_cf == pytest.approx(GOOD.var_cf * k * k, rel=1e-12)
+    assert res.learned.iz_m == 1.21  # kept in m²: independent of m0
+    assert "rescaled" in res.reason and "1155" in res.reason and "1270" in res.reason
+    # the store passes the configured m0 both ways, and logs the rescale
+    cfg = replace(
+        config,
+        state=replace(config.state, path=path),
+        params=replace(config.params, nominal=replace(config.params.nominal, m0=1270.0)),
+    )
+    with caplog.at_level("INFO", logger="canest.persist"):
+        got = StateStore(cfg).load()
+    assert got is not None and got.cf == pytest.approx(GOOD.cf * k)
+    assert "rescaled" in caplog.text
+    StateStore(cfg).save(got)
+    assert json.loads(path.read_text())["m0"] == 1270.0
+    # a version 3 file has no m0: restored as it is, with a note
+    doc = json.loads(path.read_text())
+    doc["version"] = 3
+    del doc["m0"]
+    path.write_text(json.dumps(doc))
+    res = load_state(path, fp, bounds, 1155.0)
+    assert res.learned is not None and res.learned.cf == pytest.approx(GOOD.cf * k)
+    assert "version 3" in res.reason and "m0" in res.reason
+    for bad in ("heavy", -1.0, 0.0, True):
+        doc["version"] = 4
+        doc["m0"] = bad
+        path.write_text(json.dumps(doc))
+        res = load_state(path, fp, bounds, 1155.0)
+        assert res.learned is None and "expected m0" in res.reason, bad
+
+
+def test_a_rescaled_stiffness_out_of_bounds_is_ignored(tmp_path, config):
+    """GIVEN a stiffness near the upper bound, WHEN the new m0 would take it beyond, THEN it
+    is ignored as any out-of-bounds value (the estimator would clamp it)."""
+    lo, hi = stiffness_bounds(config)
+    path = tmp_path / "state.json"
+    save_state(path, Learned(0.9 * hi, 0.9 * hi, 40.0, 35.0), fingerprint(config), m0=1000.0)
+    res = load_state(path, fingerprint(config), (lo, hi), 1500.0)
+    assert res.learned is None and "within" in res.reason
