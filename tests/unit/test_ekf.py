@@ -447,3 +447,30 @@ def test_k_us_and_v_char_are_the_bicycle_formulas_of_the_published_stiffness() -
     assert math.isnan(est.var_iz_m)  # the inertia is not learned by default
     est.restore(Learned(900.0, 900.0 * v.lf / v.lr, 30.0**2, 30.0**2))  # neutral
     assert est.k_us == pytest.approx(0.0, abs=1e-9) and est.v_char > 1e3
+
+
+def test_a_divergence_reset_keeps_the_learned_inertia() -> None:
+    """GIVEN the yaw-inertia scale learned and valid, WHEN the learner diverges (a non-finite
+    parameter) and the estimator resets itself (RESET), THEN s_I restarts from its last
+    valid value, as the stiffness does, not from I_z0/m0."""
+    from canest.core.params import Vehicle
+    from canest.sim.plant import Plant
+
+    params = Params(dt=0.01, ekf=replace(EkfTuning(), learn_inertia=True))
+    est = EkfEstimator(params)
+    plant = Plant(replace(Vehicle(), iz=1.25 * Vehicle().iz))
+    valid = False
+    for k in range(2000):
+        t = k * 0.01
+        d = 0.03 * math.sin(math.pi * t) + 0.02 * math.sin(2.6 * math.pi * t)
+        plant.step(0.01, 20.0, d, 1400.0, 1745.0)
+        valid = bool(est.step(t, plant.r, plant.ay, 20.0, d) & st.IZ_M_VALID)
+    assert valid
+    s_i = est.learner.theta[2]
+    assert abs(s_i - 1.0) > 0.02  # learned away from the nominal
+    est.learner.theta[0] = math.nan  # a diverged learner
+    word = 0
+    for k in range(2000, 2010):
+        word |= est.step(k * 0.01, plant.r, plant.ay, 20.0, 0.0)
+    assert word & st.RESET and est.resets == 1
+    assert est.learner.theta[2] == pytest.approx(s_i, abs=0.01)

@@ -116,6 +116,9 @@ class EkfEstimator(Estimator):
         self.check_n = 0
         self.good_cf = self.good_cr = self.good_vf = self.good_vr = 0.0
         self.have_good = False
+        self.good_si = 1.0  # the last valid yaw-inertia scale s_I and its learner variance
+        self.good_vsi = 0.0
+        self.have_good_si = False
         self.resets = 0
         self.changes = 0
         self._publish_learner()
@@ -430,6 +433,10 @@ class EkfEstimator(Estimator):
                 lrn.set_prior(
                     self.good_cf, self.good_cr, 4.0 * self.good_vf, 4.0 * self.good_vr, 0.0
                 )
+            if self.have_good_si:  # as the stiffness: the inertia learned is not lost
+                v = 4.0 * self.good_vsi
+                hi = self.tu.iz0_std * self.tu.iz0_std
+                lrn.set_inertia_prior(self.good_si, v if v < hi else hi)
             self.restarting = True
             self._publish_learner()
             return st.RESET
@@ -506,6 +513,10 @@ class EkfEstimator(Estimator):
             self.good_vf = self.var_cf
             self.good_vr = self.var_cr
             self.have_good = True
+            if self.learn_izm and word & st.IZ_M_VALID:
+                self.good_si = lrn.theta[2]
+                self.good_vsi = lrn.p[P_SI]
+                self.have_good_si = True
         self.status = word
         return word
 
