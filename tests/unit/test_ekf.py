@@ -474,3 +474,33 @@ def test_a_divergence_reset_keeps_the_learned_inertia() -> None:
         word |= est.step(k * 0.01, plant.r, plant.ay, 20.0, 0.0)
     assert word & st.RESET and est.resets == 1
     assert est.learner.theta[2] == pytest.approx(s_i, abs=0.01)
+
+
+def _run_gain(gain_min: float, turn: bool) -> float:
+    """k_ay after 60 s at 20 m/s: a steady turn whose accelerometer reads 1.15·V·r (a roll
+    gain of 1.15), or a straight with slow corrections of r whose a_m moves in phase with
+    V·r at 0.4 of it (the relation's own error near a straight: noise on ḡ, v̇_y)."""
+    est = EkfEstimator(Params(dt=0.01, ekf=replace(EkfTuning(), cal_gain_min=gain_min)))
+    v = 20.0
+    wheelbase = 2.915
+    for k in range(6000):
+        t = k * 0.01
+        if turn:
+            r = 0.2 * min(1.0, t / 5.0)
+            a = 1.15 * v * r
+        else:
+            r = 0.001 * math.sin(0.5 * t)
+            a = 0.4 * v * r
+        est.step(t, r, a, v, wheelbase / v * r + 0.002 * a)
+    return est.k_ay
+
+
+def test_the_accelerometer_gain_is_learned_in_turns_and_not_from_a_straight() -> None:
+    """GIVEN the kinematic relation's error in phase with a V·r of a few hundredths of m/s²
+    (a straight), WHEN the ekf runs a minute, THEN k_ay stays at its prior (without the
+    cal_gain_min gate it ran to its lower bound); GIVEN a steady turn, THEN it learns the
+    gain either way."""
+    assert _run_gain(0.2, turn=False) == pytest.approx(EkfTuning().k_ay0, abs=1e-3)
+    assert _run_gain(0.0, turn=False) < 0.9  # the defect the gate removes
+    assert _run_gain(0.2, turn=True) == pytest.approx(1.15, abs=0.01)
+

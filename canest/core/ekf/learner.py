@@ -52,7 +52,11 @@ Learning is gated (L5), each group by what can show it:
     data allow: |Φ| ≤ learn_usage·Φ_max at μ_low = μ̂ − 2σ_μ (a saturation read as a low
     stiffness would collapse it, and μ may be lower than believed);
   * the biases whenever both axles are in their linear range (a straight shows them best);
-  * k_ay from (L3) alone, whenever the relation has settled: in (L1), (L2) it is considered.
+  * k_ay from (L3) alone, whenever the relation has settled and |ḡ| ≥ `cal_gain_min` (a
+    turn): in (L1), (L2) it is considered. Near a straight, ḡ is the size of the relation's
+    own errors (the v̇_y of small corrections, the gyro's bias times V), which are in phase
+    with it: fused there, the gain drifted 0.09 on a lane change (MB car 1: from 1.0 to
+    0.91, against a roll gain of 1.16); there the relation tells the bias alone.
     Learned through the model, a gain would soak up the model's own errors (a car is not a
     bicycle) and then corrupt the kinematics, where the observer needs it most.
 A parameter that is not learning is a Schmidt parameter: neither corrected nor random-walked.
@@ -116,6 +120,7 @@ class Learner:
         self.p = [0.0] * N_COV
         self.w = [0.0] * 6  # W: ∂v_y/∂[C_f, C_r, s_I], ∂r/∂[C_f, C_r, s_I]
         self.free_steps = 0  # steps left without the trust region (after a detected change)
+        self.gain_min = tu.cal_gain_min
         self.kin_every = max(1, round(0.1 / h))  # steps between fusions of the relation (L3)
         self.w_end = 1.0  # (L8): weight of the step's end in its mean output (`set_block`)
         self.prev = [0.0] * 8  # outputs and regressors at the step's start (L8)
@@ -384,6 +389,7 @@ class Learner:
             self.n_kin = self.kin_every
             g = kin.g_lp
             nu = kin.a_lp - th[5] * g - th[4]
+            e_gain = 1.0 if (g if g >= 0.0 else -g) >= self.gain_min else 0.0
             fuse(
                 p,
                 th,
@@ -401,7 +407,7 @@ class Learner:
                 0.0,
                 0.0,
                 1.0,
-                1.0,
+                e_gain,
                 step01,
             )
         self._inflation()
