@@ -125,6 +125,7 @@ class EkfTuning:
     cal_sigma: float = 0.01  # m/s², the relation's error in steady driving
     cal_steady: float = 0.2  # m/s², the relation is used while V·r stays this near its LP
     cal_gain_min: float = 0.2  # m/s², |ḡ| below which the relation tells the bias, not k_ay
+    roll_lag: float = 0.05  # s, the body's roll (the accelerometer's tilt) lags a_y by this
     # Parameter learner (canest.core.ekf.learner): θ = [κ_f, κ_r, s_I, b_r, b_ay, k_ay]
     learn_dt: float = 0.02  # s, the learner's step (a multiple of dt; block means of samples)
     c0: float = 1000.0  # N/deg per tire, initial C_f and C_r

@@ -504,3 +504,27 @@ def test_the_accelerometer_gain_is_learned_in_turns_and_not_from_a_straight() ->
     assert _run_gain(0.0, turn=False) < 0.9  # the defect the gate removes
     assert _run_gain(0.2, turn=True) == pytest.approx(1.15, abs=0.01)
 
+
+def test_the_accelerometer_tilt_lags_the_body_as_its_roll() -> None:
+    """GIVEN a body a_y step of 5 m/s² read by an accelerometer whose tilt lags it by 50 ms
+    (roll gain 1.16: a_m = a + 0.16·LP(a)), WHEN the observer takes a_m, THEN its body
+    acceleration ã follows the step within 0.02 m/s² at every step (O9), where the
+    instantaneous model (roll_lag 0: ã = a_m/k) is 0.69 m/s² low at the step."""
+    k = 1.16
+    h = 0.005
+    tau = 0.05
+    out = {}
+    for lag in (tau, 0.0):
+        tu = replace(EkfTuning(), roll_lag=lag)
+        obs = Observer(tu, BicycleModel(1270.0, 1537.0, 1.015, 1.9, "tanh"), h, 0.0)
+        obs.set_parameters(100.0, 0.0, 100.0, 1e-8)
+        tilt = 0.0
+        worst = 0.0
+        for i in range(200):
+            a = 5.0 if i >= 40 else 0.0
+            obs.step(0.0, a + (k - 1.0) * tilt, 20.0, 0.0, 1000.0, 1000.0, 0.0, k, 0.0)
+            tilt += (1.0 - math.exp(-h / tau)) * (a - tilt)  # the body rolls after the sample
+            worst = max(worst, abs(obs.a_now - a))
+        out[lag] = worst
+    assert out[tau] < 0.02, out
+    assert out[0.0] > 0.5, out

@@ -3,11 +3,14 @@
 An extended Kalman filter on x = [v_y, r, μ], with the learner's and the calibration's
 parameters as given:
 
-  ã   = (a_m − b_ay)/k_ay − x_imu·ṙ        the body's lateral acceleration at the CG   (O1)
+  ã   = a_b − x_imu·ṙ                     the body's lateral acceleration at the CG   (O1)
+  a_b = a_m − b_ay − (k_ay − 1)·ā_φ         the accelerometer's reading less its tilt
+  ā_φ ← ā_φ + β·(a_b − ā_φ),  β = 1 − e^(−h/τ_φ)  the a_y the body has rolled to (O9)
   v̇_y = ã − V·r + w_v                      kinematics: exact, whatever the tire does   (O2)
   ṙ   = g_i·(l_f·Φ_f − l_r·Φ_r)            the yaw moment of the tire forces, eq (2)   (O3)
   μ̇   = w_μ                                a random walk (mu_q)
-  measurements:  r_m − b_r = r + n_r,   a_m = k_ay·(g_m(Φ_f + Φ_r) + x_imu·ṙ) + b_ay + n_t  (O4)
+  measurements:  r_m − b_r = r + n_r,
+                 a_m = g_m(Φ_f + Φ_r) + x_imu·ṙ + (k_ay − 1)·ā_φ + b_ay + n_t             (O4)
 
 with Φ = Φ(α; C, μ·F_z) of the tire (`canest.core.ekf.tire`). The second measurement is the
 tire model against the measured acceleration. Its Jacobian ∂â/∂v_y = −g_m(k_f + k_r)/V is
@@ -15,6 +18,14 @@ large while the tires are linear (the model tells v_y) and vanishes as they satu
 v_y follows the kinematics (O2) and ∂â/∂μ takes over: μ is learned only where the force
 depends on it, near the limit. Being one filter, the observer knows how far v_y and μ can
 trade for each other: μ is never inferred from a slip that was itself inferred with μ.
+
+The roll (O9). The body rolls by φ ≈ (dφ/da_y)·a_y and tilts the accelerometer, which reads
+g·sin φ more: k_ay − 1 = g·dφ/da_y is that tilt per a_y (`calibration`). But the roll is a
+mode of the body (1.5–3 Hz, damped), so φ lags a_y by about 2ζ/ω_n, τ_φ = `roll_lag`: the
+tilt is (k_ay − 1)·ā_φ with ā_φ a first-order lag of the body's a_y, not (k_ay − 1)·a_y. On
+MB car 1 (k_ay 1.16) the tilt's error in a double lane change is 0.12 m/s² RMS taken
+instantaneous, 0.055 m/s² with a 50 ms lag. τ_φ = 0 is the instantaneous model, ã =
+(a_m − b_ay)/k_ay and a_m = k_ay·(g_m(Φ_f + Φ_r) + x_imu·ṙ) + b_ay.
 
 The kinematics' error w_v is the integrated sensor noise, what ã misses (road bank, roll
 dynamics) and the calibration's error: ã − V·r is the small difference of two large terms in a
@@ -82,6 +93,7 @@ class Observer:
         self.offset2 = (tu.obs_slip_offset * _DEG) ** 2
         self.bias2 = tu.obs_tire_bias * tu.obs_tire_bias
         self.gate2 = tu.gate * tu.gate
+        self.roll_b = 1.0 - math.exp(-h / tu.roll_lag) if tu.roll_lag > 0.0 else 0.0  # (O9)
         self.var_steer = 0.0  # rad², the steering offset's variance (`canest.core.ekf.steer`)
         self.w = [0.0] * 9  # W row-major: rows v_y, r, μ; columns C_f, C_r, k_ay
         self.pc = [0.0] * 6  # P_cc, upper triangle of 3×3 over [C_f, C_r, k_ay]
@@ -111,6 +123,7 @@ class Observer:
             w[i] = 0.0
         self.a_prev = 0.0
         self.a_now = 0.0
+        self.a_roll = 0.0  # ā_φ (O9)
         self.a_abs = 0.0
         self.have_prev = False
         self.t_vy = self.t_r = 0.0
@@ -215,7 +228,15 @@ class Observer:
         kf = self.t_kf
         kr = self.t_kr
         rdot = gi * (lf * self.t_phf - lr * self.t_phr)
-        a_body = (a_m - bay) / kay
+        if self.roll_b > 0.0:  # (O9), started at the steady tilt
+            if not self.have_prev:
+                self.a_roll = (a_m - bay) / kay
+            a_body = a_m - bay - (kay - 1.0) * self.a_roll
+            self.a_roll += self.roll_b * (a_body - self.a_roll)
+            da_dk = -self.a_roll
+        else:
+            a_body = (a_m - bay) / kay
+            da_dk = -a_body / kay
         a_now = a_body - self.imu_x * rdot
         a_bar = 0.5 * (self.a_prev + a_now) if self.have_prev else a_now
         self.a_prev = a_now
@@ -257,7 +278,7 @@ class Observer:
         self.p_rm = b2
         self.p_mm = pmm + self.q_mu
         # W ← M·(W + h·∂f/∂c): ∂f/∂C_f = [0, g_i l_f ∂Φ_f/∂C, 0],
-        # ∂f/∂C_r = [0, −g_i l_r ∂Φ_r/∂C, 0], ∂f/∂k_ay = [−a_body/k_ay, 0, 0]
+        # ∂f/∂C_r = [0, −g_i l_r ∂Φ_r/∂C, 0], ∂f/∂k_ay = [∂a_b/∂k_ay, 0, 0]
         w = self.w
         hg = h * gi
         x0 = w[0]
@@ -268,7 +289,7 @@ class Observer:
         x1 = w[4] - hg * lr * self.t_sr
         w[1] = m00 * x0 + m01 * x1 + m02 * w[7]
         w[4] = m10 * x0 + m11 * x1 + m12 * w[7]
-        x0 = w[2] - h * a_body / kay
+        x0 = w[2] + h * da_dk
         x1 = w[5]
         w[2] = m00 * x0 + m01 * x1 + m02 * w[8]
         w[5] = m10 * x0 + m11 * x1 + m12 * w[8]
@@ -383,8 +404,9 @@ class Observer:
         mf = self.t_mf * model.fz_f
         mr = self.t_mr * model.fz_r
         xi = self.imu_x
-        # H = k_ay·∂â/∂x (â with the IMU's lever arm on ṙ), ∂h/∂c = [k_ay·∂â/∂C_f,
-        # k_ay·∂â/∂C_r, â]
+        # H = g_k·∂â/∂x (â with the IMU's lever arm on ṙ), ∂h/∂c = [g_k·∂â/∂C_f,
+        # g_k·∂â/∂C_r, ∂h/∂k_ay]: with the roll's lag (O9) g_k = 1 and ∂h/∂k_ay = ā_φ,
+        # without it g_k = k_ay and ∂h/∂k_ay = â
         dv = (-gm * (kf + kr) + xi * gi * (lr * kr - lf * kf)) * iv
         dr = (gm * (lr * kr - lf * kf) - xi * gi * (lf * lf * kf + lr * lr * kr)) * iv
         dm = gm * (mf + mr) + xi * gi * (lf * mf - lr * mr)
@@ -395,22 +417,26 @@ class Observer:
             + dr * (self.r - self.t_r)
             + dm * (self.mu - self.t_mu)
         )
-        hv = kay * dv
-        hr = kay * dr
-        hm = kay * dm
+        lag = self.roll_b > 0.0
+        gk = 1.0 if lag else kay
+        hv = gk * dv
+        hr = gk * dr
+        hm = gk * dm
         w = self.w
-        e0 = hv * w[0] + hr * w[3] + hm * w[6] + kay * (gm + xi * gi * lf) * self.t_sf
-        e1 = hv * w[1] + hr * w[4] + hm * w[7] + kay * (gm - xi * gi * lr) * self.t_sr
-        e2 = hv * w[2] + hr * w[5] + hm * w[8] + ahat
+        e0 = hv * w[0] + hr * w[3] + hm * w[6] + gk * (gm + xi * gi * lf) * self.t_sf
+        e1 = hv * w[1] + hr * w[4] + hm * w[7] + gk * (gm - xi * gi * lr) * self.t_sr
+        e2 = hv * w[2] + hr * w[5] + hm * w[8] + (self.a_roll if lag else ahat)
         tu = self.tu
-        # The tire model's error: relative to the body's acceleration, with a floor
-        a_body = kay * ahat
+        # The tire model's error: relative to the body's acceleration, with a floor; in the
+        # units of a_m (a tire force's error reaches a_m times g_k: the lagged tilt is not its)
+        a_body = gk * ahat
         me = tu.obs_model_error
         rt = (
             self.r_var_a
             + (me * me * a_body * a_body + tu.obs_model_floor * tu.obs_model_floor) * self.m_corr
         )
-        word = self._update(a_m - bay - kay * ahat, hv, hr, hm, rt, e0, e1, e2)
+        pred = ahat + (kay - 1.0) * self.a_roll if lag else kay * ahat
+        word = self._update(a_m - bay - pred, hv, hr, hm, rt, e0, e1, e2)
         self.nis_a = self.nis
         return word
 
