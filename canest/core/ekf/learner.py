@@ -11,8 +11,13 @@ v_y,s, r_s are its output, not estimates, and W = ∂x_s/∂[C_f, C_r, s_I] its 
 Three measurements are fused with their total derivatives:
 
   ŷ_r = r_s + b_r                       ψ_r = [W_r·, 1, 0, 0]                           (L1)
-  ŷ_a = k_ay·(â_y + x_imu·ṙ_s) + b_ay   ψ_a = [k_ay·(∂â/∂x·W + ∂â/∂θ), 0, 1, â_y + x_imu·ṙ_s]
+  ŷ_a = â_b + (k_ay − 1)·LP(â_b) + b_ay, â_b = â_y + x_imu·ṙ_s
+        ψ_a = [∂â_b/∂θ + (k_ay − 1)·LP(∂â_b/∂θ), 0, 1, LP(â_b)]
     â_y = g_m·(Φ_f + Φ_r)                                                               (L2)
+
+with LP the roll's first-order lag of `roll_lag` (the observer's (O9): the accelerometer's
+tilt follows the body's roll, which lags a_y; ∂â_b/∂θ = ∂â/∂x·W + ∂â/∂θ). `roll_lag` 0 is the
+instantaneous tilt, ŷ_a = k_ay·â_b + b_ay, ψ_a = [k_ay·∂â_b/∂θ, 0, 1, â_b].
   ā = k_ay·ḡ + b_ay                     ψ_k = [0, 0, 0, 0, 1, ḡ]  (the kinematic relation) (L3)
 
 The measurements are means over the learner's step; the outputs and regressors are taken as
@@ -116,6 +121,8 @@ class Learner:
         self.k_lo = 1.0 / tu.c_upper  # compliance bounds
         self.k_hi = 1.0 / tu.c_lower
         self.c_step = tu.c_rate_max * h  # largest relative stiffness step of one update (F4)
+        self.roll_b = 1.0 - math.exp(-h / tu.roll_lag) if tu.roll_lag > 0.0 else 0.0
+        self.roll = [0.0] * 4  # the lagged tilt's a_y and its regressors (L2 with O9)
         self.theta = [0.0] * 6
         self.p = [0.0] * N_COV
         self.w = [0.0] * 6  # W: ∂v_y/∂[C_f, C_r, s_I], ∂r/∂[C_f, C_r, s_I]
@@ -215,6 +222,9 @@ class Learner:
         for i in range(8):
             pv[i] = 0.0
         pv[0] = r
+        roll = self.roll
+        for i in range(4):
+            roll[i] = 0.0
         self.nis_r = 0.0
         self.nis_a = 0.0
         self.nu_r = self.nu_a = 0.0
@@ -485,24 +495,44 @@ class Learner:
         c1 = d1
         c2 = d2
         kay = th[5]
-        nu = a_m - kay * ya - th[4]
+        if self.roll_b > 0.0:
+            # the tilt lags the body (O9): ŷ = â + (k_ay − 1)·LP(â), ψ likewise
+            roll = self.roll
+            b = self.roll_b
+            roll[0] += b * (ya - roll[0])
+            roll[1] += b * (c0 - roll[1])
+            roll[2] += b * (c1 - roll[2])
+            roll[3] += b * (c2 - roll[3])
+            t = kay - 1.0
+            pred = ya + t * roll[0]
+            c0 += t * roll[1]
+            c1 += t * roll[2]
+            c2 += t * roll[3]
+            dk = roll[0]
+        else:
+            pred = kay * ya
+            c0 *= kay
+            c1 *= kay
+            c2 *= kay
+            dk = ya
+        nu = a_m - pred - th[4]
         me = tu.model_error
         r_eff = (
             self.r_var_a + (me * me * abody * abody + tu.model_floor * tu.model_floor) * self.m_corr
         ) * self.inf_a_ay
-        self.g_a = kay * (c0 * cf + c1 * cr)
+        self.g_a = c0 * cf + c1 * cr
         k0 = th[0]
         k1 = th[1]
         s2 = th[2]
         s = fuse(
             self.p,
             th,
-            -kay * c0 * cf * cf,
-            -kay * c1 * cr * cr,
-            kay * c2,
+            -c0 * cf * cf,
+            -c1 * cr * cr,
+            c2,
             0.0,
             1.0,
-            ya,
+            dk,
             nu,
             r_eff,
             self.gate2,
