@@ -528,3 +528,41 @@ def test_the_accelerometer_tilt_lags_the_body_as_its_roll() -> None:
         out[lag] = worst
     assert out[tau] < 0.02, out
     assert out[0.0] > 0.5, out
+
+
+def _stiffness_with_a_lagged_tilt(roll_lag: float) -> tuple[float, float]:
+    """(C_f, C_r) relative errors after 40 s of a two-sine steer at 20 m/s on the linear
+    bicycle (exact nominal), read by an accelerometer whose roll tilt lags a_y by 50 ms
+    (gain 1.16, known to the estimator)."""
+    from canest.core.params import Nominal, Vehicle
+    from canest.sim.plant import Plant
+
+    veh = Vehicle()
+    params = Params(
+        dt=0.01,
+        vehicle=veh,
+        nominal=replace(Nominal(), m0=veh.m, iz0=veh.iz),
+        ekf=replace(EkfTuning(), roll_lag=roll_lag, k_ay0=1.16, k_ay0_std=0.005, tire="linear"),
+    )
+    est = EkfEstimator(params)
+    plant = Plant(veh)
+    tilt = 0.0
+    b = 1.0 - math.exp(-0.01 / 0.05)
+    for k in range(4000):
+        t = k * 0.01
+        d = 0.02 * math.sin(1.4 * math.pi * t) + 0.015 * math.sin(3.2 * math.pi * t)
+        plant.step(0.01, 20.0, d, 1400.0, 1745.0)
+        est.step(t, plant.r, plant.ay + 0.16 * tilt, 20.0, d)
+        tilt += b * (plant.ay - tilt)
+    return est.cf / 1400.0 - 1.0, est.cr / 1745.0 - 1.0
+
+
+def test_the_learner_fits_the_tire_through_the_lagged_tilt() -> None:
+    """GIVEN an accelerometer whose roll tilt lags the body's a_y by 50 ms, WHEN the ekf
+    learns the stiffness on a steer of 0.7 and 1.6 Hz, THEN C_f and C_r are within 8 % with
+    the lag modelled (O9 in L2); taken instantaneous, the tilt's phase error puts C_r 16 %
+    low."""
+    lagged = _stiffness_with_a_lagged_tilt(0.05)
+    assert max(abs(e) for e in lagged) < 0.08, lagged
+    instant = _stiffness_with_a_lagged_tilt(0.0)
+    assert instant[1] < -0.12, instant

@@ -12,7 +12,7 @@ Three measurements are fused with their total derivatives:
 
   ŷ_r = r_s + b_r                       ψ_r = [W_r·, 1, 0, 0]                           (L1)
   ŷ_a = â_b + (k_ay − 1)·LP(â_b) + b_ay, â_b = â_y + x_imu·ṙ_s
-        ψ_a = [∂â_b/∂θ + (k_ay − 1)·LP(∂â_b/∂θ), 0, 1, LP(â_b)]
+        ψ_a = [∂â_b/∂θ + (k_ay − 1)·LP(∂â_b/∂θ), 0, 1, â_b]
     â_y = g_m·(Φ_f + Φ_r)                                                               (L2)
 
 with LP the roll's first-order lag of `roll_lag` (the observer's (O9): the accelerometer's
@@ -508,7 +508,7 @@ class Learner:
             c0 += t * roll[1]
             c1 += t * roll[2]
             c2 += t * roll[3]
-            dk = roll[0]
+            dk = ya  # the steady tilt's sensitivity, as the observer's (O9)
         else:
             pred = kay * ya
             c0 *= kay

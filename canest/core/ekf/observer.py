@@ -24,8 +24,11 @@ g·sin φ more: k_ay − 1 = g·dφ/da_y is that tilt per a_y (`calibration`). B
 mode of the body (1.5–3 Hz, damped), so φ lags a_y by about 2ζ/ω_n, τ_φ = `roll_lag`: the
 tilt is (k_ay − 1)·ā_φ with ā_φ a first-order lag of the body's a_y, not (k_ay − 1)·a_y. On
 MB car 1 (k_ay 1.16) the tilt's error in a double lane change is 0.12 m/s² RMS taken
-instantaneous, 0.055 m/s² with a 50 ms lag. τ_φ = 0 is the instantaneous model, ã =
-(a_m − b_ay)/k_ay and a_m = k_ay·(g_m(Φ_f + Φ_r) + x_imu·ṙ) + b_ay.
+instantaneous, 0.055 m/s² with a 50 ms lag. The sensitivity to the gain's error, carried in W
+and E, is the steady tilt's (∂ã/∂k_ay = −ã/k_ay, ∂a_m/∂k_ay = â): with the lagged one (−ā_φ)
+a gain not yet learned counted less at a corner's entry, where it is most wrong, and the
+short track's v_y went from 0.053 to 0.066 m/s (3 seeds). τ_φ = 0 is the instantaneous
+model, ã = (a_m − b_ay)/k_ay and a_m = k_ay·(g_m(Φ_f + Φ_r) + x_imu·ṙ) + b_ay.
 
 The kinematics' error w_v is the integrated sensor noise, what ã misses (road bank, roll
 dynamics) and the calibration's error: ã − V·r is the small difference of two large terms in a
@@ -233,10 +236,8 @@ class Observer:
                 self.a_roll = (a_m - bay) / kay
             a_body = a_m - bay - (kay - 1.0) * self.a_roll
             self.a_roll += self.roll_b * (a_body - self.a_roll)
-            da_dk = -self.a_roll
         else:
             a_body = (a_m - bay) / kay
-            da_dk = -a_body / kay
         a_now = a_body - self.imu_x * rdot
         a_bar = 0.5 * (self.a_prev + a_now) if self.have_prev else a_now
         self.a_prev = a_now
@@ -278,7 +279,8 @@ class Observer:
         self.p_rm = b2
         self.p_mm = pmm + self.q_mu
         # W ← M·(W + h·∂f/∂c): ∂f/∂C_f = [0, g_i l_f ∂Φ_f/∂C, 0],
-        # ∂f/∂C_r = [0, −g_i l_r ∂Φ_r/∂C, 0], ∂f/∂k_ay = [∂a_b/∂k_ay, 0, 0]
+        # ∂f/∂C_r = [0, −g_i l_r ∂Φ_r/∂C, 0], ∂f/∂k_ay = [−a_b/k_ay, 0, 0] (the steady
+        # tilt's: with the lagged one the gain's error would count less at a corner's entry)
         w = self.w
         hg = h * gi
         x0 = w[0]
@@ -289,7 +291,7 @@ class Observer:
         x1 = w[4] - hg * lr * self.t_sr
         w[1] = m00 * x0 + m01 * x1 + m02 * w[7]
         w[4] = m10 * x0 + m11 * x1 + m12 * w[7]
-        x0 = w[2] + h * da_dk
+        x0 = w[2] - h * a_body / kay
         x1 = w[5]
         w[2] = m00 * x0 + m01 * x1 + m02 * w[8]
         w[5] = m10 * x0 + m11 * x1 + m12 * w[8]
@@ -405,8 +407,7 @@ class Observer:
         mr = self.t_mr * model.fz_r
         xi = self.imu_x
         # H = g_k·∂â/∂x (â with the IMU's lever arm on ṙ), ∂h/∂c = [g_k·∂â/∂C_f,
-        # g_k·∂â/∂C_r, ∂h/∂k_ay]: with the roll's lag (O9) g_k = 1 and ∂h/∂k_ay = ā_φ,
-        # without it g_k = k_ay and ∂h/∂k_ay = â
+        # g_k·∂â/∂C_r, ∂h/∂k_ay = â]: with the roll's lag (O9) g_k = 1, without it k_ay
         dv = (-gm * (kf + kr) + xi * gi * (lr * kr - lf * kf)) * iv
         dr = (gm * (lr * kr - lf * kf) - xi * gi * (lf * lf * kf + lr * lr * kr)) * iv
         dm = gm * (mf + mr) + xi * gi * (lf * mf - lr * mr)
@@ -425,7 +426,7 @@ class Observer:
         w = self.w
         e0 = hv * w[0] + hr * w[3] + hm * w[6] + gk * (gm + xi * gi * lf) * self.t_sf
         e1 = hv * w[1] + hr * w[4] + hm * w[7] + gk * (gm - xi * gi * lr) * self.t_sr
-        e2 = hv * w[2] + hr * w[5] + hm * w[8] + (self.a_roll if lag else ahat)
+        e2 = hv * w[2] + hr * w[5] + hm * w[8] + ahat
         tu = self.tu
         # The tire model's error: relative to the body's acceleration, with a floor; in the
         # units of a_m (a tire force's error reaches a_m times g_k: the lagged tilt is not its)
