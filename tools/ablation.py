@@ -68,6 +68,14 @@ VARIANTS: dict[str, tuple[str, dict[str, Any]]] = {
     ),
     "no-model-std": ("the stiffness σ without the model's share", {"c_model_std": 0.0}),
     "learn-inertia": ("the yaw-inertia scale learned too", {"learn_inertia": True}),
+    "gain-near-straights": (
+        "the accelerometer gain learned near straights too (cal_gain_min 0)",
+        {"cal_gain_min": 0.0},
+    ),
+    "instant-tilt": (
+        "the accelerometer's roll tilt without its lag (roll_lag 0)",
+        {"roll_lag": 0.0},
+    ),
 }
 
 
