@@ -70,7 +70,9 @@ class PlantState:
     vy: float = 0.0  # m/s, lateral velocity at the CG
     r: float = 0.0  # rad/s, yaw rate
     rdot: float = 0.0  # rad/s², yaw acceleration
-    ay: float = 0.0  # m/s², lateral acceleration at the CG, v̇_y + V_x·r (inertial, horizontal)
+    # m/s², the lateral specific force at the CG (the tire forces / m), v̇_y + V_x·r + g·sin θ
+    # on a road banked by θ (+ left side higher), v̇_y + V_x·r on a flat one
+    ay: float = 0.0
     delta: float = 0.0  # rad, front-wheel angle
     roll: float = 0.0  # rad, body roll, positive right side down (outward in a left turn)
     roll_rate: float = 0.0  # rad/s

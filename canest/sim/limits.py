@@ -18,6 +18,7 @@ plant its μ. Every one has a short variant for the tests (`short=True`).
 - `track`         a lap of straights and six corners at sustained 0.6–0.9 g (the corner's speed
   held through its clothoid entry and exit), 23–40 m/s, braking at 4 m/s² and the acceleration
   a small car's power allows (short: the first 20 s, straight and a 0.9 g corner) (dry).
+  `track_bank` banks its corners and crowns its straights (`canest.sim.scenarios.with_bank`).
 - `grip-change`   a steady 80 m corner at 0.8 μ_peak g on a dry road that turns wet mid-corner:
   the driver slows to 0.8 of the wet limit 0.5 s later (30 s, change at 15 s; short 10 s, 6 s).
 - `snow-limit`    a slalom on snow at 54 km/h, 0.2 Hz, its lateral acceleration demand rising
@@ -36,7 +37,7 @@ from canest.core.params import Vehicle
 from canest.sim.car import G, LinearCar
 from canest.sim.driver import FollowCurvature, FollowPath, Maneuver, OpenLoop
 from canest.sim.plants import PlantSpec
-from canest.sim.roads import ROADS
+from canest.sim.roads import ROADS, Bank
 from canest.sim.scenarios import Scenario, Segment
 
 LIMIT_SCENARIOS = ("iso4138-ramp", "iso3888-2", "sine-dwell", "track", "grip-change", "snow-limit")
@@ -289,6 +290,32 @@ def track_profile(mu: float = 1.0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         a = min(2.0, TRACK_POWER / v[i - 1])
         v[i] = min(v[i], math.sqrt(v[i - 1] ** 2 + 2.0 * a * ds))
     return s, kappa, v
+
+
+def track_bank(corner_deg: float, crown_deg: float) -> Bank:
+    """The lap's road banked `corner_deg` toward the inside of every corner and crowned
+    `crown_deg` on the straights (driven in the right-hand lane: the road falls to the right,
+    θ > 0). Over a corner's transitions θ blends with the curvature, κ(s)/κ_corner from 0 to 1:
+    θ = (1 − w)·crown − sign(κ)·w·corner. Beyond the lap: the crown."""
+    s_grid, k_grid, _ = track_profile(ROADS["dry"].mu)
+    w = np.zeros_like(s_grid)  # κ/|κ_corner|: ±1 in a corner (+ left), 0 on the straights
+    pos = 0.0
+    for straight, radius, angle, _g in TRACK:
+        pos += straight
+        if radius:
+            span = abs(radius) * math.radians(angle) + TRACK_TRANSITION
+            sel = (s_grid >= pos) & (s_grid < pos + span)
+            w[sel] = k_grid[sel] * abs(radius)
+            pos += span
+    crown, corner = math.radians(crown_deg), math.radians(corner_deg)
+    # A left corner (κ > 0) banked inward has its left side lower: θ < 0.
+    theta_grid = (1.0 - np.abs(w)) * crown - w * corner
+    s_end = float(s_grid[-1])
+
+    def theta(t: float, s: float) -> float:
+        return float(np.interp(s, s_grid, theta_grid)) if s < s_end else crown
+
+    return Bank(f"corners {corner_deg:g}° inward, straights crowned {crown_deg:g}°", theta)
 
 
 def _track(facts: CarFacts, short: bool) -> Scenario:

@@ -18,6 +18,13 @@ What this module adds around the package's own functions, and nothing else:
   of the parameters (the small-slip stiffness K_y = p_ky1·F_z is unchanged);
 - the conversion from the model's SAE axes (y right, z down: δ, r, v_y, a_y change sign; roll
   keeps it, positive = right side down) to canest's;
+- the road's bank θ (+ left side higher, `canest.sim.roads.Bank`): gravity's component along
+  the road's plane, + g·sin θ in the model's SAE y (right, down the slope), added to the lateral
+  velocity derivatives of the sprung mass (x[10]) and of the front and rear unsprung masses
+  (x[15], x[20]). The model writes each body's rotations about its own centre of gravity, where
+  a uniform gravity has no moment: the roll the bank causes comes through the suspension and
+  tire forces, as it does in the car. The normal component stays g (cos 6° = 0.9945). The
+  accelerometer's `ay` is the specific force (the forces / m), v̇_y + V_x·r + g·sin θ;
 - the stiffness truth: the small-slip cornering stiffness of the tire at static load and zero
   camber, −dF_y/dα at α = 0 of the package's `formula_lateral`, by a central difference.
 """
@@ -224,6 +231,7 @@ class MbPlant:
         self._p: Any = None
         self._h = 0.0
         self._mu_peak = 1.0
+        self._gy = 0.0  # m/s², g·sin θ of the step's bank: gravity along the SAE y (right)
 
     @property
     def wheel_speeds(self) -> tuple[float, float, float, float]:
@@ -246,9 +254,11 @@ class MbPlant:
         self._x = [float(v) for v in self._init([0.0, 0.0, 0.0, v0, 0.0, 0.0, 0.0], p)]
         self.state = PlantState(vx=v0, vx_wheels=v0)
 
-    def prepare(self, h: float, delta_cmd: float, a_cmd: float, road: Road) -> str | None:
-        """Set the inputs of the step [t, t+h] and evaluate its first stage; the reason if the
-        model fails there (None if fine)."""
+    def prepare(
+        self, h: float, delta_cmd: float, a_cmd: float, road: Road, bank: float = 0.0
+    ) -> str | None:
+        """Set the inputs of the step [t, t+h] (the road's bank θ [rad] held over it) and
+        evaluate its first stage; the reason if the model fails there (None if fine)."""
         if not (math.isfinite(delta_cmd) and math.isfinite(a_cmd)):
             return f"the driver's command is not finite (δ {delta_cmd}, a {a_cmd})"
         x = self._x
@@ -275,13 +285,15 @@ class MbPlant:
         self._p = self.car.params(road.mu)
         self._h = h
         self._mu_peak = self.car.peak_mu(road.mu)
+        self._gy = G * math.sin(bank)
         try:
-            k1 = self._f(list(x), self._u, self._p)
+            k1 = self._deriv(list(x))
         except (ArithmeticError, ValueError) as err:
             return f"the MB model failed ({type(err).__name__}: {err})"
         self._k1 = k1
         st.rdot = -k1[5]
-        st.ay = -(k1[10] + x[5] * x[3])
+        # The specific force, canest's y: −(v̇_y,SAE + r·V_x − g·sin θ) = v̇_y + V_x·r + g·sin θ
+        st.ay = -(k1[10] + x[5] * x[3]) + self._gy
         st.roll_acc = k1[7]
         # Axle lateral forces from the whole car's balance (a bicycle reading of the MB car):
         # m·a_y = F_yf + F_yr, I_z·ṙ = a·F_yf − b·F_yr.
@@ -294,14 +306,25 @@ class MbPlant:
         st.flags = flags
         return None
 
+    def _deriv(self, x: list[float]) -> list[float]:
+        """ẋ of the package's model under the prepared inputs, with the bank's gravity: + g·sin θ
+        on the SAE lateral velocities of the sprung (10) and unsprung masses (15, 20)."""
+        dx = self._f(x, self._u, self._p)
+        gy = self._gy
+        if gy:
+            dx[10] += gy
+            dx[15] += gy
+            dx[20] += gy
+        return dx
+
     def advance(self) -> str | None:
         """Complete the RK4 step prepared; the reason the run must end, or None."""
-        f, u, p, h = self._f, self._u, self._p, self._h
+        f, h = self._deriv, self._h
         x, k1 = self._x, self._k1
         try:
-            k2 = f([a + 0.5 * h * b for a, b in zip(x, k1, strict=True)], u, p)
-            k3 = f([a + 0.5 * h * b for a, b in zip(x, k2, strict=True)], u, p)
-            k4 = f([a + h * b for a, b in zip(x, k3, strict=True)], u, p)
+            k2 = f([a + 0.5 * h * b for a, b in zip(x, k1, strict=True)])
+            k3 = f([a + 0.5 * h * b for a, b in zip(x, k2, strict=True)])
+            k4 = f([a + h * b for a, b in zip(x, k3, strict=True)])
         except (ArithmeticError, ValueError) as err:
             return f"the MB model failed ({type(err).__name__}: {err})"
         h6 = h / 6.0

@@ -53,9 +53,13 @@ class ClosedLoopPlant(Protocol):
     def start(self, v0: float, road: Road) -> None:
         """Straight ahead at v0 [m/s], at rest (t = 0)."""
 
-    def prepare(self, h: float, delta_cmd: float, a_cmd: float, road: Road) -> str | None:
+    def prepare(
+        self, h: float, delta_cmd: float, a_cmd: float, road: Road, bank: float = 0.0
+    ) -> str | None:
         """Inputs of the step [t, t+h]: front-wheel angle to reach at t+h [rad], acceleration
-        request [m/s²]; fills the accelerations of `state`. The reason if it fails, or None."""
+        request [m/s²], the road's bank θ [rad] (+ left side higher, `canest.sim.roads.Bank`);
+        fills the accelerations of `state` (`ay` the specific force, v̇_y + V_x·r + g·sin θ).
+        The reason if it fails, or None."""
 
     def advance(self) -> str | None:
         """Integrate the prepared step; the reason the run must end there, or None."""
@@ -132,6 +136,7 @@ class BicyclePlant:
         self._a = 0.0
         self._delta_next = 0.0
         self._road = Road("none", 0.0, 0.0, 1.0)
+        self._bank = 0.0
 
     def linear_car(self, road: Road) -> LinearCar:
         v = self.vehicle
@@ -147,7 +152,9 @@ class BicyclePlant:
         self.plant = Plant(self.vehicle)
         self.state = PlantState(vx=v0, vx_wheels=v0)
 
-    def prepare(self, h: float, delta_cmd: float, a_cmd: float, road: Road) -> str | None:
+    def prepare(
+        self, h: float, delta_cmd: float, a_cmd: float, road: Road, bank: float = 0.0
+    ) -> str | None:
         if not (math.isfinite(delta_cmd) and math.isfinite(a_cmd)):
             return f"the driver's command is not finite (δ {delta_cmd}, a {a_cmd})"
         st = self.state
@@ -160,10 +167,11 @@ class BicyclePlant:
             flags |= STEER_LIMIT
             step = max(-most, min(most, step))
         self._delta_next = st.delta + step
-        self._h, self._a, self._road = h, a_cmd, road
+        self._h, self._a, self._road, self._bank = h, a_cmd, road, bank
         cf, cr = road.cf / DEG, road.cr / DEG
         vdot, rdot = derivatives(st.vy, st.r, st.vx, st.delta, cf, cr, v.m, v.iz, v.lf, v.lr)
         st.rdot = rdot
+        # The specific force (F_yf + F_yr)/m: `derivatives` leaves the bank's −g·sin θ out.
         st.ay = vdot + st.vx * st.r
         fyf, fyr = lateral_forces(st.vy, st.r, st.vx, st.delta, cf, cr, v.lf, v.lr)
         wb = v.lf + v.lr
@@ -181,7 +189,7 @@ class BicyclePlant:
         delta_mid = 0.5 * (st.delta + self._delta_next)
         p = self.plant
         p.vy, p.r = vy0, r0
-        p.step(h, 0.5 * (vx0 + vx1), delta_mid, road.cf, road.cr)
+        p.step(h, 0.5 * (vx0 + vx1), delta_mid, road.cf, road.cr, self._bank)
         st.vy, st.r, st.vx, st.delta = p.vy, p.r, vx1, self._delta_next
         # Pose by the midpoint rule
         psi_mid = st.psi + 0.5 * h * (r0 + st.r) * 0.5

@@ -13,11 +13,11 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import TYPE_CHECKING
 
 from canest.core.params import DEG, Vehicle
-from canest.sim.roads import DRY, DRY_TEST2, ROADS, SNOW, WET, Road
+from canest.sim.roads import DRY, DRY_TEST2, ROADS, SNOW, WET, Bank, Road
 
 if TYPE_CHECKING:
     from canest.sim.driver import Maneuver
@@ -29,11 +29,13 @@ __all__ = [
     "ROADS",
     "SNOW",
     "WET",
+    "Bank",
     "Road",
     "Scenario",
     "Segment",
     "get_scenario",
     "scenario_names",
+    "with_bank",
 ]
 
 
@@ -61,6 +63,7 @@ class Scenario:
     steering_ratio: float  # -, steer / front-wheel angle
     segments: tuple[Segment, ...]
     maneuver: Maneuver | None = None  # closed loop: what the driver does (None: open loop)
+    bank: Bank | None = None  # the road's bank θ(t, s) (None: flat, θ = 0)
 
     def road(self, t: float) -> tuple[float, float]:
         """True (C_f, C_r) in N/deg per tire at time t."""
@@ -70,12 +73,21 @@ class Scenario:
         last = self.segments[-1]
         return last.cf, last.cr
 
+    def bank_at(self, t: float, s: float) -> float:
+        """The road's bank θ [rad] at time t, s m travelled (+ left side higher; 0 if flat)."""
+        return 0.0 if self.bank is None else self.bank.theta(t, s)
+
     def segment_at(self, t: float) -> Segment:
         """The road segment at time t (the last one after the end)."""
         for seg in self.segments:
             if t < seg.t1:
                 return seg
         return self.segments[-1]
+
+
+def with_bank(scenario: Scenario, bank: Bank) -> Scenario:
+    """`scenario` on a road banked by `bank` (its description says so)."""
+    return replace(scenario, bank=bank, description=f"{scenario.description}; bank {bank.label}")
 
 
 def _understeer_gradient(v: Vehicle, cf_deg: float, cr_deg: float) -> float:

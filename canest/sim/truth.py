@@ -10,7 +10,7 @@ failure) ends there: the recording stops at the last good sample, flagged `END`,
 MB runs are cached on disk (`cache_dir()`: `$CANEST_PLANT_CACHE`, else
 `$XDG_CACHE_HOME/canest/plant`, else `~/.cache/canest/plant`; `CANEST_PLANT_CACHE=off` turns it
 off), keyed by a hash of everything that determines them: the scenario (name, duration,
-description, segments), the plant (kind, car, step, steering rate), the sample interval, the
+description, segments, bank), the plant (kind, car, step, steering rate), the sample interval, the
 commonroad-vehicle-models version and the source of the modules that compute them.
 """
 
@@ -162,7 +162,8 @@ def _integrate(
             st.t = t  # the plant's clock, kept exact
             road = scenario.segment_at(t + 0.5 * h).road
             delta_cmd, a_cmd = driver.command(st, h)
-            reason = plant.prepare(h, delta_cmd, a_cmd, road)
+            bank = scenario.bank_at(t + 0.5 * h, st.s)
+            reason = plant.prepare(h, delta_cmd, a_cmd, road, bank)
             if reason is None and j == 0:
                 if road not in stiffness:
                     stiffness[road] = plant.stiffness(road)
@@ -234,6 +235,7 @@ def cache_key(scenario: Scenario, plant: PlantSpec, dt: float) -> str:
             scenario.description,
             [asdict(s) for s in scenario.segments],
             scenario.steering_ratio,
+            *([] if scenario.bank is None else [scenario.bank.label]),
         ],
         "plant": [asdict(plant), plant.step],
         "dt": dt,

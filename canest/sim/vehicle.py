@@ -51,7 +51,7 @@ class Sample:
     r_true: float  # rad/s
     cf_true: float  # N/deg per tire
     cr_true: float  # N/deg per tire
-    ay_true: float = math.nan  # m/s², at the CG, v̇_y + V_x·r (inertial, horizontal)
+    ay_true: float = math.nan  # m/s², specific force at the CG, v̇_y + V_x·r + g·sin θ (bank θ)
     roll: float = 0.0  # rad, body roll (positive right side down)
     mu: float = math.nan  # -, the road's friction
     util_f: float = math.nan  # -, front axle |F_y| / (μ_peak·static axle load)
@@ -89,6 +89,7 @@ class VehicleSim:
             self.plant = Plant(params.vehicle)
             self._sub = max(1, round(dt / PLANT_DT))
             self._h = dt / self._sub
+            self._s = 0.0  # m travelled (the bank's argument)
             return
         self.mounting = mounting or default_mounting(self.spec.kind)
         # The noise is drawn for the scenario's full length, so a seed means the same noise
@@ -111,7 +112,8 @@ class VehicleSim:
         seg = sc.segment_at(t)
         cf, cr = seg.cf, seg.cr
         plant = self.plant
-        ay = plant.accel(vx, delta, cf, cr)
+        banked = sc.bank is not None
+        ay = plant.accel(vx, delta, cf, cr, sc.bank_at(t, self._s) if banked else 0.0)
         r_m, ay_m, vx_m, steer_m = self.sensors.measure(min(k, self.n - 1), plant.r, ay, vx, steer)
         out = Sample(
             t, r_m, ay_m, vx_m, steer_m, vx, delta, plant.vy, plant.r, cf, cr, ay_true=ay, mu=seg.mu
@@ -129,7 +131,14 @@ class VehicleSim:
             # would act like a 0.5 ms input delay, which biases a model-based estimate.
             tm = t + (j + 0.5) * h
             cfj, crj = sc.road(tm)
-            plant.step(h, sc.vx(tm), sc.steer(tm) / sc.steering_ratio, cfj, crj)
+            vxj = sc.vx(tm)
+            if banked:
+                plant.step(
+                    h, vxj, sc.steer(tm) / sc.steering_ratio, cfj, crj, sc.bank_at(tm, self._s)
+                )
+                self._s += h * abs(vxj)
+            else:
+                plant.step(h, vxj, sc.steer(tm) / sc.steering_ratio, cfj, crj)
         self.k = k + 1
         return out
 
