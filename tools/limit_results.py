@@ -44,10 +44,10 @@ from mdsection import write_section  # type: ignore[import-not-found]  # tools/,
 from canest.baselines import AY_LOW, BASELINES, trace_errors
 from canest.core.estimator import estimator_names, make_estimator
 from canest.core.status import CF_VALID, CR_VALID, VY_VALID
-from canest.sim.limits import LIMIT_SCENARIOS
+from canest.sim.limits import LIMIT_SCENARIOS, limit_bank
 from canest.sim.plants import PlantSpec
 from canest.sim.run import sim_params, simulate
-from canest.sim.scenarios import get_scenario
+from canest.sim.scenarios import Scenario, get_scenario, with_bank
 from canest.sim.truth import cache_dir, run_truth
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -68,9 +68,18 @@ class Job:
     seed: int
     bias: bool
     short: bool
+    bank: tuple[float, float] | None = None  # deg (corners inward, crown): `limit_bank`
 
     def spec(self) -> PlantSpec:
         return PlantSpec(self.plant, self.car)
+
+
+def scenario_of(
+    name: str, spec: PlantSpec, short: bool, bank: tuple[float, float] | None = None
+) -> Scenario:
+    """The limit scenario `name` built for `spec`, on the road banked by `bank` (None: flat)."""
+    sc = get_scenario(name, spec.vehicle(), spec, short=short)
+    return sc if bank is None else with_bank(sc, limit_bank(name, *bank))
 
 
 def _beyond(valid: np.ndarray, err: np.ndarray, sigma: np.ndarray) -> tuple[int, int]:
@@ -91,7 +100,7 @@ def run_job(job: Job) -> dict[str, Any]:
     try:
         spec = job.spec()
         params = sim_params(job.dt, "realistic", job.bias, "exact", plant=spec)
-        sc = get_scenario(job.scenario, params.vehicle, spec, short=job.short)
+        sc = scenario_of(job.scenario, spec, job.short, job.bank)
         est = make_estimator(job.estimator, params)
         tr = simulate(sc, est, params, seed=job.seed, plant=spec, record=RECORD)
         errs = trace_errors(tr, params)
@@ -117,6 +126,10 @@ def run_job(job: Job) -> dict[str, Any]:
 
             mu_true = tr.mu * MbCar(job.car).peak_mu(1.0)
             nees["mu"] = _nees(ex["mu"] - mu_true, np.sqrt(np.maximum(ex["var_mu"], 0.0)), after)
+        late = tr.t >= 0.5 * tr.t[-1] if tr.steps else tr.t > 0.0
+        mu_err = None
+        if job.plant == "mb" and np.all(np.isfinite(ex["mu"])) and late.any():
+            mu_err = float(np.mean(np.abs(ex["mu"][late] - mu_true[late])))
         out: dict[str, Any] = {
             "job": asdict(job),
             "plant": tr.plant,
@@ -137,6 +150,16 @@ def run_job(job: Job) -> dict[str, Any]:
             "rows": tr.steps,
             "changes": getattr(est, "changes", None),
             "nees": nees,
+            # mean |relative error| of C_f, C_r and |error| of μ over the run's second half
+            "late": {
+                "cf": float(np.mean(np.abs(tr.cf_est[late] / tr.cf_true[late] - 1.0)))
+                if late.any()
+                else None,
+                "cr": float(np.mean(np.abs(tr.cr_est[late] / tr.cr_true[late] - 1.0)))
+                if late.any()
+                else None,
+                "mu": mu_err,
+            },
         }
     except Exception as err:  # reported in the table and on stderr, never swallowed
         return {
@@ -148,10 +171,14 @@ def run_job(job: Job) -> dict[str, Any]:
     return out
 
 
-def _truth_job(key: tuple[str, str, int, float, bool]) -> tuple[tuple[Any, ...], float, str | None]:
-    scenario, plant, car, dt, short = key
+TruthKey = tuple[str, str, int, float, bool] | tuple[str, str, int, float, bool, Any]
+
+
+def _truth_job(key: TruthKey) -> tuple[tuple[Any, ...], float, str | None]:
+    scenario, plant, car, dt, short = key[:5]
+    bank = key[5] if len(key) > 5 else None
     spec = PlantSpec(plant, car)
-    sc = get_scenario(scenario, spec.vehicle(), spec, short=short)
+    sc = scenario_of(scenario, spec, short, bank)
     t0 = time.perf_counter()
     tr = run_truth(sc, spec, dt, spec.vehicle())
     return key, time.perf_counter() - t0, tr.ended
@@ -477,9 +504,7 @@ def main(argv: list[str] | None = None) -> int:
     return 1 if meta["errors"] else 0
 
 
-def _run_all(
-    truth_keys: list[tuple[str, str, int, float, bool]], jobs: list[Job], processes: int
-) -> list[dict[str, Any]]:
+def _run_all(truth_keys: list[TruthKey], jobs: list[Job], processes: int) -> list[dict[str, Any]]:
     """On a pool of `processes`: the MB plant's truth runs first (cached), then every job;
     each one's line on stderr as it ends. The jobs' reports, in the order they ended."""
     ctx = multiprocessing.get_context("fork" if sys.platform != "win32" else "spawn")

@@ -318,6 +318,17 @@ def track_bank(corner_deg: float, crown_deg: float) -> Bank:
     return Bank(f"corners {corner_deg:g}° inward, straights crowned {crown_deg:g}°", theta)
 
 
+def limit_bank(name: str, corner_deg: float, crown_deg: float) -> Bank:
+    """The bank of limit scenario `name`: the track's corners banked `corner_deg` inward and
+    its straights crowned `crown_deg` (`track_bank`); any other scenario, a road crowned
+    `crown_deg` throughout (it has no corners to bank: ValueError if `corner_deg` is not 0)."""
+    if name == "track":
+        return track_bank(corner_deg, crown_deg)
+    if corner_deg:
+        raise ValueError(f"bank: only the track has corners to bank, not {name!r}")
+    return Bank(f"crowned {crown_deg:g}°", Bank.constant(crown_deg).theta)
+
+
 def _track(facts: CarFacts, short: bool) -> Scenario:
     s_grid, k_grid, v_grid = track_profile(ROADS["dry"].mu)
     dvds = np.gradient(v_grid, s_grid)
