@@ -4,13 +4,14 @@
     python tools/bank_results.py                      # prints the table
     python tools/bank_results.py --seeds 5 --out docs/results.md
 
-The ekf on the limit scenarios of `canest.sim.limits` (full runs), both plants (the MB plant:
-car 1), dt 10 ms, realistic noise with bias, the car's own nominal, the runs and figures of
-`tools/limit_results.py` (`run_job`): the `track` lap flat and with its corners banked 3° and
-6° toward their inside and its straights crowned 1.5° (`canest.sim.limits.track_bank`), the
-double lane change flat and on a road crowned 1.5° throughout. The bank's sign: θ > 0 when
-the road's left side is higher; the accelerometer reads the specific force, so the
-kinematics are v̇_y = a_y − V_x·r − g·sin θ (`canest.sim.roads.Bank`).
+The ekf on two limit scenarios of `canest.sim.limits` and the paper's Test#2 (full runs),
+both plants (the MB plant: car 1), dt 10 ms, realistic noise with bias, the car's own nominal,
+the runs and figures of `tools/limit_results.py` (`run_job`): the `track` lap flat and with its
+corners banked 3° and 6° toward their inside and its straights crowned 1.5°
+(`canest.sim.limits.track_bank`), the double lane change and Test#2 flat and on a road crowned
+1.5° throughout. The bank's sign: θ > 0 when the road's left side is higher; the accelerometer
+reads the specific force, so the kinematics are v̇_y = a_y − V_x·r − g·sin θ
+(`canest.sim.roads.Bank`).
 """
 
 from __future__ import annotations
@@ -38,6 +39,7 @@ CAR = 1
 ROADS: dict[str, tuple[tuple[float, float] | None, ...]] = {
     "track": (None, (3.0, 1.5), (6.0, 1.5)),
     "iso3888-2": (None, (0.0, 1.5)),
+    "test2": (None, (0.0, 1.5)),
 }
 
 
@@ -69,8 +71,8 @@ def markdown(reports: list[dict[str, Any]], meta: dict[str, Any]) -> str:
         f"- the ekf, full runs, dt {DT * 1e3:g} ms, realistic noise with bias, the car's own "
         f"nominal; MB car {CAR} with a real car's sensors (as `tools/limit_results.py`)",
         "- bank: the track's corners banked toward their inside, its straights (and the lane "
-        "change's road) crowned, falling to the right (the right-hand lane); over a corner's "
-        "transitions the bank follows the curvature",
+        "change's and Test#2's roads) crowned, falling to the right (the right-hand lane); "
+        "over a corner's transitions the bank follows the curvature",
         f"- v_y RMS [m/s] after the first second, all rows / |a_y| < {AY_LOW:g} m/s², mean over "
         "the seeds; VY_VALID: the share of rows flagged valid / of those, beyond 3σ of the "
         "estimator's own σ (pooled; in brackets the worst seed); C_f, C_r: mean |relative "
