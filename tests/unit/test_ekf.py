@@ -566,3 +566,22 @@ def test_the_learner_fits_the_tire_through_the_lagged_tilt() -> None:
     assert max(abs(e) for e in lagged) < 0.08, lagged
     instant = _stiffness_with_a_lagged_tilt(0.0)
     assert instant[1] < -0.12, instant
+
+
+def test_an_observer_sliding_straight_restarts_and_nowhere_else() -> None:
+    """GIVEN the observer driven deep into the tire's saturation with μ at its bound (where
+    a_y no longer moves v_y: after a banked corner on the multibody plant it stayed so for
+    the rest of the drive), WHEN the car goes straight, THEN within obs_slide_s (+ a step)
+    it restarts from the no-slip state (RESET) and v_y is near zero again; driving straight
+    from a sane state, it never restarts."""
+    est = EkfEstimator(Params(dt=0.01))
+    for k in range(300):
+        est.step(k * 0.01, 0.0, 0.0, 25.0, 0.0)
+    assert est.observer_restarts == 0 and abs(est.vy) < 0.05
+    est.observer.vy = -4.0
+    est.observer.mu = 0.1
+    word = 0
+    for k in range(300, 420):
+        word |= est.step(k * 0.01, 0.0, 0.0, 25.0, 0.0)
+    assert word & st.RESET and est.observer_restarts == 1
+    assert abs(est.vy) < 0.05 and est.mu == pytest.approx(EkfTuning().mu0, abs=0.05)

@@ -60,6 +60,7 @@ class EkfEstimator(Estimator):
         # The observer steps on block means of m_obs samples, the learner on m_block (a
         # multiple of m_obs, so that both blocks end together)
         self.m_obs = max(1, round(tu.obs_dt / h))
+        self.n_slide_max = max(1, round(tu.obs_slide_s / (self.m_obs * h)))
         self.m_block = self.m_obs * max(1, round(tu.learn_dt / (h * self.m_obs)))
         self.speed = SpeedTracker(tu.vx_filter_hz, h)
         self.kinematics = KinematicRelation(tu, h, nom.imu_x)
@@ -116,6 +117,8 @@ class EkfEstimator(Estimator):
         self.check_n = 0
         self.good_cf = self.good_cr = self.good_vf = self.good_vr = 0.0
         self.have_good = False
+        self.n_slide = 0  # observer steps in a row sliding straight (`_check_slide`)
+        self.observer_restarts = 0
         self.good_si = 1.0  # the last valid yaw-inertia scale s_I and its learner variance
         self.good_vsi = 0.0
         self.have_good_si = False
@@ -304,7 +307,27 @@ class EkfEstimator(Estimator):
         delta -= steer.correction
         if obs.step(r_b, a_b, v, delta, lrn.cf, lrn.cr, th[3], th[5], th[4]):
             word |= st.INNOVATION_HIGH
+        word |= self._check_slide(r_b - th[3], a_b - th[4])
         return self._health(word, r_b)
+
+    def _check_slide(self, r: float, a: float) -> int:
+        """A car that goes straight (|r| ≤ 0.03 rad/s, |a_y| ≤ 1 m/s²) with a tire at its
+        grip limit in the observer (usage ≥ 0.95) for `obs_slide_s`: a state the observer
+        cannot leave by itself. Deep in the tire's saturation a_y no longer moves v_y, and
+        μ explains the small a_y instead, down to its bound (seen after a banked corner:
+        v_y held at its clamp, μ at 0.1, for the rest of the drive). It restarts from the
+        no-slip state and μ's prior (RESET); the learned parameters stay."""
+        if self.observer.usage >= 0.95 and -0.03 <= r <= 0.03 and -1.0 <= a <= 1.0:
+            self.n_slide += 1
+            if self.n_slide >= self.n_slide_max:
+                self.n_slide = 0
+                self.observer_restarts += 1
+                self.observer.reset_friction()
+                self.restarting = True
+                return st.RESET
+        else:
+            self.n_slide = 0
+        return 0
 
     def _hold(self, hold: int) -> int:
         """Inputs unusable: hold every estimate; v_y, r are not valid; restart afterwards."""

@@ -134,6 +134,7 @@ class Observer:
         self.t_phf = self.t_kf = self.t_sf = self.t_mf = 0.0
         self.t_phr = self.t_kr = self.t_sr = self.t_mr = 0.0
         self.alpha_r = 0.0
+        self.usage = 0.0
         self.v = 1.0
         self.nis_a = 0.0
         self.nis_r = 0.0
@@ -219,6 +220,12 @@ class Observer:
             delta - (vy + m.lf * r) * iv, cf, m.pmax_f
         )
         self.t_phr, self.t_kr, self.t_sr, self.t_mr = m.tire(ar, cr, m.pmax_r)
+        if m.saturating:  # the larger share of its grip an axle uses
+            uf = self.t_phf / m.pmax_f
+            ur = self.t_phr / m.pmax_r
+            uf = uf if uf >= 0.0 else -uf
+            ur = ur if ur >= 0.0 else -ur
+            self.usage = uf if uf > ur else ur
 
     def _predict(self, a_m: float, vx: float, cf: float, cr: float, kay: float, bay: float) -> None:
         """(O1)–(O3), (O5), (O6), from the state and its tires at the step's start."""
