@@ -164,3 +164,9 @@ def test_friction_is_found_where_the_tires_near_their_limit(runs: list[Run]) -> 
             shares.append(float(np.mean(np.abs(tr.extra["mu"][seen] - mu[seen]) <= 0.1)))
         assert np.median(shares) > 0.9, (name, shares)
         assert not math.isnan(np.median(shares))
+
+
+def test_nothing_resets_on_a_flat_road(runs: list[Run]) -> None:
+    # no divergence reset and no observer restart (`EkfEstimator._check_slide`): RESET is
+    # for a state the data contradict, never for a flat road at the limit
+    assert not any((r.trace.status & st.RESET).any() for r in runs)
