@@ -125,7 +125,7 @@ class EkfTuning:
     cal_sigma: float = 0.01  # m/s², the relation's error in steady driving
     cal_steady: float = 0.2  # m/s², the relation is used while V·r stays this near its LP
     cal_gain_min: float = 0.2  # m/s², |ḡ| below which the relation tells the bias, not k_ay
-    roll_lag: float = 0.05  # s, the body's roll (the accelerometer's tilt) lags a_y by this
+    roll_lag: float = 0.0  # s, the roll (the accelerometer's tilt) lags a_y by this (0: none)
     # Parameter learner (canest.core.ekf.learner): θ = [κ_f, κ_r, s_I, b_r, b_ay, k_ay]
     learn_dt: float = 0.02  # s, the learner's step (a multiple of dt; block means of samples)
     c0: float = 1000.0  # N/deg per tire, initial C_f and C_r
@@ -223,6 +223,7 @@ class EkfTuning:
     obs_model_floor: float = 0.05  # m/s², and its floor                     model_tau
     obs_tire_bias: float = 0.15  # -, persistent relative error of the rear slip at a force
     obs_slip_offset: float = 0.03  # deg, persistent offset of the rear slip (ply steer, toe)
+    obs_bank_std: float = 0.26  # m/s², a road's unmodelled bank in a_y (g·sin 1.5°: a crown)
     obs_vy0_std: float = 0.3  # m/s, v_y std at a (re)start
     obs_r0_std: float = 0.02  # rad/s, r std at a (re)start
     obs_slide_s: float = 1.0  # s, sliding straight this long restarts the observer

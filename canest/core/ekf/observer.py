@@ -95,6 +95,10 @@ class Observer:
         self.a_lp = 1.0 - math.exp(-h / tu.mu_bound_tau)
         self.offset2 = (tu.obs_slip_offset * _DEG) ** 2
         self.bias2 = tu.obs_tire_bias * tu.obs_tire_bias
+        # a road bank's share of a_y, as the rear slip it takes at the linear C_r (O7)
+        b = model.lf / (model.lf + model.lr) * tu.obs_bank_std / model.gm
+        self.bank2 = b * b
+        self.cr_lin = 1000.0
         self.gate2 = tu.gate * tu.gate
         self.roll_b = 1.0 - math.exp(-h / tu.roll_lag) if tu.roll_lag > 0.0 else 0.0  # (O9)
         self.var_steer = 0.0  # rad², the steering offset's variance (`canest.core.ekf.steer`)
@@ -167,6 +171,7 @@ class Observer:
         was beyond its gate."""
         iv = 1.0 / vx
         self.v = vx
+        self.cr_lin = cr
         if not self.have_prev:
             self._tires(delta, iv, cf, cr)
         self._predict(a_m, vx, cf, cr, kay, bay)
@@ -469,7 +474,14 @@ class Observer:
         front = kf / ks if ks > 0.0 else 0.5
         self.var_vy = (
             self.p_vv
-            + v * v * (self.offset2 + self.bias2 * ar * ar + front * front * self.var_steer)
+            + v
+            * v
+            * (
+                self.offset2
+                + self.bias2 * ar * ar
+                + front * front * self.var_steer
+                + self.bank2 / (self.cr_lin * self.cr_lin)
+            )
             + a * a * c00
             + b * b * c11
             + c * c * c22
