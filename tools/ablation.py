@@ -72,9 +72,13 @@ VARIANTS: dict[str, tuple[str, dict[str, Any]]] = {
         "the accelerometer gain learned near straights too (cal_gain_min 0)",
         {"cal_gain_min": 0.0},
     ),
-    "instant-tilt": (
-        "the accelerometer's roll tilt without its lag (roll_lag 0)",
-        {"roll_lag": 0.0},
+    "roll-lag": (
+        "the accelerometer's tilt lagging the body's a_y by 50 ms (roll_lag 0.05)",
+        {"roll_lag": 0.05},
+    ),
+    "no-bank-sigma": (
+        "v_y's σ without a road bank's share (obs_bank_std 0)",
+        {"obs_bank_std": 0.0},
     ),
 }
 
