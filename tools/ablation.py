@@ -35,7 +35,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from mdsection import write_section  # type: ignore[import-not-found]  # tools/, on sys.path
+from mdsection import machine_line, write_section  # type: ignore[import-not-found]  # tools/, on sys.path
 
 from canest.baselines import trace_errors
 from canest.core import status as st
@@ -262,14 +262,12 @@ def main(argv: list[str] | None = None) -> int:
     with multiprocessing.Pool(args.jobs) as pool:
         rows = pool.map(_job, jobs, chunksize=1)
     summary = summarize(rows, variants)
-    import platform
 
     meta = {
         "command": "python tools/ablation.py " + shlex.join(argv or sys.argv[1:]),
         "wall_s": time.time() - t0,
         "seeds": args.seeds,
-        "machine": f"{platform.machine()} {os.cpu_count()} CPUs, CPython "
-        f"{platform.python_version()}",
+        "machine": machine_line(),
         "load": " ".join(f"{x:.1f}" for x in os.getloadavg()),
     }
     section = markdown(summary, meta)
