@@ -260,9 +260,9 @@ def check_state(doc: Any, fp: str, bounds: tuple[float, float], m0: float | None
     if not isinstance(doc, dict) or doc.get("format") != FORMAT:
         return Loaded(None, f"expected a {FORMAT} document, got something else")
     version = doc.get("version")
-    fields = VERSIONS.get(version) if isinstance(version, int) else None
-    if fields is None or not isinstance(version, int):
+    if not isinstance(version, int) or version not in VERSIONS:
         return Loaded(None, f"expected version {' or '.join(map(str, VERSIONS))}, got {version!r}")
+    fields = VERSIONS[version]
     if doc.get("fingerprint") != fp:
         return Loaded(None, "learned with another vehicle, estimator or DBC (fingerprint differs)")
     values = doc.get("learned")

@@ -42,6 +42,11 @@ from canest.core.params import Params
 
 _VALID_BLOCKERS = st.CLAMPED | st.RESET
 _LEARNED_VALID = st.CF_VALID | st.CR_VALID | st.KUS_VALID | st.IZ_M_VALID  # kept over a hold
+# An observer sliding straight (`_check_slide`): a tire at this share of its grip while the
+# car goes straight, |r| and |a_y| (bias removed) within these
+_SLIDE_USAGE = 0.95
+_STRAIGHT_R = 0.03  # rad/s
+_STRAIGHT_AY = 1.0  # m/s²
 
 
 class EkfEstimator(Estimator):
@@ -317,7 +322,11 @@ class EkfEstimator(Estimator):
         μ explains the small a_y instead, down to its bound (seen after a banked corner:
         v_y held at its clamp, μ at 0.1, for the rest of the drive). It restarts from the
         no-slip state and μ's prior (RESET); the learned parameters stay."""
-        if self.observer.usage >= 0.95 and -0.03 <= r <= 0.03 and -1.0 <= a <= 1.0:
+        if (
+            self.observer.usage >= _SLIDE_USAGE
+            and -_STRAIGHT_R <= r <= _STRAIGHT_R
+            and -_STRAIGHT_AY <= a <= _STRAIGHT_AY
+        ):
             self.n_slide += 1
             if self.n_slide >= self.n_slide_max:
                 self.n_slide = 0

@@ -508,13 +508,11 @@ class Learner:
             c0 += t * roll[1]
             c1 += t * roll[2]
             c2 += t * roll[3]
-            dk = ya  # the steady tilt's sensitivity, as the observer's (O9)
         else:
             pred = kay * ya
             c0 *= kay
             c1 *= kay
             c2 *= kay
-            dk = ya
         nu = a_m - pred - th[4]
         me = tu.model_error
         r_eff = (
@@ -532,7 +530,7 @@ class Learner:
             c2,
             0.0,
             1.0,
-            dk,
+            ya,  # ∂ŷ/∂k_ay: the steady tilt's, with or without the lag (as the observer's, O9)
             nu,
             r_eff,
             self.gate2,
