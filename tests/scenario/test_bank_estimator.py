@@ -7,7 +7,8 @@ toward its inside, `canest.sim.limits.track_bank`), realistic noise with bias, d
 goal is what the flat road gives, ≤ 1 % of the VY_VALID rows beyond 3σ and v_y near the flat
 figure. On the bicycle plant it is met. On the MB plant it is not: the kinematic relation
 learns the crown as an accelerometer bias, so v_y on the crowned straight misses the slip the
-tires hold the car on the slope with (≈ 0.05 m/s) under a σ of ≈ 0.02 m/s; the test asserts
+tires hold the car on the slope with (≈ 0.05 m/s); v_y's σ carries a crown's share
+(`obs_bank_std`), which halves the rows beyond 3σ there but does not reach 1 %; the test asserts
 the level reached (`MB_BEYOND_REACHED`; docs/results.md, tools/bank_results.py, has the
 full lap, where the MB figures are far worse).
 """
@@ -40,7 +41,7 @@ else:
 DT = 0.01
 SEEDS = range(3)
 BANKS = ((3.0, 1.5), (6.0, 1.5))  # deg: corners inward, straights crowned
-MB_BEYOND_REACHED = 0.30  # -, measured 0.24 in every seed (goal 0.01, not met)
+MB_BEYOND_REACHED = 0.20  # -, measured 0.13–0.16 per run (goal 0.01, not met)
 
 
 @pytest.mark.parametrize("kind", ["bicycle", "mb"])
