@@ -26,6 +26,7 @@ per scenario (cached: `canest.sim.truth`), and the plant's cost per simulated se
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import math
 import multiprocessing
@@ -33,7 +34,7 @@ import os
 import shlex
 import sys
 import time
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
@@ -43,6 +44,7 @@ from mdsection import write_section  # type: ignore[import-not-found]  # tools/,
 
 from canest.baselines import AY_LOW, BASELINES, trace_errors
 from canest.core.estimator import estimator_names, make_estimator
+from canest.core.params import EkfTuning
 from canest.core.status import CF_VALID, CR_VALID, VY_VALID
 from canest.sim.limits import LIMIT_SCENARIOS, limit_bank
 from canest.sim.plants import PlantSpec
@@ -69,6 +71,7 @@ class Job:
     bias: bool
     short: bool
     bank: tuple[float, float] | None = None  # deg (corners inward, crown): `limit_bank`
+    ekf: tuple[tuple[str, float], ...] = ()  # `EkfTuning` fields set (`--ekf NAME=VALUE`)
 
     def spec(self) -> PlantSpec:
         return PlantSpec(self.plant, self.car)
@@ -100,6 +103,8 @@ def run_job(job: Job) -> dict[str, Any]:
     try:
         spec = job.spec()
         params = sim_params(job.dt, "realistic", job.bias, "exact", plant=spec)
+        if job.ekf:
+            params = replace(params, ekf=replace(params.ekf, **dict(job.ekf)))
         sc = scenario_of(job.scenario, spec, job.short, job.bank)
         est = make_estimator(job.estimator, params)
         tr = simulate(sc, est, params, seed=job.seed, plant=spec, record=RECORD)
@@ -404,6 +409,18 @@ How to read the tables
   overconfident, below 1 cautious; "–" where the estimator gives no σ."""
 
 
+def _tuning(text: str) -> tuple[str, float]:
+    """NAME=VALUE of a numeric `EkfTuning` field."""
+    name, sep, value = text.partition("=")
+    fields = {f.name for f in dataclasses.fields(EkfTuning)}
+    if not sep or name not in fields:
+        raise argparse.ArgumentTypeError(f"expected NAME=VALUE of an EkfTuning field, got {text!r}")
+    try:
+        return name, float(value)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number for {name}, got {value!r}") from None
+
+
 def _parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0] if __doc__ else None)
     ap.add_argument(
@@ -431,6 +448,14 @@ def _parser() -> argparse.ArgumentParser:
     ap.add_argument("--out", type=Path, default=ROOT / "docs" / "results.md")
     ap.add_argument("--json", type=Path, help="also write every run's figures here")
     ap.add_argument("-j", "--jobs", type=int, default=2)
+    ap.add_argument(
+        "--ekf",
+        action="append",
+        type=_tuning,
+        default=[],
+        metavar="NAME=VALUE",
+        help="an EkfTuning field for every run (repeatable), e.g. k_ay0=1.156",
+    )
     return ap
 
 
@@ -456,7 +481,7 @@ def main(argv: list[str] | None = None) -> int:
         (s, "mb", a.car, dt, a.short) for s in LIMIT_SCENARIOS for dt in dts if "mb" in plants
     ]
     jobs = [
-        Job(e, s, p, a.car, dt, seed, bias, a.short)
+        Job(e, s, p, a.car, dt, seed, bias, a.short, ekf=tuple(a.ekf))
         for dt in dts
         for s in LIMIT_SCENARIOS
         for p in plants

@@ -27,8 +27,8 @@ MB car 1 (k_ay 1.16) the tilt's error in a double lane change is 0.12 m/s² RMS 
 instantaneous, 0.055 m/s² with a 50 ms lag. The sensitivity to the gain's error, carried in W
 and E, is the steady tilt's (∂ã/∂k_ay = −ã/k_ay, ∂a_m/∂k_ay = â): with the lagged one (−ā_φ)
 a gain not yet learned counted less at a corner's entry, where it is most wrong, and the
-short track's v_y went from 0.053 to 0.066 m/s (3 seeds). τ_φ = 0 is the instantaneous
-model, ã = (a_m − b_ay)/k_ay and a_m = k_ay·(g_m(Φ_f + Φ_r) + x_imu·ṙ) + b_ay.
+short track's v_y went from 0.053 to 0.066 m/s (3 seeds, by hand). τ_φ = 0 is the
+instantaneous model, ã = (a_m − b_ay)/k_ay and a_m = k_ay·(g_m(Φ_f + Φ_r) + x_imu·ṙ) + b_ay.
 
 The kinematics' error w_v is the integrated sensor noise, what ã misses (road bank, roll
 dynamics) and the calibration's error: ã − V·r is the small difference of two large terms in a
