@@ -227,6 +227,7 @@ class EkfTuning:
     obs_vy0_std: float = 0.3  # m/s, v_y std at a (re)start
     obs_r0_std: float = 0.02  # rad/s, r std at a (re)start
     obs_slide_s: float = 1.0  # s, sliding straight this long restarts the observer
+    obs_stuck_s: float = 0.5  # s, and both axles at their grip limit this long
     # Validity
     vy_std_valid: float = 0.05  # m/s, VY_VALID while σ_vy is below this
     r_std_valid: float = 0.005  # rad/s, R_VALID while σ_r is below this

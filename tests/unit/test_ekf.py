@@ -585,3 +585,25 @@ def test_an_observer_sliding_straight_restarts_and_nowhere_else() -> None:
         word |= est.step(k * 0.01, 0.0, 0.0, 25.0, 0.0)
     assert word & st.RESET and est.observer_restarts == 1
     assert abs(est.vy) < 0.05 and est.mu == pytest.approx(EkfTuning().mu0, abs=0.05)
+
+
+def test_an_observer_with_both_axles_at_their_limit_restarts_from_the_tires() -> None:
+    """GIVEN a steady corner at 7 m/s² (μ's prior 1: the axles use about 70 % of their grip),
+    WHEN the observer is put where a banked corner drove it (v_y −4 m/s, μ at |a_y|/g: both
+    axles at their limit, where neither a_y nor r tells v_y), THEN within obs_stuck_s (+ a
+    step) it restarts (RESET) with v_y where the rear tire gives its share of the force at
+    μ's prior: near the sane corner's v_y; the sane corner alone never restarts."""
+    est = EkfEstimator(Params(dt=0.01))
+    v, r = 20.0, 0.35
+    for k in range(300):
+        est.step(k * 0.01, r, v * r, v, 0.06)
+    sane = est.vy
+    assert est.observer_restarts == 0 and abs(sane) < 1.0
+    est.observer.vy = -4.0
+    est.observer.mu = v * r / 9.80665
+    word = 0
+    steps = round(EkfTuning().obs_stuck_s / 0.01) + 2
+    for k in range(300, 300 + steps):
+        word |= est.step(k * 0.01, r, v * r, v, 0.06)
+    assert word & st.RESET and est.observer_restarts == 1
+    assert est.vy == pytest.approx(sane, abs=0.3)

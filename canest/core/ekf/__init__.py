@@ -47,6 +47,8 @@ _LEARNED_VALID = st.CF_VALID | st.CR_VALID | st.KUS_VALID | st.IZ_M_VALID  # kep
 _SLIDE_USAGE = 0.95
 _STRAIGHT_R = 0.03  # rad/s
 _STRAIGHT_AY = 1.0  # m/s²
+# An observer with both axles at this share of their grip (`_check_saturated`)
+_STUCK_USAGE = 0.98
 
 
 class EkfEstimator(Estimator):
@@ -66,6 +68,7 @@ class EkfEstimator(Estimator):
         # multiple of m_obs, so that both blocks end together)
         self.m_obs = max(1, round(tu.obs_dt / h))
         self.n_slide_max = max(1, round(tu.obs_slide_s / (self.m_obs * h)))
+        self.n_stuck_max = max(1, round(tu.obs_stuck_s / (self.m_obs * h)))
         self.m_block = self.m_obs * max(1, round(tu.learn_dt / (h * self.m_obs)))
         self.speed = SpeedTracker(tu.vx_filter_hz, h)
         self.kinematics = KinematicRelation(tu, h, nom.imu_x)
@@ -123,6 +126,7 @@ class EkfEstimator(Estimator):
         self.good_cf = self.good_cr = self.good_vf = self.good_vr = 0.0
         self.have_good = False
         self.n_slide = 0  # observer steps in a row sliding straight (`_check_slide`)
+        self.n_stuck = 0  # observer steps in a row with both axles saturated
         self.observer_restarts = 0
         self.good_si = 1.0  # the last valid yaw-inertia scale s_I and its learner variance
         self.good_vsi = 0.0
@@ -313,6 +317,7 @@ class EkfEstimator(Estimator):
         if obs.step(r_b, a_b, v, delta, lrn.cf, lrn.cr, th[3], th[5], th[4]):
             word |= st.INNOVATION_HIGH
         word |= self._check_slide(r_b - th[3], a_b - th[4])
+        word |= self._check_saturated(lrn.cr)
         return self._health(word, r_b)
 
     def _check_slide(self, r: float, a: float) -> int:
@@ -336,6 +341,25 @@ class EkfEstimator(Estimator):
                 return st.RESET
         else:
             self.n_slide = 0
+        return 0
+
+    def _check_saturated(self, cr: float) -> int:
+        """Both axles at their grip limit in the observer (usage ≥ 0.98) for `obs_stuck_s`:
+        a state the tire relation cannot tell apart from any other slip (each axle gives μ·F_z
+        whatever its slip, and the yaw moments balance), so v_y follows the kinematics alone,
+        and a road's bank drives it off (v_y at its clamp, μ at |a_y|/g, on a corner banked
+        3°) while μ explains the force. No flat road of the limit scenarios puts both axles
+        there, neither plant. It restarts v_y where the rear tire gives its share of the
+        measured force at μ's prior (RESET)."""
+        if self.observer.usage_both >= _STUCK_USAGE:
+            self.n_stuck += 1
+            if self.n_stuck >= self.n_stuck_max:
+                self.n_stuck = 0
+                self.observer_restarts += 1
+                self.observer.restart_at_grip(cr)
+                return st.RESET
+        else:
+            self.n_stuck = 0
         return 0
 
     def _hold(self, hold: int) -> int:

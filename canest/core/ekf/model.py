@@ -100,6 +100,9 @@ def phi_series(
     return s0, s1, t0, t1, e0, e1
 
 
+_SLIP_USAGE_MAX = 0.98  # `slip_at`: the share of the grip taken as the whole of it
+
+
 class BicycleModel:
     """Constants of the model and its discretized step (M1)–(M4); the friction limit is set
     with `set_friction` (μ) and may change from step to step."""
@@ -146,6 +149,23 @@ class BicycleModel:
         self._xu = xu
         self._xu_for = usage
         return xu
+
+    def slip_at(self, phi: float, c: float, phimax: float) -> float:
+        """The slip [rad] at which the tire gives Φ = `phi` (the inverse of T2, T6 on the
+        rising branch); beyond _SLIP_USAGE_MAX of Φ_max, the slip there (the least slip that
+        gives about the whole grip)."""
+        k = self.saturating_kind
+        if k == 0:
+            return phi / c
+        u = (phi if phi >= 0.0 else -phi) / phimax
+        if u > _SLIP_USAGE_MAX:
+            u = _SLIP_USAGE_MAX
+        if k == 1:
+            x = 0.5 * math.log((1.0 + u) / (1.0 - u))  # atanh u (T6)
+        else:
+            x = 3.0 * (1.0 - (1.0 - u) ** (1.0 / 3.0))  # (T1), (T2)
+        a = x * phimax / c
+        return a if phi >= 0.0 else -a
 
     def set_inertia(self, s: float) -> None:
         """The yaw inertia I_z = s·I_z0 (s > 0)."""

@@ -40,6 +40,18 @@ The tire model's noise n_t is the sensor's plus the model's own error, coloured 
 `model_tau` (the learner's (L5)), so the kinematics carry the fast part of v_y and the model
 its slow part. The measured acceleration bounds μ from below, μ ≥ LP(|ã|)/g (O8).
 
+Both axles at their limit (O11). There each axle gives μ·F_z whatever its slip, and the yaw
+moments of the two balance (l_f·F_z,f = l_r·F_z,r), so neither a_y nor r tells one slip from
+another: v_y follows the kinematics alone and μ = |ã|/g explains the force. A road's bank
+drives v_y off there (to its clamp on a corner banked 3°, μ falling with it), and the state
+cannot leave by itself; no flat road of the limit scenarios puts both axles there, on either
+plant. The health part restarts it (`restart_at_grip`) where the rear tire gives the rear's
+share of the measured force at μ's prior, from ã = g_m(Φ_f + Φ_r) and (O3):
+
+  Φ_r = (l_f·ã/g_m − ṙ/g_i)/L,   α_r = Φ⁻¹(Φ_r; C_r, μ_0·F_z,r),   v_y = l_r·r − V·α_r
+
+with Φ⁻¹ the tire's inverse on its rising branch (`BicycleModel.slip_at`).
+
 Discretization: linearly implicit Euler (Rosenbrock), unconditionally stable at any speed,
   x⁺ = x + M·h·f(x),  M = (I − h·J)⁻¹,  J = ∂f/∂x,  with the trapezoid of ã in (O2)      (O5)
 J = [[0, −V, 0], [j10, j11, j12], [0, 0, 0]] is block-triangular, so M = [[A⁻¹, h·j12·A⁻¹e₂],
@@ -131,6 +143,7 @@ class Observer:
         self.a_prev = 0.0
         self.a_now = 0.0
         self.a_roll = 0.0  # ā_φ (O9)
+        self.rdot = 0.0  # the yaw model's ṙ at the step's start (O3)
         self.a_abs = 0.0
         self.have_prev = False
         self.t_vy = self.t_r = 0.0
@@ -139,12 +152,22 @@ class Observer:
         self.t_phr = self.t_kr = self.t_sr = self.t_mr = 0.0
         self.alpha_r = 0.0
         self.usage = 0.0
+        self.usage_both = 0.0  # the smaller share of its grip an axle uses
         self.v = 1.0
         self.nis_a = 0.0
         self.nis_r = 0.0
         self.var_vy = self.p_vv
         self.var_r = self.p_rr
         self.var_mu = self.p_mm
+
+    def restart_at_grip(self, cr: float) -> None:
+        """μ back to its prior and v_y, r restarted (`start`) where the rear tire gives the
+        rear's share of the measured force at that μ (O11)."""
+        self.reset_friction()
+        m = self.model
+        m.set_friction(self.mu)
+        phr = (m.lf * self.a_now / m.gm - self.rdot / m.gi) / (m.lf + m.lr)
+        self.start(m.lr * self.r - self.v * m.slip_at(phr, cr, m.pmax_r), self.r)
 
     def set_parameters(self, var_cf: float, cov_c: float, var_cr: float, var_k: float) -> None:
         """P_cc from the learner's stiffness covariance [N/deg]² and the accelerometer gain's
@@ -230,7 +253,12 @@ class Observer:
             ur = self.t_phr / m.pmax_r
             uf = uf if uf >= 0.0 else -uf
             ur = ur if ur >= 0.0 else -ur
-            self.usage = uf if uf > ur else ur
+            if uf > ur:
+                self.usage = uf
+                self.usage_both = ur
+            else:
+                self.usage = ur
+                self.usage_both = uf
 
     def _predict(self, a_m: float, vx: float, cf: float, cr: float, kay: float, bay: float) -> None:
         """(O1)–(O3), (O5), (O6), from the state and its tires at the step's start."""
@@ -243,6 +271,7 @@ class Observer:
         kf = self.t_kf
         kr = self.t_kr
         rdot = gi * (lf * self.t_phf - lr * self.t_phr)
+        self.rdot = rdot
         if self.roll_b > 0.0:  # (O9), started at the steady tilt
             if not self.have_prev:
                 self.a_roll = (a_m - bay) / kay
