@@ -129,3 +129,24 @@ def test_on_the_banked_track_the_mb_plant_reaches(runs: list[Run]) -> None:
     assert np.percentile([r.low_ay for r in mine], 50) <= 0.1
     # the largest |v_y| published: 1.06 m/s in the 6° corner (true 0.5), with VY_VALID clear
     assert max(float(np.abs(r.trace.vy_est).max()) for r in mine) <= 1.25
+
+
+def test_on_the_full_banked_lap_the_mb_plant_comes_back_from_its_corners() -> None:
+    """The full `track` lap on the MB plant with its corners banked 3° and 6°: there the
+    observer reached both axles' limit and v_y ran to its 5 m/s clamp, corner after corner
+    (1.9 and 2.1 m/s RMS). It restarts from the tires' answer (`EkfEstimator._check_saturated`):
+    measured 0.69–0.75 m/s RMS, the published |v_y| at most 3.7 m/s (goal: the flat lap's
+    0.11 m/s; not met, docs/estimator.md)."""
+    spec = PlantSpec("mb", 1)
+    params = sim_params(DT, "realistic", True, "exact", plant=spec)
+    rms, top = [], []
+    for bank in BANKS:
+        sc = with_bank(get_scenario("track", spec.vehicle(), spec, short=False), track_bank(*bank))
+        for seed in SEEDS:
+            est = make_estimator("ekf", params)
+            tr = simulate(sc, est, params, seed=seed, plant=spec)
+            rms.append(float(trace_errors(tr, params)["estimator"]["all"]))
+            top.append(float(np.abs(tr.vy_est).max()))
+            assert getattr(est, "observer_restarts", 0) > 0
+    assert np.percentile(rms, 50) <= 1.0, rms
+    assert max(top) < 4.5, top
