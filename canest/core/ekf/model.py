@@ -103,6 +103,14 @@ def phi_series(
 _SLIP_USAGE_MAX = 0.98  # `slip_at`: the share of the grip taken as the whole of it
 
 
+def _unit_slip(kind: int, usage: float) -> float:
+    """x = C·|α|/Φ_max at which a saturating tire (kind 1 tanh, 2 brush) uses `usage` of its
+    grip: the inverse of (T6), of (T1)–(T2)."""
+    if kind == 1:
+        return 0.5 * math.log((1.0 + usage) / (1.0 - usage))  # atanh u
+    return 3.0 * (1.0 - (1.0 - usage) ** (1.0 / 3.0))
+
+
 class BicycleModel:
     """Constants of the model and its discretized step (M1)–(M4); the friction limit is set
     with `set_friction` (μ) and may change from step to step."""
@@ -140,12 +148,7 @@ class BicycleModel:
 
     def _linear_bound(self, usage: float) -> float:
         k = self.saturating_kind
-        if k == 0:
-            xu = NO_LIMIT
-        elif k == 1:
-            xu = 0.5 * math.log((1.0 + usage) / (1.0 - usage))
-        else:
-            xu = 3.0 * (1.0 - (1.0 - usage) ** (1.0 / 3.0))
+        xu = NO_LIMIT if k == 0 else _unit_slip(k, usage)
         self._xu = xu
         self._xu_for = usage
         return xu
@@ -160,11 +163,7 @@ class BicycleModel:
         u = (phi if phi >= 0.0 else -phi) / phimax
         if u > _SLIP_USAGE_MAX:
             u = _SLIP_USAGE_MAX
-        if k == 1:
-            x = 0.5 * math.log((1.0 + u) / (1.0 - u))  # atanh u (T6)
-        else:
-            x = 3.0 * (1.0 - (1.0 - u) ** (1.0 / 3.0))  # (T1), (T2)
-        a = x * phimax / c
+        a = _unit_slip(k, u) * phimax / c
         return a if phi >= 0.0 else -a
 
     def set_inertia(self, s: float) -> None:

@@ -110,7 +110,6 @@ class Observer:
         # a road bank's share of a_y, as the rear slip it takes at the linear C_r (O7)
         b = model.lf / (model.lf + model.lr) * tu.obs_bank_std / model.gm
         self.bank2 = b * b
-        self.cr_lin = 1000.0
         self.gate2 = tu.gate * tu.gate
         self.roll_b = 1.0 - math.exp(-h / tu.roll_lag) if tu.roll_lag > 0.0 else 0.0  # (O9)
         self.var_steer = 0.0  # rad², the steering offset's variance (`canest.core.ekf.steer`)
@@ -194,7 +193,6 @@ class Observer:
         was beyond its gate."""
         iv = 1.0 / vx
         self.v = vx
-        self.cr_lin = cr
         if not self.have_prev:
             self._tires(delta, iv, cf, cr)
         self._predict(a_m, vx, cf, cr, kay, bay)
@@ -204,7 +202,7 @@ class Observer:
         # the tires at the new state: the next step's prediction starts there (O5), and its
         # a_y update linearizes about it (the step moves the state little)
         self._tires(delta, iv, cf, cr)
-        self._variances()
+        self._variances(cr)
         return word
 
     def _bound(self) -> None:
@@ -482,9 +480,10 @@ class Observer:
         self.nis_a = self.nis
         return word
 
-    def _variances(self) -> None:
+    def _variances(self, cr: float) -> None:
         """σ² of v_y, r and μ with the parameters' share, and for v_y the tire model's
-        persistent error (O7): var_vy, var_r, var_mu."""
+        persistent error (O7) and a bank's share at the rear stiffness `cr`: var_vy, var_r,
+        var_mu."""
         w = self.w
         pc = self.pc
         c00 = pc[0]
@@ -509,7 +508,7 @@ class Observer:
                 self.offset2
                 + self.bias2 * ar * ar
                 + front * front * self.var_steer
-                + self.bank2 / (self.cr_lin * self.cr_lin)
+                + self.bank2 / (cr * cr)
             )
             + a * a * c00
             + b * b * c11
